@@ -1,0 +1,42 @@
+//! HHA encoding of one 640×480 NYU frame (`../shared/data/hha-nyu`) on one core.
+//! Issue target: ≤ 50 ms. Run: `cargo bench -p iternet-geometry --bench hha`.
+
+use criterion::{criterion_group, criterion_main, Criterion};
+use iternet_core::io::{read_depth, read_u16, DepthEncoding};
+use iternet_core::Intrinsics;
+use iternet_geometry::hha::{encode, HhaConfig};
+use std::path::PathBuf;
+
+fn bench_hha(c: &mut Criterion) {
+    let dir = std::env::var_os("ITERNET_SHARED_DATA")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data"))
+        .join("hha-nyu");
+    let depth = read_depth(
+        &dir.join("depth.png"),
+        DepthEncoding::Scaled { units_per_metre: 10000.0 },
+    )
+    .expect("hha-nyu/depth.png");
+    let raw = read_u16(&dir.join("raw_depth.png")).expect("hha-nyu/raw_depth.png");
+    let missing: Vec<bool> = raw.data.iter().map(|&v| v == 0).collect();
+    let k = Intrinsics {
+        fx: 518.85790117450188,
+        fy: 519.46961112127485,
+        cx: 325.58244941119034,
+        cy: 253.73616633400465,
+        width: 640,
+        height: 480,
+    };
+    let config = HhaConfig::default();
+    // The encoder is single-threaded: this measures one core.
+    c.bench_function("hha_640x480_one_core", |b| {
+        b.iter(|| encode(&depth, &missing, &k, &config).unwrap())
+    });
+}
+
+criterion_group! {
+    name = benches;
+    config = Criterion::default().sample_size(20);
+    targets = bench_hha
+}
+criterion_main!(benches);
