@@ -1,3 +1,78 @@
-fn main() {
-    println!("Hello, world!");
+//! `iternet` — reconstruct and understand indoor rooms from a handful of photos.
+//!
+//! A thin layer over the library crates: it parses arguments, reads and writes files, shows
+//! progress and reports errors with context. It contains no algorithm of its own.
+
+use anyhow::Result;
+use clap::{Parser, Subcommand};
+use tracing_subscriber::EnvFilter;
+
+mod commands;
+mod progress;
+
+/// IterNet in Rust: joint depth + semantics from sparse photos of a room, fused into one
+/// labelled 3D point cloud (Yang et al., IEEE TIP 2020).
+///
+/// Conventions: metres, OpenCV camera frame (x right, y down, z forward), depth PNGs in
+/// millimetres (0 = invalid), NYU-40 label ids (0 = void), PLY clouds with x y z, red green
+/// blue, label.
+#[derive(Parser, Debug)]
+#[command(name = "iternet", version, propagate_version = true)]
+struct Cli {
+    /// More log output (-v debug, -vv trace). RUST_LOG overrides.
+    #[arg(short, long, action = clap::ArgAction::Count, global = true)]
+    verbose: u8,
+    /// Only warnings and errors.
+    #[arg(short, long, global = true)]
+    quiet: bool,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Encode a depth map as an HHA image (disparity, height, angle to gravity).
+    Hha(commands::hha::HhaArgs),
+    /// Back-project an RGB-D frame (and labels) to a coloured, labelled PLY point cloud.
+    Cloud(commands::cloud::CloudArgs),
+    /// Evaluate depth, segmentation or reconstruction with the paper's metrics.
+    #[command(subcommand)]
+    Eval(commands::eval::EvalCommand),
+    /// Micro-benchmarks of the pipeline stages.
+    #[command(subcommand)]
+    Bench(commands::bench::BenchCommand),
+}
+
+fn main() -> std::process::ExitCode {
+    let cli = Cli::parse();
+    let default_level = match (cli.quiet, cli.verbose) {
+        (true, _) => "warn",
+        (false, 0) => "info",
+        (false, 1) => "debug",
+        _ => "trace",
+    };
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new(default_level)),
+        )
+        .with_writer(std::io::stderr)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
+        .with_target(false)
+        .init();
+    match run(cli) {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(err) => {
+            eprintln!("error: {err:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(cli: Cli) -> Result<()> {
+    match cli.command {
+        Command::Hha(args) => commands::hha::run(args),
+        Command::Cloud(args) => commands::cloud::run(args),
+        Command::Eval(cmd) => commands::eval::run(cmd),
+        Command::Bench(cmd) => commands::bench::run(cmd),
+    }
 }

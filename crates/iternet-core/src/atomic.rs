@@ -49,14 +49,16 @@ where
 
 /// Writes bytes atomically (see [`write_atomic`]).
 pub fn write_bytes_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    write_atomic(path, |w| w.write_all(bytes).map_err(|e| CoreError::io(path, e)))
+    write_atomic(path, |w| {
+        w.write_all(bytes).map_err(|e| CoreError::io(path, e))
+    })
 }
 
 /// Serialises `value` as pretty JSON and writes it atomically.
 pub fn write_json_atomic<T: serde::Serialize>(path: &Path, value: &T) -> Result<()> {
     let bytes = serde_json::to_vec_pretty(value).map_err(|e| CoreError::Json {
         path: path.to_path_buf(),
-        source: e,
+        cause: e,
     })?;
     write_bytes_atomic(path, &bytes)
 }
@@ -66,7 +68,7 @@ pub fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T> {
     let bytes = std::fs::read(path).map_err(|e| CoreError::io(path, e))?;
     serde_json::from_slice(&bytes).map_err(|e| CoreError::Json {
         path: path.to_path_buf(),
-        source: e,
+        cause: e,
     })
 }
 
@@ -91,6 +93,9 @@ mod tests {
         write_bytes_atomic(&target, b"one").unwrap();
         write_bytes_atomic(&target, b"two").unwrap();
         assert_eq!(std::fs::read(&target).unwrap(), b"two");
-        assert_eq!(std::fs::read_dir(target.parent().unwrap()).unwrap().count(), 1);
+        assert_eq!(
+            std::fs::read_dir(target.parent().unwrap()).unwrap().count(),
+            1
+        );
     }
 }

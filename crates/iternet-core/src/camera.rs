@@ -26,6 +26,20 @@ pub struct Intrinsics {
 pub const DEFAULT_HFOV_DEG: f64 = 60.0;
 
 impl Intrinsics {
+    /// The NYU Depth v2 colour camera at 640×480 (from the NYU toolbox; its cx, cy are on
+    /// MATLAB's 1-based pixel grid, as the HHA reference expects).
+    #[allow(clippy::excessive_precision)]
+    pub fn nyu_v2() -> Self {
+        Intrinsics {
+            fx: 518.857_901_174_501_88,
+            fy: 519.469_611_121_274_85,
+            cx: 325.582_449_411_190_34,
+            cy: 253.736_166_334_004_65,
+            width: 640,
+            height: 480,
+        }
+    }
+
     /// Intrinsics with square pixels and the principal point at the image centre for a given
     /// horizontal field of view (radians).
     pub fn from_horizontal_fov(width: usize, height: usize, hfov: f64) -> Self {
@@ -149,7 +163,10 @@ pub fn pose_from_matrix(m: &Matrix4<f64>) -> std::result::Result<Pose, String> {
     }
     let rot = Rotation3::from_matrix(&r);
     let t = Translation3::new(m[(0, 3)], m[(1, 3)], m[(2, 3)]);
-    Ok(Isometry3::from_parts(t, UnitQuaternion::from_rotation_matrix(&rot)))
+    Ok(Isometry3::from_parts(
+        t,
+        UnitQuaternion::from_rotation_matrix(&rot),
+    ))
 }
 
 /// Row-major 4×4 array of a pose (the JSON form).
@@ -218,15 +235,19 @@ impl Camera {
 pub fn read_intrinsics_file(path: &Path, width: usize, height: usize) -> Result<Intrinsics> {
     let text = std::fs::read_to_string(path).map_err(|e| CoreError::io(path, e))?;
     let k = if text.trim_start().starts_with('{') {
-        let value: serde_json::Value = serde_json::from_str(&text).map_err(|e| CoreError::Json {
-            path: path.to_path_buf(),
-            source: e,
-        })?;
+        let value: serde_json::Value =
+            serde_json::from_str(&text).map_err(|e| CoreError::Json {
+                path: path.to_path_buf(),
+                cause: e,
+            })?;
         let obj = value.get("intrinsics").unwrap_or(&value);
         if let Some(m) = obj.get("intrinsic_matrix").and_then(|m| m.as_array()) {
             let m: Vec<f64> = m.iter().filter_map(|v| v.as_f64()).collect();
             if m.len() != 9 {
-                return Err(CoreError::format(path, "intrinsic_matrix must hold 9 numbers"));
+                return Err(CoreError::format(
+                    path,
+                    "intrinsic_matrix must hold 9 numbers",
+                ));
             }
             let dim = |key: &str, default: usize| {
                 obj.get(key)
@@ -251,7 +272,7 @@ pub fn read_intrinsics_file(path: &Path, width: usize, height: usize) -> Result<
             }
             serde_json::from_value(obj).map_err(|e| CoreError::Json {
                 path: path.to_path_buf(),
-                source: e,
+                cause: e,
             })?
         }
     } else {
@@ -281,7 +302,9 @@ pub fn read_intrinsics_file(path: &Path, width: usize, height: usize) -> Result<
             n => {
                 return Err(CoreError::format(
                     path,
-                    format!("expected a 3x3 matrix (9 numbers) or fx fy cx cy (4), found {n} numbers"),
+                    format!(
+                        "expected a 3x3 matrix (9 numbers) or fx fy cx cy (4), found {n} numbers"
+                    ),
                 ));
             }
         }
@@ -295,7 +318,7 @@ pub fn read_intrinsics_file(path: &Path, width: usize, height: usize) -> Result<
 pub fn read_trajectory_log(path: &Path) -> Result<Vec<Pose>> {
     let text = std::fs::read_to_string(path).map_err(|e| CoreError::io(path, e))?;
     let lines: Vec<&str> = text.lines().filter(|l| !l.trim().is_empty()).collect();
-    if lines.is_empty() || lines.len() % 5 != 0 {
+    if lines.is_empty() || !lines.len().is_multiple_of(5) {
         return Err(CoreError::format(
             path,
             format!(
@@ -312,13 +335,15 @@ pub fn read_trajectory_log(path: &Path) -> Result<Vec<Pose>> {
                 .split_whitespace()
                 .map(|s| s.parse::<f64>())
                 .collect::<std::result::Result<_, _>>()
-                .map_err(|e| {
-                    CoreError::format(path, format!("line {}: {e}", b * 5 + r + 2))
-                })?;
+                .map_err(|e| CoreError::format(path, format!("line {}: {e}", b * 5 + r + 2)))?;
             if row.len() != 4 {
                 return Err(CoreError::format(
                     path,
-                    format!("line {}: expected 4 numbers, found {}", b * 5 + r + 2, row.len()),
+                    format!(
+                        "line {}: expected 4 numbers, found {}",
+                        b * 5 + r + 2,
+                        row.len()
+                    ),
                 ));
             }
             for c in 0..4 {
@@ -377,10 +402,12 @@ mod tests {
         };
         cam.write(&path).unwrap();
         let back = Camera::read(&path).unwrap();
-        assert!((back.world_from_camera.to_homogeneous() - cam.world_from_camera.to_homogeneous())
-            .abs()
-            .max()
-            < 1e-12);
+        assert!(
+            (back.world_from_camera.to_homogeneous() - cam.world_from_camera.to_homogeneous())
+                .abs()
+                .max()
+                < 1e-12
+        );
         std::fs::write(&path, "{\"intrinsics\": 3}").unwrap();
         let err = Camera::read(&path).unwrap_err().to_string();
         assert!(err.contains("camera.json"), "{err}");

@@ -60,7 +60,11 @@ impl PointCloud {
         if self.views.as_ref().is_some_and(|v| v.len() != n) {
             return Err("view ids length differs from point count".into());
         }
-        if let Some(i) = self.points.iter().position(|p| !p.coords.iter().all(|c| c.is_finite())) {
+        if let Some(i) = self
+            .points
+            .iter()
+            .position(|p| !p.coords.iter().all(|c| c.is_finite()))
+        {
             return Err(format!("point {i} has a non-finite coordinate"));
         }
         Ok(())
@@ -139,9 +143,11 @@ impl PointCloud {
     /// Axis-aligned bounds `(min, max)`; `None` for an empty cloud.
     pub fn bounds(&self) -> Option<(Point3<f32>, Point3<f32>)> {
         let first = *self.points.first()?;
-        Some(self.points.iter().fold((first, first), |(lo, hi), p| {
-            (lo.inf(p), hi.sup(p))
-        }))
+        Some(
+            self.points
+                .iter()
+                .fold((first, first), |(lo, hi), p| (lo.inf(p), hi.sup(p))),
+        )
     }
 
     /// Histogram of labels (index = NYU-40 id).

@@ -12,7 +12,7 @@
 //! [`Dataset::load`] reads one with all sizes checked against each other.
 
 use crate::atomic::{read_json, write_json_atomic};
-use crate::camera::{read_intrinsics_file, Camera, Pose};
+use crate::camera::{Camera, Pose, read_intrinsics_file};
 use crate::error::{CoreError, Result};
 use crate::image_buf::{DepthMap, LabelMap, RgbImage};
 use crate::io::{self, DepthEncoding};
@@ -146,10 +146,11 @@ fn list_images(dir: &Path) -> Result<BTreeMap<String, PathBuf>> {
             .extension()
             .map(|e| e.to_string_lossy().to_ascii_lowercase())
             .unwrap_or_default();
-        if matches!(ext.as_str(), "png" | "jpg" | "jpeg" | "ppm" | "pgm") {
-            if let Some(stem) = path.file_stem() {
-                out.insert(stem.to_string_lossy().into_owned(), path);
-            }
+        if let (true, Some(stem)) = (
+            matches!(ext.as_str(), "png" | "jpg" | "jpeg" | "ppm" | "pgm"),
+            path.file_stem(),
+        ) {
+            out.insert(stem.to_string_lossy().into_owned(), path);
         }
     }
     Ok(out)
@@ -284,7 +285,12 @@ impl Dataset {
                             format!("no split file {s}.txt in the plain layout"),
                         ));
                     }
-                    _ => p.rgb.keys().filter(|k| p.depth.contains_key(*k)).cloned().collect(),
+                    _ => p
+                        .rgb
+                        .keys()
+                        .filter(|k| p.depth.contains_key(*k))
+                        .cloned()
+                        .collect(),
                 };
                 out.extend(stems.into_iter().map(|view| FrameRef {
                     scene: String::new(),
@@ -464,6 +470,9 @@ mod tests {
         assert_eq!(a.camera.intrinsics.fx, 500.0);
         assert!(a.labels.is_none());
         let err = ds.load(&frames[1]).unwrap_err().to_string();
-        assert!(err.contains("b.png") && err.contains("does not match"), "{err}");
+        assert!(
+            err.contains("b.png") && err.contains("does not match"),
+            "{err}"
+        );
     }
 }

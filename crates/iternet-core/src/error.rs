@@ -7,25 +7,22 @@ use std::path::{Path, PathBuf};
 #[derive(Debug, thiserror::Error)]
 pub enum CoreError {
     /// The file could not be opened, read, written or renamed.
-    #[error("{}: {source}", path.display())]
+    #[error("{}: {cause}", path.display())]
     Io {
         path: PathBuf,
-        #[source]
-        source: std::io::Error,
+        cause: std::io::Error,
     },
     /// The image decoder or encoder failed (truncated file, unknown format, ...).
-    #[error("{}: cannot decode or encode image: {source}", path.display())]
+    #[error("{}: cannot decode or encode image: {cause}", path.display())]
     Image {
         path: PathBuf,
-        #[source]
-        source: image::ImageError,
+        cause: image::ImageError,
     },
     /// A JSON file is malformed or lacks a field.
-    #[error("{}: invalid JSON: {source}", path.display())]
+    #[error("{}: invalid JSON: {cause}", path.display())]
     Json {
         path: PathBuf,
-        #[source]
-        source: serde_json::Error,
+        cause: serde_json::Error,
     },
     /// The file is readable but its content violates the format (wrong bit depth, label id
     /// above 40, missing PLY property, ...).
@@ -51,7 +48,7 @@ impl CoreError {
     pub(crate) fn io(path: &Path, source: std::io::Error) -> Self {
         CoreError::Io {
             path: path.to_path_buf(),
-            source,
+            cause: source,
         }
     }
     pub(crate) fn format(path: &Path, message: impl Into<String>) -> Self {

@@ -4,7 +4,7 @@
 
 use crate::atomic::write_atomic;
 use crate::error::{CoreError, Result};
-use crate::image_buf::{is_valid_depth, DepthMap, ImageBuf, LabelMap, RgbImage};
+use crate::image_buf::{DepthMap, ImageBuf, LabelMap, RgbImage, is_valid_depth};
 use crate::labels;
 use image::{DynamicImage, ImageEncoder};
 use std::path::Path;
@@ -44,7 +44,9 @@ impl FromStr for DepthEncoding {
             "sun" | "sunrgbd" => Ok(DepthEncoding::SunRgbd),
             "nyu-raw" | "nyu" => Ok(DepthEncoding::NyuRawKinect),
             other => match other.parse::<f64>() {
-                Ok(v) if v.is_finite() && v > 0.0 => Ok(DepthEncoding::Scaled { units_per_metre: v }),
+                Ok(v) if v.is_finite() && v > 0.0 => {
+                    Ok(DepthEncoding::Scaled { units_per_metre: v })
+                }
                 _ => Err(format!(
                     "depth scale '{s}': expected units per metre (e.g. 1000) or one of mm, tum, sun, nyu-raw"
                 )),
@@ -55,10 +57,12 @@ impl FromStr for DepthEncoding {
 
 fn decode(path: &Path) -> Result<DynamicImage> {
     let reader = image::ImageReader::open(path).map_err(|e| CoreError::io(path, e))?;
-    let reader = reader.with_guessed_format().map_err(|e| CoreError::io(path, e))?;
+    let reader = reader
+        .with_guessed_format()
+        .map_err(|e| CoreError::io(path, e))?;
     reader.decode().map_err(|e| CoreError::Image {
         path: path.to_path_buf(),
-        source: e,
+        cause: e,
     })
 }
 
@@ -195,7 +199,7 @@ fn write_png(
             .write_image(bytes, width as u32, height as u32, color)
             .map_err(|e| CoreError::Image {
                 path: path.to_path_buf(),
-                source: e,
+                cause: e,
             })
     })
 }
@@ -203,18 +207,36 @@ fn write_png(
 /// Writes an 8-bit sRGB PNG.
 pub fn write_rgb_png(path: &Path, img: &RgbImage) -> Result<()> {
     let bytes: Vec<u8> = img.data.iter().flatten().copied().collect();
-    write_png(path, &bytes, img.width, img.height, image::ExtendedColorType::Rgb8)
+    write_png(
+        path,
+        &bytes,
+        img.width,
+        img.height,
+        image::ExtendedColorType::Rgb8,
+    )
 }
 
 /// Writes an 8-bit grayscale PNG.
 pub fn write_gray_png(path: &Path, img: &ImageBuf<u8>) -> Result<()> {
-    write_png(path, &img.data, img.width, img.height, image::ExtendedColorType::L8)
+    write_png(
+        path,
+        &img.data,
+        img.width,
+        img.height,
+        image::ExtendedColorType::L8,
+    )
 }
 
 /// Writes a 16-bit grayscale PNG of raw values.
 pub fn write_u16_png(path: &Path, img: &ImageBuf<u16>) -> Result<()> {
     let bytes: Vec<u8> = img.data.iter().flat_map(|v| v.to_ne_bytes()).collect();
-    write_png(path, &bytes, img.width, img.height, image::ExtendedColorType::L16)
+    write_png(
+        path,
+        &bytes,
+        img.width,
+        img.height,
+        image::ExtendedColorType::L16,
+    )
 }
 
 /// Converts metres to the on-disk 16-bit millimetres: invalid → 0, rounded, saturated at
@@ -248,12 +270,20 @@ pub fn colorize_labels(labels: &LabelMap) -> RgbImage {
 /// = black). `range` is `(near, far)` in metres; `None` uses the 2nd–98th percentile.
 pub fn colorize_depth(depth: &DepthMap, range: Option<(f32, f32)>) -> RgbImage {
     let (near, far) = range.unwrap_or_else(|| {
-        let mut v: Vec<f32> = depth.data.iter().copied().filter(|&d| is_valid_depth(d)).collect();
+        let mut v: Vec<f32> = depth
+            .data
+            .iter()
+            .copied()
+            .filter(|&d| is_valid_depth(d))
+            .collect();
         if v.is_empty() {
             return (0.0, 1.0);
         }
         v.sort_by(f32::total_cmp);
-        (v[v.len() * 2 / 100], v[(v.len() * 98 / 100).min(v.len() - 1)])
+        (
+            v[v.len() * 2 / 100],
+            v[(v.len() * 98 / 100).min(v.len() - 1)],
+        )
     });
     let span = (far - near).max(1e-6);
     depth.map(|&d| {
@@ -310,7 +340,8 @@ mod tests {
     fn depth_round_trip_in_millimetres() {
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("d.png");
-        let depth = ImageBuf::from_vec(3, 2, vec![0.0, 1.2345, f32::NAN, 65.6, 0.001, 2.0]).unwrap();
+        let depth =
+            ImageBuf::from_vec(3, 2, vec![0.0, 1.2345, f32::NAN, 65.6, 0.001, 2.0]).unwrap();
         write_depth_png(&p, &depth).unwrap();
         let back = read_depth(&p, DepthEncoding::MILLIMETRES).unwrap();
         assert_eq!(back.data, vec![0.0, 1.235, 0.0, 65.535, 0.001, 2.0]);
@@ -323,7 +354,10 @@ mod tests {
         let labels = ImageBuf::from_vec(2, 2, vec![1, 40, 0, 41]).unwrap();
         write_labels_png(&p, &labels).unwrap();
         let err = read_labels(&p).unwrap_err().to_string();
-        assert!(err.contains("41") && err.contains("u=1, v=1") && err.contains("l.png"), "{err}");
+        assert!(
+            err.contains("41") && err.contains("u=1, v=1") && err.contains("l.png"),
+            "{err}"
+        );
     }
 
     #[test]
@@ -335,7 +369,9 @@ mod tests {
         std::fs::write(&p, &bytes[..bytes.len() / 2]).unwrap();
         let err = read_rgb(&p).unwrap_err().to_string();
         assert!(err.contains("rgb.png"), "{err}");
-        let err = read_rgb(&dir.path().join("none.png")).unwrap_err().to_string();
+        let err = read_rgb(&dir.path().join("none.png"))
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("none.png"), "{err}");
     }
 
@@ -345,14 +381,22 @@ mod tests {
         let p = dir.path().join("d8.png");
         write_gray_png(&p, &ImageBuf::filled(4, 4, 7)).unwrap();
         assert!(read_depth(&p, DepthEncoding::MILLIMETRES).is_err());
-        let err = read_depth_nonempty(&p, DepthEncoding::MILLIMETRES).unwrap_err().to_string();
+        let err = read_depth_nonempty(&p, DepthEncoding::MILLIMETRES)
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("16-bit"), "{err}");
     }
 
     #[test]
     fn encodings_parse() {
-        assert_eq!("1000".parse::<DepthEncoding>().unwrap(), DepthEncoding::MILLIMETRES);
-        assert_eq!("sun".parse::<DepthEncoding>().unwrap(), DepthEncoding::SunRgbd);
+        assert_eq!(
+            "1000".parse::<DepthEncoding>().unwrap(),
+            DepthEncoding::MILLIMETRES
+        );
+        assert_eq!(
+            "sun".parse::<DepthEncoding>().unwrap(),
+            DepthEncoding::SunRgbd
+        );
         assert!("-3".parse::<DepthEncoding>().is_err());
         assert!("abc".parse::<DepthEncoding>().is_err());
     }

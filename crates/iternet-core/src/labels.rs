@@ -188,11 +188,17 @@ mod tests {
     fn grouping_matches_design() {
         // Spot checks against the 13-class names.
         assert_eq!(NAMES_13[to13(id_of("bed").unwrap()) as usize], "bed");
-        assert_eq!(NAMES_13[to13(id_of("ceiling").unwrap()) as usize], "ceiling");
+        assert_eq!(
+            NAMES_13[to13(id_of("ceiling").unwrap()) as usize],
+            "ceiling"
+        );
         assert_eq!(NAMES_13[to13(id_of("television").unwrap()) as usize], "tv");
         assert_eq!(NAMES_13[to13(id_of("blinds").unwrap()) as usize], "window");
         assert_eq!(NAMES_13[to13(id_of("door").unwrap()) as usize], "wall");
-        assert_eq!(NAMES_13[to13(id_of("floor mat").unwrap()) as usize], "floor");
+        assert_eq!(
+            NAMES_13[to13(id_of("floor mat").unwrap()) as usize],
+            "floor"
+        );
         assert_eq!(to13(0), 0);
         assert_eq!(to13(41), 0);
         assert!(TO_13[1..].iter().all(|&c| (1..=13).contains(&c)));

@@ -131,7 +131,11 @@ impl Scalar {
         macro_rules! num {
             ($t:ty, $n:expr) => {{
                 let arr: [u8; $n] = b[..$n].try_into().unwrap();
-                (if little { <$t>::from_le_bytes(arr) } else { <$t>::from_be_bytes(arr) }) as f64
+                (if little {
+                    <$t>::from_le_bytes(arr)
+                } else {
+                    <$t>::from_be_bytes(arr)
+                }) as f64
             }};
         }
         match self {
@@ -179,7 +183,10 @@ pub fn read_ply(path: &Path) -> Result<(PointCloud, PlyFields)> {
         line.clear();
         let n = reader.read_line(line).map_err(|e| CoreError::io(path, e))?;
         if n == 0 {
-            return Err(CoreError::format(path, "unexpected end of file in PLY header"));
+            return Err(CoreError::format(
+                path,
+                "unexpected end of file in PLY header",
+            ));
         }
         Ok(())
     };
@@ -211,7 +218,10 @@ pub fn read_ply(path: &Path) -> Result<(PointCloud, PlyFields)> {
             }),
             ["property", "list", c, i, _name] => {
                 let (Some(count), Some(item)) = (Scalar::parse(c), Scalar::parse(i)) else {
-                    return Err(fmt(format!("unknown list property types in '{}'", line.trim())));
+                    return Err(fmt(format!(
+                        "unknown list property types in '{}'",
+                        line.trim()
+                    )));
                 };
                 elements
                     .last_mut()
@@ -232,7 +242,12 @@ pub fn read_ply(path: &Path) -> Result<(PointCloud, PlyFields)> {
                     });
             }
             ["comment", ..] | ["obj_info", ..] | [] => {}
-            _ => return Err(fmt(format!("unrecognised PLY header line '{}'", line.trim()))),
+            _ => {
+                return Err(fmt(format!(
+                    "unrecognised PLY header line '{}'",
+                    line.trim()
+                )));
+            }
         }
     }
     let encoding = encoding.ok_or_else(|| fmt("PLY header has no format line".into()))?;
@@ -265,7 +280,11 @@ pub fn read_ply(path: &Path) -> Result<(PointCloud, PlyFields)> {
             missing.join(", ")
         )));
     }
-    let ix = [find(&["x"]).unwrap(), find(&["y"]).unwrap(), find(&["z"]).unwrap()];
+    let ix = [
+        find(&["x"]).unwrap(),
+        find(&["y"]).unwrap(),
+        find(&["z"]).unwrap(),
+    ];
     let ic = [
         find(&["red", "r", "diffuse_red"]),
         find(&["green", "g", "diffuse_green"]),
@@ -333,17 +352,33 @@ pub fn read_ply(path: &Path) -> Result<(PointCloud, PlyFields)> {
                             values[k] = ty.decode(&buf, little);
                         }
                         Property::List { count, item } => {
-                            read_exact(&mut reader, &mut buf[..count.size()], path, i, vertex.count)?;
+                            read_exact(
+                                &mut reader,
+                                &mut buf[..count.size()],
+                                path,
+                                i,
+                                vertex.count,
+                            )?;
                             let n = count.decode(&buf, little) as usize;
                             for _ in 0..n {
-                                read_exact(&mut reader, &mut buf[..item.size()], path, i, vertex.count)?;
+                                read_exact(
+                                    &mut reader,
+                                    &mut buf[..item.size()],
+                                    path,
+                                    i,
+                                    vertex.count,
+                                )?;
                             }
                         }
                     }
                 }
             }
         }
-        let p = Point3::new(values[ix[0]] as f32, values[ix[1]] as f32, values[ix[2]] as f32);
+        let p = Point3::new(
+            values[ix[0]] as f32,
+            values[ix[1]] as f32,
+            values[ix[2]] as f32,
+        );
         if !p.coords.iter().all(|c| c.is_finite()) {
             return Err(fmt(format!("vertex {i} has a non-finite coordinate")));
         }
@@ -404,7 +439,10 @@ pub fn read_ply_requiring(path: &Path, color: bool, label: bool) -> Result<Point
     if !missing.is_empty() {
         return Err(CoreError::format(
             path,
-            format!("PLY vertex element lacks required properties: {}", missing.join(", ")),
+            format!(
+                "PLY vertex element lacks required properties: {}",
+                missing.join(", ")
+            ),
         ));
     }
     if cloud.is_empty() {
@@ -422,7 +460,10 @@ fn read_exact(
 ) -> Result<()> {
     reader.read_exact(buf).map_err(|e| {
         if e.kind() == std::io::ErrorKind::UnexpectedEof {
-            CoreError::format(path, format!("file ends after {i} of {count} vertices (truncated)"))
+            CoreError::format(
+                path,
+                format!("file ends after {i} of {count} vertices (truncated)"),
+            )
         } else {
             CoreError::io(path, e)
         }
@@ -440,7 +481,9 @@ fn skip_element(
         match encoding {
             Encoding::Ascii => {
                 let mut l = String::new();
-                reader.read_line(&mut l).map_err(|e| CoreError::io(path, e))?;
+                reader
+                    .read_line(&mut l)
+                    .map_err(|e| CoreError::io(path, e))?;
             }
             Encoding::Binary { little } => {
                 for prop in &el.props {
@@ -471,7 +514,10 @@ mod tests {
         let mut c = PointCloud::default();
         c.push(Point3::new(0.5, -1.25, 3.0), [255, 0, 7], 1);
         c.push(Point3::new(1e-3, 2.0, -4.5), [1, 2, 3], 40);
-        c.normals = Some(vec![Vector3::new(0.0, 0.0, 1.0), Vector3::new(1.0, 0.0, 0.0)]);
+        c.normals = Some(vec![
+            Vector3::new(0.0, 0.0, 1.0),
+            Vector3::new(1.0, 0.0, 0.0),
+        ]);
         c.set_view(3);
         c
     }

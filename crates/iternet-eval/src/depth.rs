@@ -2,8 +2,8 @@
 //! (ground truth in (1e-3, 10) m and a finite, positive prediction), then averaged over
 //! images — the protocol of Eigen et al. and of the paper's Tables I–III.
 
-use crate::table;
 use crate::EvalError;
+use crate::table;
 use iternet_core::DepthMap;
 use serde::{Deserialize, Serialize};
 
@@ -101,8 +101,19 @@ impl DepthMetrics {
 
     /// Column names of [`DepthMetrics::row`].
     pub const HEADER: [&'static str; 13] = [
-        "", "rel", "log10", "rms", "sq_rel", "rms_log", "silog", "δ<1.25", "δ<1.25²", "δ<1.25³",
-        "δ<1.15", "δ<1.15²", "δ<1.15³",
+        "",
+        "rel",
+        "log10",
+        "rms",
+        "sq_rel",
+        "rms_log",
+        "silog",
+        "δ<1.25",
+        "δ<1.25²",
+        "δ<1.25³",
+        "δ<1.15",
+        "δ<1.15²",
+        "δ<1.15³",
     ];
 
     /// A one-row text table.
@@ -118,7 +129,11 @@ pub fn is_valid_pair(pred: f32, gt: f32) -> bool {
 }
 
 /// Metrics of one image; `None` when it has no valid pixel.
-pub fn image_metrics(pred: &DepthMap, gt: &DepthMap, crop: Crop) -> Result<Option<(DepthMetrics, usize)>, EvalError> {
+pub fn image_metrics(
+    pred: &DepthMap,
+    gt: &DepthMap,
+    crop: Crop,
+) -> Result<Option<(DepthMetrics, usize)>, EvalError> {
     if pred.size() != gt.size() {
         return Err(EvalError::SizeMismatch(format!(
             "prediction is {}x{}, ground truth is {}x{}",
@@ -192,14 +207,28 @@ impl DepthEvaluator {
     }
 
     /// Adds one image; returns its own metrics (`None` if it had no valid pixel).
-    pub fn add(&mut self, pred: &DepthMap, gt: &DepthMap) -> Result<Option<DepthMetrics>, EvalError> {
+    pub fn add(
+        &mut self,
+        pred: &DepthMap,
+        gt: &DepthMap,
+    ) -> Result<Option<DepthMetrics>, EvalError> {
         let Some((m, n)) = image_metrics(pred, gt, self.crop)? else {
             self.skipped += 1;
             return Ok(None);
         };
         let a = [
-            m.rel, m.log10, m.rms, m.sq_rel, m.rms_log, m.silog, m.delta1, m.delta2, m.delta3,
-            m.delta115_1, m.delta115_2, m.delta115_3,
+            m.rel,
+            m.log10,
+            m.rms,
+            m.sq_rel,
+            m.rms_log,
+            m.silog,
+            m.delta1,
+            m.delta2,
+            m.delta3,
+            m.delta115_1,
+            m.delta115_2,
+            m.delta115_3,
         ];
         for (s, v) in self.sums.iter_mut().zip(a) {
             *s += v;
@@ -217,7 +246,11 @@ impl DepthEvaluator {
             ));
         }
         let n = self.n_images as f64;
-        Ok(DepthMetrics::from_array(self.sums.map(|s| s / n), self.n_images, self.n_pixels))
+        Ok(DepthMetrics::from_array(
+            self.sums.map(|s| s / n),
+            self.n_images,
+            self.n_pixels,
+        ))
     }
 }
 
@@ -240,9 +273,15 @@ mod tests {
         close(m.rms, ((1.0 + 0.0 + 1.0) / 3.0f64).sqrt());
         close(m.sq_rel, (1.0 + 0.0 + 0.25) / 3.0);
         let e = [2f64.ln(), 0.0, (0.75f64).ln()];
-        close(m.rms_log, (e.iter().map(|x| x * x).sum::<f64>() / 3.0).sqrt());
+        close(
+            m.rms_log,
+            (e.iter().map(|x| x * x).sum::<f64>() / 3.0).sqrt(),
+        );
         let mean = e.iter().sum::<f64>() / 3.0;
-        close(m.silog, 100.0 * (e.iter().map(|x| x * x).sum::<f64>() / 3.0 - mean * mean).sqrt());
+        close(
+            m.silog,
+            100.0 * (e.iter().map(|x| x * x).sum::<f64>() / 3.0 - mean * mean).sqrt(),
+        );
         // ratios 2, 1, 4/3: δ<1.25 → 1/3; δ<1.5625 → 2/3; δ<1.953 → 2/3 (2 is not < 1.953)
         close(m.delta1, 1.0 / 3.0);
         close(m.delta2, 2.0 / 3.0);
@@ -259,7 +298,8 @@ mod tests {
         let mut eval = DepthEvaluator::new(Crop::None);
         eval.add(&DepthMap::filled(2, 2, 1.5), &gt).unwrap();
         eval.add(&DepthMap::filled(2, 2, 1.1), &gt).unwrap();
-        eval.add(&DepthMap::filled(2, 2, 1.0), &DepthMap::filled(2, 2, 0.0)).unwrap();
+        eval.add(&DepthMap::filled(2, 2, 1.0), &DepthMap::filled(2, 2, 0.0))
+            .unwrap();
         let m = eval.finish().unwrap();
         assert_eq!((m.n_images, eval.skipped), (2, 1));
         assert!((m.rel - 0.3).abs() < 1e-6);

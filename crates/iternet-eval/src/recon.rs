@@ -3,8 +3,8 @@
 //! ground-truth points with a reconstructed point within τ; precision = % of reconstructed
 //! points within τ of the ground truth; F-score = 2PR / (P + R).
 
-use crate::table;
 use crate::EvalError;
+use crate::table;
 use iternet_geometry::spatial::PointIndex;
 use nalgebra::Point3;
 use rayon::prelude::*;
@@ -31,7 +31,14 @@ pub struct ReconMetrics {
 
 impl ReconMetrics {
     pub const HEADER: [&'static str; 8] = [
-        "", "accuracy (m)", "completeness %", "precision %", "recall %", "F-score %", "τ (m)", "points",
+        "",
+        "accuracy (m)",
+        "completeness %",
+        "precision %",
+        "recall %",
+        "F-score %",
+        "τ (m)",
+        "points",
     ];
 
     /// One row under [`ReconMetrics::HEADER`].
@@ -58,12 +65,20 @@ impl ReconMetrics {
 pub fn nearest_distances(index: &PointIndex, queries: &[Point3<f32>]) -> Vec<f64> {
     queries
         .par_iter()
-        .map(|q| index.nearest(q).map_or(f64::INFINITY, |(_, d2)| (d2 as f64).sqrt()))
+        .map(|q| {
+            index
+                .nearest(q)
+                .map_or(f64::INFINITY, |(_, d2)| (d2 as f64).sqrt())
+        })
         .collect()
 }
 
 /// Compares a reconstructed cloud with the ground truth at threshold `tau` (m).
-pub fn evaluate(pred: &[Point3<f32>], gt: &[Point3<f32>], tau: f64) -> Result<ReconMetrics, EvalError> {
+pub fn evaluate(
+    pred: &[Point3<f32>],
+    gt: &[Point3<f32>],
+    tau: f64,
+) -> Result<ReconMetrics, EvalError> {
     if pred.is_empty() {
         return Err(EvalError::Empty("reconstructed cloud has no point".into()));
     }
@@ -71,14 +86,17 @@ pub fn evaluate(pred: &[Point3<f32>], gt: &[Point3<f32>], tau: f64) -> Result<Re
         return Err(EvalError::Empty("ground-truth cloud has no point".into()));
     }
     if !(tau.is_finite() && tau > 0.0) {
-        return Err(EvalError::Empty(format!("threshold must be positive, got {tau}")));
+        return Err(EvalError::Empty(format!(
+            "threshold must be positive, got {tau}"
+        )));
     }
     let gt_index = PointIndex::new(gt);
     let pred_index = PointIndex::new(pred);
     let d_pred = nearest_distances(&gt_index, pred);
     let d_gt = nearest_distances(&pred_index, gt);
     let accuracy = d_pred.iter().sum::<f64>() / d_pred.len() as f64;
-    let precision = 100.0 * d_pred.iter().filter(|&&d| d <= tau).count() as f64 / d_pred.len() as f64;
+    let precision =
+        100.0 * d_pred.iter().filter(|&&d| d <= tau).count() as f64 / d_pred.len() as f64;
     let recall = 100.0 * d_gt.iter().filter(|&&d| d <= tau).count() as f64 / d_gt.len() as f64;
     let fscore = if precision + recall > 0.0 {
         2.0 * precision * recall / (precision + recall)

@@ -2,10 +2,10 @@
 //! set: rows = ground truth, columns = prediction; ground-truth void pixels are ignored; a void
 //! prediction on a labelled pixel counts as wrong.
 
-use crate::table;
 use crate::EvalError;
-use iternet_core::labels::ClassSet;
+use crate::table;
 use iternet_core::LabelMap;
+use iternet_core::labels::ClassSet;
 use serde::{Deserialize, Serialize};
 
 /// Per-class figures (percent).
@@ -40,7 +40,14 @@ impl SegMetrics {
     /// Summary and per-class tables.
     pub fn table(&self, name: &str) -> String {
         let summary = table::render(
-            &["", "pixel acc %", "mean acc %", "mIoU %", "fwIoU %", "pixels"],
+            &[
+                "",
+                "pixel acc %",
+                "mean acc %",
+                "mIoU %",
+                "fwIoU %",
+                "pixels",
+            ],
             &[vec![
                 name.to_string(),
                 format!("{:.2}", self.pixel_acc),
@@ -129,7 +136,8 @@ impl SegEvaluator {
         let diag = |c: usize| self.matrix[c * n + c];
         let trace: u64 = (1..n).map(diag).sum();
         let mut per_class = Vec::with_capacity(n - 1);
-        let (mut acc_sum, mut acc_n, mut iou_sum, mut iou_n, mut fw) = (0.0, 0usize, 0.0, 0usize, 0.0);
+        let (mut acc_sum, mut acc_n, mut iou_sum, mut iou_n, mut fw) =
+            (0.0, 0usize, 0.0, 0usize, 0.0);
         for c in 1..n {
             let (r, k, d) = (row(c), col(c), diag(c));
             let accuracy = (r > 0).then(|| 100.0 * d as f64 / r as f64);
@@ -212,8 +220,12 @@ mod tests {
     #[test]
     fn all_void_ground_truth_is_an_error() {
         let mut e = SegEvaluator::new(ClassSet::Nyu40);
-        e.add(&LabelMap::filled(2, 2, 3), &LabelMap::filled(2, 2, 0)).unwrap();
+        e.add(&LabelMap::filled(2, 2, 3), &LabelMap::filled(2, 2, 0))
+            .unwrap();
         assert!(e.finish().is_err());
-        assert!(e.add(&LabelMap::filled(3, 2, 3), &LabelMap::filled(2, 2, 0)).is_err());
+        assert!(
+            e.add(&LabelMap::filled(3, 2, 3), &LabelMap::filled(2, 2, 0))
+                .is_err()
+        );
     }
 }

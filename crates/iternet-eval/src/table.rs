@@ -20,7 +20,11 @@ pub fn render(header: &[&str], rows: &[Vec<String>]) -> String {
     let mut out = line(header.iter().map(|s| s.to_string()).collect());
     out.push_str(&format!(
         "|{}|\n",
-        width.iter().map(|w| "-".repeat(w + 2)).collect::<Vec<_>>().join("|")
+        width
+            .iter()
+            .map(|w| "-".repeat(w + 2))
+            .collect::<Vec<_>>()
+            .join("|")
     ));
     for row in rows {
         out.push_str(&line(row.clone()));
@@ -33,6 +37,9 @@ mod tests {
     #[test]
     fn aligns_columns() {
         let t = super::render(&["a", "metric"], &[vec!["long".into(), "1".into()]]);
-        assert_eq!(t, "| a    | metric |\n|------|--------|\n| long | 1      |\n");
+        assert_eq!(
+            t,
+            "| a    | metric |\n|------|--------|\n| long | 1      |\n"
+        );
     }
 }

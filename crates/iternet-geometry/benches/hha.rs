@@ -1,10 +1,10 @@
 //! HHA encoding of one 640×480 NYU frame (`../shared/data/hha-nyu`) on one core.
 //! Issue target: ≤ 50 ms. Run: `cargo bench -p iternet-geometry --bench hha`.
 
-use criterion::{criterion_group, criterion_main, Criterion};
-use iternet_core::io::{read_depth, read_u16, DepthEncoding};
+use criterion::{Criterion, criterion_group, criterion_main};
 use iternet_core::Intrinsics;
-use iternet_geometry::hha::{encode, HhaConfig};
+use iternet_core::io::{DepthEncoding, read_depth, read_u16};
+use iternet_geometry::hha::{HhaConfig, encode};
 use std::path::PathBuf;
 
 fn bench_hha(c: &mut Criterion) {
@@ -14,19 +14,14 @@ fn bench_hha(c: &mut Criterion) {
         .join("hha-nyu");
     let depth = read_depth(
         &dir.join("depth.png"),
-        DepthEncoding::Scaled { units_per_metre: 10000.0 },
+        DepthEncoding::Scaled {
+            units_per_metre: 10000.0,
+        },
     )
     .expect("hha-nyu/depth.png");
     let raw = read_u16(&dir.join("raw_depth.png")).expect("hha-nyu/raw_depth.png");
     let missing: Vec<bool> = raw.data.iter().map(|&v| v == 0).collect();
-    let k = Intrinsics {
-        fx: 518.85790117450188,
-        fy: 519.46961112127485,
-        cx: 325.58244941119034,
-        cy: 253.73616633400465,
-        width: 640,
-        height: 480,
-    };
+    let k = Intrinsics::nyu_v2();
     let config = HhaConfig::default();
     // The encoder is single-threaded: this measures one core.
     c.bench_function("hha_640x480_one_core", |b| {

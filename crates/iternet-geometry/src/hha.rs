@@ -150,7 +150,11 @@ pub fn encode(
 /// MATLAB's `uint8()`: round half away from zero, saturate, NaN → 0.
 #[inline]
 fn matlab_u8(v: f64) -> u8 {
-    if v.is_nan() { 0 } else { v.round().clamp(0.0, 255.0) as u8 }
+    if v.is_nan() {
+        0
+    } else {
+        v.round().clamp(0.0, 255.0) as u8
+    }
 }
 
 /// Integral images of the per-pixel terms of the normal equations, in pixel coordinates.
@@ -287,7 +291,7 @@ impl WindowSums {
                 let pv = v as f64 + offset - k.cy;
                 let mut n = Vector3::new(k.fx * n1, k.fy * n2, n3 - pu * n1 - pv * n2);
                 let norm = n.norm();
-                if !(norm > 0.0) || !norm.is_finite() {
+                if !norm.is_finite() || norm <= 0.0 {
                     out.push(Vector3::repeat(f64::NAN));
                     continue;
                 }
@@ -337,11 +341,14 @@ pub fn estimate_gravity(normals: &[Vector3<f64>], stages: &[(f64, usize)]) -> Ve
             }
             let m = Matrix3::new(a[0], a[1], a[2], a[1], a[3], a[4], a[2], a[4], a[5]);
             let eig = SymmetricEigen::new(m);
-            let (imin, _) = eig
-                .eigenvalues
-                .iter()
-                .enumerate()
-                .fold((0, f64::INFINITY), |best, (i, &e)| if e < best.1 { (i, e) } else { best });
+            let (imin, _) =
+                eig.eigenvalues
+                    .iter()
+                    .enumerate()
+                    .fold(
+                        (0, f64::INFINITY),
+                        |best, (i, &e)| if e < best.1 { (i, e) } else { best },
+                    );
             let new_y: Vector3<f64> = eig.eigenvectors.column(imin).into_owned();
             y = if y.dot(&new_y) < 0.0 { -new_y } else { new_y };
         }
@@ -378,8 +385,16 @@ mod tests {
                 let ray = Vector3::new((u as f64 - k.cx) / k.fx, (v as f64 - k.cy) / k.fy, 1.0);
                 // Camera pitched down: world ray = Rx(pitch) ray.
                 let wr = Vector3::new(ray.x, c * ray.y + s * ray.z, -s * ray.y + c * ray.z);
-                let t_floor = if wr.y > 1e-9 { 1.5 / wr.y } else { f64::INFINITY };
-                let t_wall = if wr.z > 1e-9 { 4.0 / wr.z } else { f64::INFINITY };
+                let t_floor = if wr.y > 1e-9 {
+                    1.5 / wr.y
+                } else {
+                    f64::INFINITY
+                };
+                let t_wall = if wr.z > 1e-9 {
+                    4.0 / wr.z
+                } else {
+                    f64::INFINITY
+                };
                 let t = t_floor.min(t_wall);
                 *depth.get_mut(u, v) = t as f32; // ray has z = 1 in camera frame: t is z-depth
             }
@@ -400,13 +415,24 @@ mod tests {
             let hha = encode(&depth, &missing, &k, &cfg).unwrap();
             // World down (0,1,0) seen from the pitched camera: Rx(pitch)ᵀ · (0,1,0).
             let expected = Vector3::new(0.0, pitch.cos(), pitch.sin());
-            let err = hha.gravity_down.dot(&expected).clamp(-1.0, 1.0).acos().to_degrees();
+            let err = hha
+                .gravity_down
+                .dot(&expected)
+                .clamp(-1.0, 1.0)
+                .acos()
+                .to_degrees();
             assert!(err < 0.5, "pitch {pitch_deg}°: gravity off by {err}°");
             // Floor pixels: angle ≈ 0° → channel ≈ 38; wall pixels ≈ 90° → 128.
             let floor_px = hha.image.get(80, 115)[2];
             let wall_px = hha.image.get(80, 20)[2];
-            assert!((floor_px as i32 - 38).abs() <= 2, "floor angle channel {floor_px}");
-            assert!((wall_px as i32 - 128).abs() <= 2, "wall angle channel {wall_px}");
+            assert!(
+                (floor_px as i32 - 38).abs() <= 2,
+                "floor angle channel {floor_px}"
+            );
+            assert!(
+                (wall_px as i32 - 128).abs() <= 2,
+                "wall angle channel {wall_px}"
+            );
             // Height of floor pixels ≈ 0 above the −130 cm fallback? The floor is 150 cm
             // below the camera, so the lowest point is the floor: height ≈ 0.
             assert!(hha.image.get(80, 115)[1] <= 2);

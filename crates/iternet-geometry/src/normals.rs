@@ -23,14 +23,22 @@ pub fn estimate_normals(cloud: &PointCloud, k: usize, viewpoint: Point3<f32>) ->
             let n = neighbours.len() as f64;
             let mean = neighbours
                 .iter()
-                .fold(Vector3::<f64>::zeros(), |acc, &(i, _)| acc + cloud.points[i].coords.cast())
+                .fold(Vector3::<f64>::zeros(), |acc, &(i, _)| {
+                    acc + cloud.points[i].coords.cast()
+                })
                 / n;
-            let cov = neighbours.iter().fold(Matrix3::<f64>::zeros(), |acc, &(i, _)| {
-                let d = cloud.points[i].coords.cast::<f64>() - mean;
-                acc + d * d.transpose()
-            });
+            let cov = neighbours
+                .iter()
+                .fold(Matrix3::<f64>::zeros(), |acc, &(i, _)| {
+                    let d = cloud.points[i].coords.cast::<f64>() - mean;
+                    acc + d * d.transpose()
+                });
             let normal = smallest_eigenvector(&cov).cast::<f32>();
-            if normal.dot(&to_view) < 0.0 { -normal } else { normal }
+            if normal.dot(&to_view) < 0.0 {
+                -normal
+            } else {
+                normal
+            }
         })
         .collect()
 }

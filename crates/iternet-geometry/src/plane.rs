@@ -84,7 +84,10 @@ pub struct PlaneFit {
 }
 
 /// Finds the dominant plane of `points` by RANSAC, refined by least squares on its inliers.
-pub fn ransac_plane(points: &[Point3<f64>], config: &RansacConfig) -> Result<PlaneFit, GeometryError> {
+pub fn ransac_plane(
+    points: &[Point3<f64>],
+    config: &RansacConfig,
+) -> Result<PlaneFit, GeometryError> {
     let n = points.len();
     if n < 3 {
         return Err(GeometryError::Degenerate(format!(
@@ -165,10 +168,18 @@ mod tests {
             pts.push(Point3::from(e1 * a + e2 * b + normal * (-offset + noise)));
         }
         for _ in 0..300 {
-            pts.push(Point3::new(rng.unit() * 4.0, rng.unit() * 4.0, rng.unit() * 4.0));
+            pts.push(Point3::new(
+                rng.unit() * 4.0,
+                rng.unit() * 4.0,
+                rng.unit() * 4.0,
+            ));
         }
         let fit = ransac_plane(&pts, &RansacConfig::default()).unwrap();
-        let n = if fit.plane.normal.dot(&normal) < 0.0 { -fit.plane.normal } else { fit.plane.normal };
+        let n = if fit.plane.normal.dot(&normal) < 0.0 {
+            -fit.plane.normal
+        } else {
+            fit.plane.normal
+        };
         assert!(n.dot(&normal) > 0.9999, "normal {n:?}");
         assert!(fit.inliers.len() >= 700 && fit.inliers.len() < 760);
         let collinear: Vec<_> = (0..10).map(|i| Point3::new(i as f64, 0.0, 0.0)).collect();

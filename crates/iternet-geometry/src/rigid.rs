@@ -59,7 +59,9 @@ fn fit(
             )));
         }
         if w.iter().any(|&x| !(x.is_finite() && x >= 0.0)) {
-            return Err(GeometryError::Degenerate("weights must be finite and ≥ 0".into()));
+            return Err(GeometryError::Degenerate(
+                "weights must be finite and ≥ 0".into(),
+            ));
         }
     }
     if src.len() < 3 {
@@ -70,7 +72,7 @@ fn fit(
     }
     let weight = |i: usize| weights.map_or(1.0, |w| w[i]);
     let total: f64 = (0..src.len()).map(weight).sum();
-    if !(total > 0.0) {
+    if total.is_nan() || total <= 0.0 {
         return Err(GeometryError::Degenerate("all weights are zero".into()));
     }
     let mut mu_s = Vector3::zeros();

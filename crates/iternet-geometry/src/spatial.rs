@@ -44,7 +44,10 @@ impl PointIndex {
     pub fn nearest(&self, p: &Point3<f32>) -> Option<(usize, f32)> {
         let tree = self.tree.as_ref()?;
         let q = [p.x, p.y, p.z];
-        let nn = tree.query(&q).nearest_one::<SquaredEuclidean<f32>>().execute();
+        let nn = tree
+            .query(&q)
+            .nearest_one::<SquaredEuclidean<f32>>()
+            .execute();
         Some((nn.item as usize, nn.distance))
     }
 
@@ -99,7 +102,11 @@ pub struct Match {
 impl LabelIndex {
     /// Indexes `points` by `labels` (same length).
     pub fn new(points: &[Point3<f32>], labels: &[u8]) -> Self {
-        assert_eq!(points.len(), labels.len(), "points and labels differ in length");
+        assert_eq!(
+            points.len(),
+            labels.len(),
+            "points and labels differ in length"
+        );
         let mut members: Vec<Vec<usize>> = vec![Vec::new(); 256];
         for (i, &l) in labels.iter().enumerate() {
             members[l as usize].push(i);
@@ -205,13 +212,23 @@ mod tests {
         let mut rng = SplitMix64::new(4);
         let labels: Vec<u8> = (0..pts.len()).map(|_| 1 + rng.below(3) as u8).collect();
         let colors: Vec<[u8; 3]> = (0..pts.len())
-            .map(|_| [rng.below(256) as u8, rng.below(256) as u8, rng.below(256) as u8])
+            .map(|_| {
+                [
+                    rng.below(256) as u8,
+                    rng.below(256) as u8,
+                    rng.below(256) as u8,
+                ]
+            })
             .collect();
         let index = LabelIndex::new(&pts, &labels);
         let (w1, w2, gate) = (0.1f32, 10.0f32, 0.05f32);
         for (qi, q) in random_points(300, 5).into_iter().enumerate() {
             let ql = 1 + (qi % 3) as u8;
-            let qc = [rng.below(256) as u8, rng.below(256) as u8, rng.below(256) as u8];
+            let qc = [
+                rng.below(256) as u8,
+                rng.below(256) as u8,
+                rng.below(256) as u8,
+            ];
             // Brute force over the full 7D metric with the 3D gate.
             let brute = (0..pts.len())
                 .filter(|&i| (pts[i] - q).norm() <= gate)

@@ -52,8 +52,14 @@ pub fn voxel_downsample(cloud: &PointCloud, size: f64) -> Result<PointCloud, Geo
     let mut cells: Vec<Cell> = cells.into_values().collect();
     cells.sort_by_key(|c| c.first);
     let mut out = PointCloud::with_capacity(cells.len());
-    let mut normals = cloud.normals.as_ref().map(|_| Vec::with_capacity(cells.len()));
-    let mut views = cloud.views.as_ref().map(|_| Vec::with_capacity(cells.len()));
+    let mut normals = cloud
+        .normals
+        .as_ref()
+        .map(|_| Vec::with_capacity(cells.len()));
+    let mut views = cloud
+        .views
+        .as_ref()
+        .map(|_| Vec::with_capacity(cells.len()));
     for c in &cells {
         let n = c.n as f64;
         let mean = c.sum / n;

@@ -1,0 +1,203 @@
+//! `iternet eval depth|seg|recon`: the paper's metrics (DESIGN §7) over whole sets.
+
+use super::write_json;
+use crate::progress;
+use anyhow::{Context, Result, bail};
+use clap::{Args, Subcommand, ValueEnum};
+use iternet_core::io::{self, DepthEncoding};
+use iternet_core::labels::ClassSet;
+use iternet_core::ply::read_ply;
+use iternet_eval::depth::{Crop, DepthEvaluator};
+use iternet_eval::recon;
+use iternet_eval::seg::SegEvaluator;
+use std::path::{Path, PathBuf};
+
+#[derive(Subcommand, Debug)]
+pub enum EvalCommand {
+    /// Depth metrics (rel, log10, rms, sq_rel, rms_log, silog, δ<1.25ᵏ, δ<1.15ᵏ) over the
+    /// images of --pred matched by file name in --gt; each metric is the mean over images.
+    Depth(DepthArgs),
+    /// Segmentation metrics (pixel acc, mean acc, mIoU, fwIoU, per class) from one confusion
+    /// matrix over all images; ground-truth void (0) is ignored.
+    Seg(SegArgs),
+    /// Reconstruction accuracy / completeness / precision / recall / F-score of a cloud
+    /// against a ground-truth cloud (both in the same frame).
+    Recon(ReconArgs),
+}
+
+#[derive(Args, Debug)]
+pub struct DepthArgs {
+    /// Directory of predicted depth PNGs.
+    #[arg(long)]
+    pred: PathBuf,
+    /// Directory of ground-truth depth PNGs with the same file names.
+    #[arg(long)]
+    gt: PathBuf,
+    /// Depth units per metre of both directories (default 1000 = mm); or mm, tum, sun.
+    #[arg(long, default_value = "1000")]
+    depth_scale: String,
+    /// Units of the ground truth if they differ from --depth-scale.
+    #[arg(long)]
+    gt_depth_scale: Option<String>,
+    /// Evaluate only the Eigen crop (NYUv2 protocol).
+    #[arg(long, value_enum, default_value_t = CropArg::None)]
+    crop: CropArg,
+    /// Write the metrics as JSON.
+    #[arg(long)]
+    json: Option<PathBuf>,
+}
+
+#[derive(Clone, Copy, Debug, ValueEnum)]
+pub enum CropArg {
+    None,
+    Eigen,
+}
+
+#[derive(Args, Debug)]
+pub struct SegArgs {
+    /// Directory of predicted 8-bit label PNGs (NYU-40 ids).
+    #[arg(long)]
+    pred: PathBuf,
+    /// Directory of ground-truth label PNGs with the same file names.
+    #[arg(long)]
+    gt: PathBuf,
+    /// Evaluate on the 40 NYU classes or the standard 13-class grouping.
+    #[arg(long, default_value = "40", value_parser = ["40", "13"])]
+    classes: String,
+    /// Write the metrics as JSON.
+    #[arg(long)]
+    json: Option<PathBuf>,
+}
+
+#[derive(Args, Debug)]
+pub struct ReconArgs {
+    /// Reconstructed PLY cloud.
+    #[arg(long)]
+    pred: PathBuf,
+    /// Ground-truth PLY cloud in the same frame.
+    #[arg(long)]
+    gt: PathBuf,
+    /// Distance threshold τ in metres for completeness / precision.
+    #[arg(long, default_value_t = 0.1)]
+    threshold: f64,
+    /// Write the metrics as JSON.
+    #[arg(long)]
+    json: Option<PathBuf>,
+}
+
+pub fn run(cmd: EvalCommand) -> Result<()> {
+    match cmd {
+        EvalCommand::Depth(a) => depth(a),
+        EvalCommand::Seg(a) => seg(a),
+        EvalCommand::Recon(a) => recon_cmd(a),
+    }
+}
+
+/// PNG files of `pred` paired with the same names in `gt`; a missing counterpart is an error.
+fn paired_files(pred: &Path, gt: &Path) -> Result<Vec<(PathBuf, PathBuf)>> {
+    for dir in [pred, gt] {
+        if !dir.is_dir() {
+            bail!("{}: not a directory", dir.display());
+        }
+    }
+    let mut names: Vec<String> = std::fs::read_dir(pred)
+        .with_context(|| format!("listing {}", pred.display()))?
+        .filter_map(|e| e.ok())
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.to_ascii_lowercase().ends_with(".png") && !n.starts_with('.'))
+        .collect();
+    names.sort();
+    if names.is_empty() {
+        bail!("{}: no PNG file to evaluate", pred.display());
+    }
+    names
+        .into_iter()
+        .map(|n| {
+            let g = gt.join(&n);
+            if !g.exists() {
+                bail!("{}: no ground truth for prediction {n}", g.display());
+            }
+            Ok((pred.join(&n), g))
+        })
+        .collect()
+}
+
+fn depth(args: DepthArgs) -> Result<()> {
+    let enc: DepthEncoding = args.depth_scale.parse().map_err(anyhow::Error::msg)?;
+    let gt_enc: DepthEncoding = match &args.gt_depth_scale {
+        Some(s) => s.parse().map_err(anyhow::Error::msg)?,
+        None => enc,
+    };
+    let crop = match args.crop {
+        CropArg::None => Crop::None,
+        CropArg::Eigen => Crop::Eigen,
+    };
+    let pairs = paired_files(&args.pred, &args.gt)?;
+    let mut eval = DepthEvaluator::new(crop);
+    let pb = progress::bar(pairs.len() as u64, "depth");
+    for (p, g) in &pairs {
+        let pred = io::read_depth(p, enc)?;
+        let gt = io::read_depth(g, gt_enc)?;
+        io::check_same_size(p, &pred, "its ground truth", &gt)?;
+        if eval.add(&pred, &gt)?.is_none() {
+            tracing::warn!("{}: no valid pixel, skipped", g.display());
+        }
+        pb.inc(1);
+    }
+    pb.finish_and_clear();
+    let m = eval
+        .finish()
+        .with_context(|| format!("evaluating {}", args.pred.display()))?;
+    println!("{}", m.table("depth"));
+    if let Some(path) = &args.json {
+        write_json(path, &m)?;
+        tracing::info!("wrote {}", path.display());
+    }
+    Ok(())
+}
+
+fn seg(args: SegArgs) -> Result<()> {
+    let set = if args.classes == "13" {
+        ClassSet::Nyu13
+    } else {
+        ClassSet::Nyu40
+    };
+    let pairs = paired_files(&args.pred, &args.gt)?;
+    let mut eval = SegEvaluator::new(set);
+    let pb = progress::bar(pairs.len() as u64, "labels");
+    for (p, g) in &pairs {
+        let pred = io::read_labels(p)?;
+        let gt = io::read_labels(g)?;
+        io::check_same_size(p, &pred, "its ground truth", &gt)?;
+        eval.add(&pred, &gt)?;
+        pb.inc(1);
+    }
+    pb.finish_and_clear();
+    let m = eval
+        .finish()
+        .with_context(|| format!("evaluating {}", args.pred.display()))?;
+    println!("{}", m.table(&format!("{}-class", m.classes)));
+    if let Some(path) = &args.json {
+        write_json(path, &m)?;
+        tracing::info!("wrote {}", path.display());
+    }
+    Ok(())
+}
+
+fn recon_cmd(args: ReconArgs) -> Result<()> {
+    let (pred, _) = read_ply(&args.pred)?;
+    let (gt, _) = read_ply(&args.gt)?;
+    let m = recon::evaluate(&pred.points, &gt.points, args.threshold).with_context(|| {
+        format!(
+            "comparing {} with {}",
+            args.pred.display(),
+            args.gt.display()
+        )
+    })?;
+    println!("{}", m.table("reconstruction"));
+    if let Some(path) = &args.json {
+        write_json(path, &m)?;
+        tracing::info!("wrote {}", path.display());
+    }
+    Ok(())
+}

@@ -1,0 +1,314 @@
+//! End-to-end tests of the `iternet` binary on real reference data and on small generated
+//! inputs: outputs, metrics JSON and bad-input behaviour (message, exit code, no output).
+
+use iternet_core::io::{write_depth_png, write_labels_png, write_rgb_png};
+use iternet_core::ply::{read_ply, read_ply_requiring};
+use iternet_core::{DepthMap, ImageBuf, LabelMap};
+use iternet_geometry::spatial::PointIndex;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn shared_data() -> PathBuf {
+    let dir = std::env::var_os("ITERNET_SHARED_DATA")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data"));
+    assert!(
+        dir.is_dir(),
+        "reference data not found at {} (set ITERNET_SHARED_DATA)",
+        dir.display()
+    );
+    dir
+}
+
+fn iternet(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_iternet"))
+        .args(args)
+        .output()
+        .expect("run iternet")
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+fn assert_fails(out: &Output, needle: &str) {
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success(),
+        "expected failure, got success; stderr: {stderr}"
+    );
+    assert!(stderr.contains(needle), "stderr lacks '{needle}': {stderr}");
+}
+
+#[test]
+fn redwood_frames_coincide_in_the_world_frame() {
+    let r = shared_data().join("rgbd-frames/redwood");
+    let dir = tempfile::tempdir().unwrap();
+    let mut clouds = Vec::new();
+    for i in [0, 4] {
+        let out = dir.path().join(format!("f{i}.ply"));
+        let o = iternet(&[
+            "cloud",
+            "--rgb",
+            s(&r.join(format!("color/0000{i}.jpg"))),
+            "--depth",
+            s(&r.join(format!("depth/0000{i}.png"))),
+            "--depth-scale",
+            "1000",
+            "--intrinsics",
+            "525,525,319.5,239.5",
+            "--pose",
+            &format!("{}:{i}", s(&r.join("trajectory.log"))),
+            "--out",
+            s(&out),
+        ]);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        clouds.push(read_ply_requiring(&out, true, true).unwrap());
+    }
+    // Median nearest-neighbour distance from frame 0 to frame 4 over the overlap (points
+    // whose neighbour is within 10 cm).
+    let index = PointIndex::new(&clouds[1].points);
+    let mut d: Vec<f32> = clouds[0]
+        .points
+        .iter()
+        .filter_map(|p| index.nearest(p).map(|(_, d2)| d2.sqrt()))
+        .filter(|&d| d < 0.10)
+        .collect();
+    let overlap = d.len() as f64 / clouds[0].len() as f64;
+    d.sort_by(f32::total_cmp);
+    let median = d[d.len() / 2];
+    eprintln!(
+        "overlap {:.1}%, median NN distance {:.2} mm",
+        100.0 * overlap,
+        median * 1e3
+    );
+    assert!(overlap > 0.8, "overlap only {overlap}");
+    assert!(median <= 0.015, "median NN distance {median} m");
+}
+
+#[test]
+fn hha_cli_writes_the_reference_encoding() {
+    let h = shared_data().join("hha-nyu");
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("hha.png");
+    let o = iternet(&[
+        "hha",
+        "--depth",
+        s(&h.join("depth.png")),
+        "--raw-depth",
+        s(&h.join("raw_depth.png")),
+        "--depth-scale",
+        "10000",
+        "--intrinsics",
+        "518.857901174501,519.469611121274,325.582449411190,253.736166334004",
+        "--out",
+        s(&out),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let ours = iternet_core::io::read_rgb(&out).unwrap();
+    let reference = iternet_core::io::read_rgb(&h.join("matlab_hha.png")).unwrap();
+    let same = ours
+        .data
+        .iter()
+        .zip(&reference.data)
+        .filter(|(a, b)| a[0] == b[0])
+        .count();
+    assert!(same as f64 / ours.len() as f64 > 0.99);
+}
+
+#[test]
+fn eval_commands_write_hand_checkable_json() {
+    let dir = tempfile::tempdir().unwrap();
+    let (pred, gt) = (dir.path().join("pred"), dir.path().join("gt"));
+    // Two images: rel errors 0.5 and 0.1 → mean 0.3.
+    write_depth_png(&pred.join("a.png"), &DepthMap::filled(4, 3, 1.5)).unwrap();
+    write_depth_png(&gt.join("a.png"), &DepthMap::filled(4, 3, 1.0)).unwrap();
+    write_depth_png(&pred.join("b.png"), &DepthMap::filled(4, 3, 2.2)).unwrap();
+    write_depth_png(&gt.join("b.png"), &DepthMap::filled(4, 3, 2.0)).unwrap();
+    let json = dir.path().join("depth.json");
+    let o = iternet(&[
+        "eval",
+        "depth",
+        "--pred",
+        s(&pred),
+        "--gt",
+        s(&gt),
+        "--json",
+        s(&json),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
+    assert!((v["rel"].as_f64().unwrap() - 0.3).abs() < 1e-6);
+    assert_eq!(v["delta1"].as_f64().unwrap(), 0.5);
+    assert_eq!(v["n_images"], 2);
+    assert_eq!(v["n_pixels"], 24);
+    for key in [
+        "log10",
+        "rms",
+        "sq_rel",
+        "rms_log",
+        "silog",
+        "delta2",
+        "delta3",
+        "delta115_1",
+        "delta115_2",
+        "delta115_3",
+    ] {
+        assert!(v[key].is_number(), "missing {key}");
+    }
+
+    let (lp, lg) = (dir.path().join("lp"), dir.path().join("lg"));
+    write_labels_png(
+        &lp.join("x.png"),
+        &LabelMap::from_vec(2, 2, vec![1, 2, 2, 0]).unwrap(),
+    )
+    .unwrap();
+    write_labels_png(
+        &lg.join("x.png"),
+        &LabelMap::from_vec(2, 2, vec![1, 2, 1, 0]).unwrap(),
+    )
+    .unwrap();
+    let json = dir.path().join("seg.json");
+    let o = iternet(&[
+        "eval",
+        "seg",
+        "--pred",
+        s(&lp),
+        "--gt",
+        s(&lg),
+        "--json",
+        s(&json),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
+    assert!((v["pixel_acc"].as_f64().unwrap() - 200.0 / 3.0).abs() < 1e-9);
+    // IoU: wall 1/2, floor 1/2 → 50.
+    assert!((v["miou"].as_f64().unwrap() - 50.0).abs() < 1e-9);
+    assert!(v["per_class"].is_array() && v["fw_iou"].is_number() && v["mean_acc"].is_number());
+}
+
+#[test]
+fn eval_recon_on_ply_files() {
+    let dir = tempfile::tempdir().unwrap();
+    let r = shared_data().join("rgbd-frames/redwood");
+    let ply = dir.path().join("f.ply");
+    let o = iternet(&[
+        "cloud",
+        "--rgb",
+        s(&r.join("color/00000.jpg")),
+        "--depth",
+        s(&r.join("depth/00000.png")),
+        "--intrinsics",
+        "525,525,319.5,239.5",
+        "--voxel",
+        "0.02",
+        "--ascii",
+        "--normals",
+        "--out",
+        s(&ply),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let (cloud, fields) = read_ply(&ply).unwrap();
+    assert!(fields.normal && cloud.len() > 1000);
+    let json = dir.path().join("r.json");
+    let o = iternet(&[
+        "eval",
+        "recon",
+        "--pred",
+        s(&ply),
+        "--gt",
+        s(&ply),
+        "--json",
+        s(&json),
+    ]);
+    assert!(o.status.success());
+    let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
+    assert_eq!(v["accuracy"].as_f64().unwrap(), 0.0);
+    assert_eq!(v["fscore"].as_f64().unwrap(), 100.0);
+    assert_eq!(v["threshold"].as_f64().unwrap(), 0.1);
+    // A PLY without z.
+    let bad = dir.path().join("bad.ply");
+    std::fs::write(&bad, "ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nend_header\n0 0\n").unwrap();
+    let o = iternet(&["eval", "recon", "--pred", s(&bad), "--gt", s(&ply)]);
+    assert_fails(
+        &o,
+        "bad.ply: PLY vertex element lacks required properties: z",
+    );
+}
+
+#[test]
+fn bad_inputs_fail_cleanly_without_output() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    write_rgb_png(&d.join("rgb.png"), &ImageBuf::filled(8, 6, [9, 9, 9])).unwrap();
+    write_depth_png(&d.join("depth.png"), &DepthMap::filled(8, 6, 1.0)).unwrap();
+    write_depth_png(&d.join("small.png"), &DepthMap::filled(4, 3, 1.0)).unwrap();
+    write_depth_png(&d.join("zeros.png"), &DepthMap::filled(8, 6, 0.0)).unwrap();
+    write_labels_png(&d.join("labels.png"), &LabelMap::filled(8, 6, 41)).unwrap();
+    std::fs::write(
+        d.join("trunc.png"),
+        &std::fs::read(d.join("depth.png")).unwrap()[..40],
+    )
+    .unwrap();
+    let out = d.join("out.ply");
+    let cloud = |depth: &str, extra: &[&str]| {
+        let mut args = vec![
+            "cloud".to_string(),
+            "--rgb".into(),
+            s(&d.join("rgb.png")).into(),
+            "--depth".into(),
+            s(&d.join(depth)).into(),
+            "--intrinsics".into(),
+            "10,10,3.5,2.5".into(),
+            "--out".into(),
+            s(&out).into(),
+        ];
+        args.extend(extra.iter().map(|x| x.to_string()));
+        let refs: Vec<&str> = args.iter().map(|x| x.as_str()).collect();
+        iternet(&refs)
+    };
+    assert_fails(&cloud("missing.png", &[]), "missing.png");
+    assert_fails(
+        &cloud("small.png", &[]),
+        "small.png: size 4x3 does not match the colour image (8x6)",
+    );
+    assert_fails(
+        &cloud("zeros.png", &[]),
+        "zeros.png: depth map has no valid pixel",
+    );
+    assert_fails(&cloud("trunc.png", &[]), "trunc.png");
+    let labels = d.join("labels.png");
+    assert_fails(
+        &cloud("depth.png", &["--labels", s(&labels)]),
+        "label id 41 at pixel (u=0, v=0) is above 40",
+    );
+    assert_fails(
+        &cloud("depth.png", &["--pose", "nofile.log:0"]),
+        "nofile.log",
+    );
+    assert!(!out.exists(), "a failed run left {}", out.display());
+    // No stray temporary files either.
+    let leftovers: Vec<_> = std::fs::read_dir(d)
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .filter(|e| e.file_name().to_string_lossy().ends_with(".tmp"))
+        .collect();
+    assert!(leftovers.is_empty());
+    // And the good case works.
+    let o = cloud("depth.png", &[]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(read_ply(&out).unwrap().0.len(), 48);
+
+    let hha_out = d.join("hha.png");
+    let o = iternet(&[
+        "hha",
+        "--depth",
+        s(&d.join("zeros.png")),
+        "--intrinsics",
+        "10,10,3.5,2.5",
+        "--out",
+        s(&hha_out),
+    ]);
+    assert_fails(&o, "no measured depth pixel");
+    assert!(!hha_out.exists());
+}
