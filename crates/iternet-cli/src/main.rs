@@ -38,6 +38,10 @@ enum Command {
     /// Evaluate depth, segmentation or reconstruction with the paper's metrics.
     #[command(subcommand)]
     Eval(commands::eval::EvalCommand),
+    /// Generate a synthetic RGB-D + semantic dataset of procedural, path-traced rooms.
+    Synth(commands::synth::SynthArgs),
+    /// Contact sheet of a dataset scene: colour | depth | labels for every view.
+    Show(commands::show::ShowArgs),
     /// Micro-benchmarks of the pipeline stages.
     #[command(subcommand)]
     Bench(commands::bench::BenchCommand),
@@ -74,5 +78,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Cloud(args) => commands::cloud::run(args),
         Command::Eval(cmd) => commands::eval::run(cmd),
         Command::Bench(cmd) => commands::bench::run(cmd),
+        Command::Synth(args) => commands::synth::run(args),
+        Command::Show(args) => commands::show::run(args),
     }
 }

@@ -4,6 +4,8 @@ pub mod bench;
 pub mod cloud;
 pub mod eval;
 pub mod hha;
+pub mod show;
+pub mod synth;
 
 use anyhow::{Context, Result};
 use iternet_core::Intrinsics;

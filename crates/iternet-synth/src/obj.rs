@@ -1,0 +1,100 @@
+//! Wavefront OBJ + MTL export of a scene (one group per object instance, the NYU-40 class in
+//! the material name: `<class>__<material>`), loadable by Blender, Open3D and Mitsuba 3.
+
+use crate::scene::SceneGeometry;
+use crate::texture::Texture;
+use iternet_core::CoreError;
+use iternet_core::atomic::write_atomic;
+use iternet_core::labels;
+use std::io::Write;
+use std::path::Path;
+
+fn mean_color(t: &Texture) -> [f32; 3] {
+    match t {
+        Texture::Solid(c) => *c,
+        Texture::Wood { light, dark, .. } | Texture::Parquet { light, dark, .. } => {
+            [0, 1, 2].map(|i| 0.5 * (light[i] + dark[i]))
+        }
+        Texture::Tiles { tile, .. } => *tile,
+        Texture::Fabric { color, .. } => *color,
+        Texture::Wallpaper { a, b, .. } => [0, 1, 2].map(|i| 0.5 * (a[i] + b[i])),
+    }
+}
+
+/// Writes `path` (.obj) and the `.mtl` beside it, atomically.
+pub fn write_obj(path: &Path, g: &SceneGeometry) -> Result<(), CoreError> {
+    let mtl_path = path.with_extension("mtl");
+    let mtl_name = mtl_path.file_name().unwrap().to_string_lossy().into_owned();
+    let err = |e: std::io::Error| CoreError::Io {
+        path: path.to_path_buf(),
+        cause: e,
+    };
+    // Materials: one per (class, material) pair used.
+    let mut used = std::collections::BTreeSet::new();
+    for p in &g.patches {
+        used.insert((g.instance(p.instance).class, p.material));
+    }
+    let name = |class: u8, m: u16| {
+        format!(
+            "{}__{}_{m}",
+            labels::name(class).replace(' ', "_"),
+            g.materials[m as usize].name
+        )
+    };
+    write_atomic(&mtl_path, |w| {
+        for &(class, m) in &used {
+            let mat = &g.materials[m as usize];
+            let c = mean_color(&mat.texture);
+            writeln!(w, "newmtl {}", name(class, m)).map_err(err)?;
+            writeln!(w, "Kd {:.4} {:.4} {:.4}", c[0], c[1], c[2]).map_err(err)?;
+            if let Some(a) = mat.gloss {
+                writeln!(w, "Ks 0.04 0.04 0.04\nNs {:.1}", 2.0 / (a * a) - 2.0).map_err(err)?;
+            }
+            if mat.is_emissive() {
+                writeln!(
+                    w,
+                    "Ke {:.4} {:.4} {:.4}",
+                    mat.emission[0], mat.emission[1], mat.emission[2]
+                )
+                .map_err(err)?;
+            }
+            writeln!(w).map_err(err)?;
+        }
+        Ok(())
+    })?;
+    write_atomic(path, |w| {
+        writeln!(
+            w,
+            "# iternet synthetic room: one group per object, NYU-40 class in the material name"
+        )
+        .map_err(err)?;
+        writeln!(w, "mtllib {mtl_name}").map_err(err)?;
+        let mut vcount = 0usize;
+        let mut current = (u32::MAX, u16::MAX);
+        for p in &g.patches {
+            let inst = g.instance(p.instance);
+            if (p.instance, p.material) != current {
+                if p.instance != current.0 {
+                    writeln!(
+                        w,
+                        "g {}_{}",
+                        labels::name(inst.class).replace(' ', "_"),
+                        p.instance
+                    )
+                    .map_err(err)?;
+                }
+                writeln!(w, "usemtl {}", name(inst.class, p.material)).map_err(err)?;
+                current = (p.instance, p.material);
+            }
+            for v in &p.vertices {
+                writeln!(w, "v {} {} {}", v.x, v.y, v.z).map_err(err)?;
+            }
+            let idx: Vec<String> = (0..p.vertices.len())
+                .map(|i| (vcount + i + 1).to_string())
+                .collect();
+            writeln!(w, "f {}", idx.join(" ")).map_err(err)?;
+            vcount += p.vertices.len();
+        }
+        Ok(())
+    })
+}
