@@ -48,17 +48,16 @@ pub fn denoise(r: &RenderOutput, s: &DenoiseSettings) -> Vec<[f32; 3]> {
         .map(|i| {
             let mut e = [0f32; 3];
             for c in 0..3 {
-                let a = r.albedo[i][c].max(1e-3);
-                e[c] = (r.radiance[i][c] - r.primary_emission[i][c]).max(0.0) / a;
+                let a = r.mean_albedo[i][c].max(1e-3);
+                e[c] = (r.radiance[i][c] - r.mean_emission[i][c]).max(0.0) / a;
             }
             e
         })
         .collect();
-    // Variance of the demodulated luminance estimate (sample variance / spp is unknown here,
-    // the render stores per-sample variance; the ratio is what matters for edge stopping).
+    // Variance of the demodulated luminance of the pixel mean.
     let mut variance: Vec<f32> = (0..n)
         .map(|i| {
-            let a = lum(&r.albedo[i]).max(1e-3);
+            let a = lum(&r.mean_albedo[i]).max(1e-3);
             r.luminance_variance[i] / (a * a)
         })
         .collect();
@@ -126,7 +125,7 @@ pub fn denoise(r: &RenderOutput, s: &DenoiseSettings) -> Vec<[f32; 3]> {
         .map(|i| {
             let mut c = [0f32; 3];
             for k in 0..3 {
-                c[k] = r.primary_emission[i][k] + signal[i][k] * r.albedo[i][k].max(1e-3);
+                c[k] = r.mean_emission[i][k] + signal[i][k] * r.mean_albedo[i][k].max(1e-3);
             }
             if r.instance[i] == 0 { r.radiance[i] } else { c }
         })

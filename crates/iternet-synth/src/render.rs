@@ -45,8 +45,13 @@ pub struct RenderOutput {
     pub height: usize,
     /// Mean radiance (linear RGB).
     pub radiance: Vec<[f32; 3]>,
-    /// Variance of the luminance of one sample (for the denoiser's edge stopping).
+    /// Variance of the pixel's mean luminance (sample variance / spp), for the denoiser.
     pub luminance_variance: Vec<f32>,
+    /// First-hit albedo averaged over the pixel's (jittered) samples: what the radiance is
+    /// demodulated by.
+    pub mean_albedo: Vec<[f32; 3]>,
+    /// First-hit emission averaged over the pixel's samples.
+    pub mean_emission: Vec<[f32; 3]>,
     /// Emission seen directly by the centre ray (not denoised).
     pub primary_emission: Vec<[f32; 3]>,
     /// Planar z-depth (m) of the centre ray; 0 where nothing is hit.
@@ -144,6 +149,8 @@ impl RenderScene {
             height: h,
             radiance: Vec::with_capacity(w * h),
             luminance_variance: Vec::with_capacity(w * h),
+            mean_albedo: Vec::with_capacity(w * h),
+            mean_emission: Vec::with_capacity(w * h),
             primary_emission: Vec::with_capacity(w * h),
             depth: Vec::with_capacity(w * h),
             normal: Vec::with_capacity(w * h),
@@ -155,6 +162,8 @@ impl RenderScene {
         for r in rows {
             out.radiance.extend(r.radiance);
             out.luminance_variance.extend(r.variance);
+            out.mean_albedo.extend(r.mean_albedo);
+            out.mean_emission.extend(r.mean_emission);
             out.primary_emission.extend(r.emission);
             out.depth.extend(r.depth);
             out.normal.extend(r.normal);
@@ -220,14 +229,18 @@ impl RenderScene {
             let pixel = (v * w + u) as u64;
             let mut rng = SplitMix64::new(s.seed ^ pixel.wrapping_mul(0x9E37_79B9_7F4A_7C15));
             let mut sum = [0f64; 3];
+            let mut asum = [0f64; 3];
+            let mut esum = [0f64; 3];
             let (mut lsum, mut lsum2) = (0f64, 0f64);
             for _ in 0..s.spp {
                 let ju = u as f32 + rng.unit() as f32 - 0.5;
                 let jv = v as f32 + rng.unit() as f32 - 0.5;
                 let dir = (rot * V3::new((ju - cx) / fx, (jv - cy) / fy, 1.0)).normalize();
-                let l = self.trace(Ray::new(*origin, dir), s.max_depth, &mut rng);
+                let (l, a, e) = self.trace(Ray::new(*origin, dir), s.max_depth, &mut rng);
                 for c in 0..3 {
                     sum[c] += l[c] as f64;
+                    asum[c] += a[c] as f64;
+                    esum[c] += e[c] as f64;
                 }
                 let y = luminance(l) as f64;
                 lsum += y;
@@ -240,13 +253,23 @@ impl RenderScene {
                 (sum[2] / n) as f32,
             ]);
             row.variance
-                .push(((lsum2 / n - (lsum / n).powi(2)).max(0.0)) as f32);
+                .push(((lsum2 / n - (lsum / n).powi(2)).max(0.0) / n) as f32);
+            row.mean_albedo.push(asum.map(|x| (x / n) as f32));
+            row.mean_emission.push(esum.map(|x| (x / n) as f32));
         }
         row
     }
 
-    /// Radiance along one camera ray (MIS path tracing).
-    fn trace(&self, mut ray: Ray, max_depth: u32, rng: &mut SplitMix64) -> [f32; 3] {
+    /// Radiance along one camera ray (MIS path tracing). Returns the radiance and, for the denoiser's demodulation, the albedo and emission of
+    /// the first hit.
+    fn trace(
+        &self,
+        mut ray: Ray,
+        max_depth: u32,
+        rng: &mut SplitMix64,
+    ) -> ([f32; 3], [f32; 3], [f32; 3]) {
+        let mut first_albedo = [0f32; 3];
+        let mut first_emission = [0f32; 3];
         let mut radiance = V3::zeros();
         let mut throughput = V3::repeat(1.0);
         let mut prev_bsdf_pdf = 0.0f32; // 0 = delta (camera)
@@ -261,6 +284,12 @@ impl RenderScene {
             let p = ray.origin + ray.dir * hit.t;
             let front = tri.normal.dot(&ray.dir) < 0.0;
             if mat.is_emissive() {
+                if depth == 0 {
+                    first_albedo = [1.0; 3];
+                    if front {
+                        first_emission = mat.emission;
+                    }
+                }
                 if front {
                     let le = V3::from(mat.emission);
                     let weight = if prev_bsdf_pdf == 0.0 {
@@ -279,6 +308,9 @@ impl RenderScene {
             let n = if front { tri.normal } else { -tri.normal };
             let wo = -ray.dir;
             let albedo = V3::from(self.albedo(tri, &p, &n));
+            if depth == 0 {
+                first_albedo = albedo.into();
+            }
             let bsdf = Bsdf {
                 albedo,
                 alpha: mat.gloss,
@@ -335,7 +367,11 @@ impl RenderScene {
             prev_normal = n;
             ray = Ray::new(p + n * 1e-4, wi);
         }
-        [radiance.x, radiance.y, radiance.z]
+        (
+            [radiance.x, radiance.y, radiance.z],
+            first_albedo,
+            first_emission,
+        )
     }
 }
 
@@ -436,6 +472,8 @@ fn basis(n: &V3) -> (V3, V3) {
 struct RowOut {
     radiance: Vec<[f32; 3]>,
     variance: Vec<f32>,
+    mean_albedo: Vec<[f32; 3]>,
+    mean_emission: Vec<[f32; 3]>,
     emission: Vec<[f32; 3]>,
     depth: Vec<f32>,
     normal: Vec<[f32; 3]>,
@@ -449,6 +487,8 @@ impl RowOut {
         RowOut {
             radiance: Vec::with_capacity(w),
             variance: Vec::with_capacity(w),
+            mean_albedo: Vec::with_capacity(w),
+            mean_emission: Vec::with_capacity(w),
             emission: Vec::with_capacity(w),
             depth: Vec::with_capacity(w),
             normal: Vec::with_capacity(w),

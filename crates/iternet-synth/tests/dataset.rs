@@ -1,0 +1,243 @@
+//! Acceptance tests of the generator on the command
+//! (`--scenes 4 --views 4 --width 160 --height 120 --spp 16 --seed 7`): geometry, labels,
+//! overlap, determinism, sharding and resumption.
+
+use iternet_core::dataset::{Dataset, FrameRef};
+use iternet_core::io::read_u16;
+use iternet_core::ply::read_ply_requiring;
+use iternet_geometry::backproject::backproject;
+use iternet_geometry::spatial::PointIndex;
+use iternet_synth::generate::{Shard, SynthConfig, generate_dataset};
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+fn config() -> SynthConfig {
+    SynthConfig {
+        scenes: 4,
+        views: 4,
+        width: 160,
+        height: 120,
+        spp: 16,
+        seed: 7,
+        ..SynthConfig::default()
+    }
+}
+
+fn all_files(root: &Path) -> BTreeMap<String, Vec<u8>> {
+    let mut out = BTreeMap::new();
+    let mut stack = vec![root.to_path_buf()];
+    while let Some(dir) = stack.pop() {
+        for e in std::fs::read_dir(&dir).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                stack.push(p);
+            } else {
+                out.insert(
+                    p.strip_prefix(root).unwrap().to_string_lossy().into_owned(),
+                    std::fs::read(&p).unwrap(),
+                );
+            }
+        }
+    }
+    out
+}
+
+#[test]
+fn generated_dataset_is_exact_consistent_and_reproducible() {
+    let tmp = tempfile::tempdir().unwrap();
+    let a = tmp.path().join("a");
+    generate_dataset(&a, &config(), Shard::ALL, &|_| {}).unwrap();
+    let ds = Dataset::open(&a).unwrap();
+    let scenes = ds.scenes(None).unwrap();
+    assert_eq!(scenes.len(), 4);
+    let mut classes = std::collections::BTreeSet::new();
+    for scene in &scenes {
+        let info = ds.scene_info(scene).unwrap();
+        let gt =
+            read_ply_requiring(&ds.scene_dir(scene).join("gt_points.ply"), true, true).unwrap();
+        let index = PointIndex::new(&gt.points);
+        let class_of: BTreeMap<u32, u8> = info.objects.iter().map(|o| (o.id, o.class)).collect();
+        let frames: Vec<FrameRef> = ds
+            .frames(None)
+            .unwrap()
+            .into_iter()
+            .filter(|f| &f.scene == scene)
+            .collect();
+        assert_eq!(frames.len(), 4);
+        let mut loaded = Vec::new();
+        for f in &frames {
+            let frame = ds.load(f).unwrap();
+            let labels = frame.labels.clone().unwrap();
+            // Back-projection with the pose lands on the ground-truth surface samples.
+            let mut cloud =
+                backproject(&frame.depth, &frame.camera.intrinsics, None, Some(&labels)).unwrap();
+            assert_eq!(
+                cloud.len(),
+                frame.depth.len(),
+                "every pixel of a closed room sees a surface"
+            );
+            cloud.transform(&frame.camera.world_from_camera);
+            let near = cloud
+                .points
+                .iter()
+                .filter(|p| index.nearest(p).is_some_and(|(_, d2)| d2.sqrt() <= 0.01))
+                .count();
+            let frac = near as f64 / cloud.len() as f64;
+            assert!(
+                frac >= 0.99,
+                "scene {scene} view {}: only {:.2}% of pixels within 1 cm of gt_points",
+                f.view,
+                100.0 * frac
+            );
+            // Labels agree with the object each pixel sees.
+            let inst = read_u16(
+                &ds.scene_dir(scene)
+                    .join("views")
+                    .join(&f.view)
+                    .join("instance.png"),
+            )
+            .unwrap();
+            for (i, &id) in inst.data.iter().enumerate() {
+                let expected = class_of.get(&(id as u32)).copied();
+                assert_eq!(
+                    Some(labels.data[i]),
+                    expected,
+                    "scene {scene} view {} pixel {i}: instance {id}",
+                    f.view
+                );
+                classes.insert(labels.data[i]);
+            }
+            loaded.push(frame);
+        }
+        // Consecutive overlap within the band, recorded and recomputed from the written depth.
+        assert_eq!(info.view_overlaps.len(), 3);
+        for (i, &ov) in info.view_overlaps.iter().enumerate() {
+            assert!(
+                (0.2..=0.6).contains(&ov),
+                "scene {scene}: overlap {i}→{} is {ov}",
+                i + 1
+            );
+            let measured = reprojected_overlap(&loaded[i], &loaded[i + 1]);
+            assert!(
+                (measured - ov).abs() < 0.1,
+                "scene {scene}: recorded overlap {ov}, re-measured {measured}"
+            );
+        }
+    }
+    assert!(
+        classes.len() >= 12,
+        "only {} classes visible: {classes:?}",
+        classes.len()
+    );
+
+    // Same seed, rendered as two shards with a resumed view: identical bytes.
+    let b = tmp.path().join("b");
+    for index in 0..2 {
+        generate_dataset(&b, &config(), Shard { index, count: 2 }, &|_| {}).unwrap();
+    }
+    let view = b.join("scenes/000001/views/02");
+    std::fs::remove_file(view.join("camera.json")).unwrap();
+    std::fs::remove_file(view.join("rgb.png")).unwrap();
+    let rendered = AtomicUsize::new(0);
+    generate_dataset(&b, &config(), Shard::ALL, &|e| {
+        if !e.skipped {
+            rendered.fetch_add(1, Ordering::Relaxed);
+        }
+    })
+    .unwrap();
+    assert_eq!(
+        rendered.load(Ordering::Relaxed),
+        1,
+        "a rerun must render only the missing view"
+    );
+    let (fa, fb) = (all_files(&a), all_files(&b));
+    assert_eq!(fa.keys().collect::<Vec<_>>(), fb.keys().collect::<Vec<_>>());
+    for (name, bytes) in &fa {
+        assert!(bytes == &fb[name], "{name} differs between runs");
+    }
+}
+
+/// Fraction of `a`'s pixels that `b` sees, from depth maps only (z-buffer test, 3 % tolerance).
+fn reprojected_overlap(a: &iternet_core::dataset::Frame, b: &iternet_core::dataset::Frame) -> f64 {
+    let ka = &a.camera.intrinsics;
+    let kb = &b.camera.intrinsics;
+    let b_from_a = b.camera.world_from_camera.inverse() * a.camera.world_from_camera;
+    let (mut seen, mut total) = (0usize, 0usize);
+    for v in 0..ka.height {
+        for u in 0..ka.width {
+            let z = *a.depth.get(u, v) as f64;
+            if z <= 0.0 {
+                continue;
+            }
+            total += 1;
+            let p = b_from_a * nalgebra::Point3::from(ka.backproject(u as f64, v as f64, z));
+            let Some(q) = kb.project([p.x, p.y, p.z]) else {
+                continue;
+            };
+            let (ub, vb) = (q[0].round(), q[1].round());
+            if ub < 0.0 || vb < 0.0 || ub >= kb.width as f64 || vb >= kb.height as f64 {
+                continue;
+            }
+            let zb = *b.depth.get(ub as usize, vb as usize) as f64;
+            if (zb - p.z).abs() <= 0.03 * p.z + 0.01 {
+                seen += 1;
+            }
+        }
+    }
+    seen as f64 / total.max(1) as f64
+}
+
+#[test]
+fn bad_settings_are_rejected_and_nothing_is_overwritten() {
+    let tmp = tempfile::tempdir().unwrap();
+    for bad in [
+        SynthConfig {
+            scenes: 0,
+            ..config()
+        },
+        SynthConfig {
+            views: 0,
+            ..config()
+        },
+        SynthConfig { spp: 0, ..config() },
+        SynthConfig {
+            width: 100_000,
+            ..config()
+        },
+        SynthConfig {
+            baseline: "medium".into(),
+            ..config()
+        },
+    ] {
+        let err = generate_dataset(&tmp.path().join("x"), &bad, Shard::ALL, &|_| {}).unwrap_err();
+        assert!(!err.to_string().is_empty());
+        assert!(!tmp.path().join("x").exists());
+    }
+    let d = tmp.path().join("d");
+    let small = SynthConfig {
+        scenes: 1,
+        views: 1,
+        width: 32,
+        height: 24,
+        spp: 1,
+        ..config()
+    };
+    generate_dataset(&d, &small, Shard::ALL, &|_| {}).unwrap();
+    let before = all_files(&d);
+    let other = SynthConfig {
+        spp: 2,
+        ..small.clone()
+    };
+    let err = generate_dataset(&d, &other, Shard::ALL, &|_| {})
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("other settings"), "{err}");
+    assert_eq!(before, all_files(&d));
+    // A non-empty directory that is not a dataset is refused too.
+    std::fs::write(tmp.path().join("e.txt"), "x").unwrap();
+    let err = generate_dataset(tmp.path(), &small, Shard::ALL, &|_| {})
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("not empty"), "{err}");
+}
