@@ -312,3 +312,68 @@ fn bad_inputs_fail_cleanly_without_output() {
     assert_fails(&o, "no measured depth pixel");
     assert!(!hha_out.exists());
 }
+
+#[test]
+fn synth_cli_rejects_bad_shards_and_settings() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("ds");
+    let o = iternet(&[
+        "synth",
+        "--out",
+        s(&out),
+        "--scenes",
+        "2",
+        "--shard-index",
+        "2",
+        "--shard-count",
+        "2",
+    ]);
+    assert_fails(&o, "shard index 2 must be below the shard count 2");
+    let o = iternet(&["synth", "--out", s(&out), "--scenes", "0"]);
+    assert_fails(&o, "--scenes must be at least 1");
+    let o = iternet(&["synth", "--out", s(&out), "--scenes", "1", "--spp", "0"]);
+    assert_fails(&o, "--spp must be");
+    let o = iternet(&[
+        "synth",
+        "--out",
+        s(&out),
+        "--scenes",
+        "1",
+        "--width",
+        "99999",
+    ]);
+    assert_fails(&o, "resolution");
+    assert!(!out.exists());
+    // The Kubernetes index is picked up from the environment.
+    let o = Command::new(env!("CARGO_BIN_EXE_iternet"))
+        .args([
+            "synth",
+            "--out",
+            s(&out),
+            "--scenes",
+            "2",
+            "--views",
+            "1",
+            "--width",
+            "32",
+            "--height",
+            "24",
+            "--spp",
+            "1",
+            "--shard-count",
+            "2",
+        ])
+        .env("JOB_COMPLETION_INDEX", "1")
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(out.join("scenes/000001/views/00/camera.json").exists());
+    assert!(
+        !out.join("scenes/000000").exists(),
+        "shard 1 of 2 must not render scene 0"
+    );
+    let sheet = dir.path().join("sheet.png");
+    let o = iternet(&["show", "--dataset", s(&out), "--out", s(&sheet)]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(sheet.exists());
+}

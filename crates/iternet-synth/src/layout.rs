@@ -423,10 +423,8 @@ impl Builder {
                 for depth in [0.05, 0.25] {
                     let x = wall.a[0] + wall.dir[0] * s + wall.inward[0] * depth;
                     let y = wall.a[1] + wall.dir[1] * s + wall.inward[1] * depth;
-                    if let Some(c) = self.cell(x, y) {
-                        if self.tall[c] > z0 - 0.02 {
-                            blocked = true;
-                        }
+                    if self.cell(x, y).is_some_and(|c| self.tall[c] > z0 - 0.02) {
+                        blocked = true;
                     }
                 }
             }

@@ -25,6 +25,10 @@
 //! assert!(out.depth.iter().all(|&d| d > 0.0)); // a closed room: every pixel sees a surface
 //! ```
 
+// Pixel/channel loops index several parallel buffers; explicit indices read best there.
+#![allow(clippy::needless_range_loop, clippy::too_many_arguments)]
+
+pub mod bench;
 pub mod bvh;
 pub mod cameras;
 pub mod denoise;

@@ -2,24 +2,11 @@
 //! the material name: `<class>__<material>`), loadable by Blender, Open3D and Mitsuba 3.
 
 use crate::scene::SceneGeometry;
-use crate::texture::Texture;
 use iternet_core::CoreError;
 use iternet_core::atomic::write_atomic;
 use iternet_core::labels;
 use std::io::Write;
 use std::path::Path;
-
-fn mean_color(t: &Texture) -> [f32; 3] {
-    match t {
-        Texture::Solid(c) => *c,
-        Texture::Wood { light, dark, .. } | Texture::Parquet { light, dark, .. } => {
-            [0, 1, 2].map(|i| 0.5 * (light[i] + dark[i]))
-        }
-        Texture::Tiles { tile, .. } => *tile,
-        Texture::Fabric { color, .. } => *color,
-        Texture::Wallpaper { a, b, .. } => [0, 1, 2].map(|i| 0.5 * (a[i] + b[i])),
-    }
-}
 
 /// Writes `path` (.obj) and the `.mtl` beside it, atomically.
 pub fn write_obj(path: &Path, g: &SceneGeometry) -> Result<(), CoreError> {
@@ -44,7 +31,7 @@ pub fn write_obj(path: &Path, g: &SceneGeometry) -> Result<(), CoreError> {
     write_atomic(&mtl_path, |w| {
         for &(class, m) in &used {
             let mat = &g.materials[m as usize];
-            let c = mean_color(&mat.texture);
+            let c = mat.texture.mean();
             writeln!(w, "newmtl {}", name(class, m)).map_err(err)?;
             writeln!(w, "Kd {:.4} {:.4} {:.4}", c[0], c[1], c[2]).map_err(err)?;
             if let Some(a) = mat.gloss {

@@ -107,6 +107,17 @@ impl RenderScene {
         }
     }
 
+    /// The same scene with every texture replaced by its mean colour and no glossy coat: the
+    /// plain diffuse scene that the Mitsuba comparison renders identically.
+    pub fn plain_diffuse(geometry: &SceneGeometry) -> Self {
+        let mut g = geometry.clone();
+        for m in &mut g.materials {
+            m.texture = crate::texture::Texture::Solid(m.texture.mean());
+            m.gloss = None;
+        }
+        RenderScene::new(&g)
+    }
+
     /// Albedo of a triangle's material at world point `p` with normal `n`.
     pub fn albedo_at(&self, tri: &Triangle, p: &P3, n: &V3) -> [f32; 3] {
         self.albedo(tri, p, n)
@@ -316,32 +327,33 @@ impl RenderScene {
                 alpha: mat.gloss,
             };
             // Next-event estimation (a path of depth + 2 segments).
-            if depth + 2 <= max_depth {
-                if let Some(li) = self.sample_light(rng) {
-                    let lt = &self.bvh.triangles[li as usize];
-                    let (mut a, mut b) = (rng.unit() as f32, rng.unit() as f32);
-                    if a + b > 1.0 {
-                        a = 1.0 - a;
-                        b = 1.0 - b;
-                    }
-                    let y = lt.v0 + lt.e1 * a + lt.e2 * b;
-                    let to = y - p;
-                    let d2 = to.norm_squared();
-                    let dist = d2.sqrt();
-                    let wi = to / dist;
-                    let cos_x = n.dot(&wi);
-                    let cos_l = lt.normal.dot(&-wi);
-                    if cos_x > 0.0 && cos_l > 0.0 {
-                        let shadow = Ray::new(p + n * 1e-4, wi);
-                        if !self.bvh.occluded(&shadow, 0.0, dist * (1.0 - 1e-4)) {
-                            let pl = self.light_pmf[li as usize] / lt.area() * d2 / cos_l;
-                            let f = bsdf.eval(&n, &wo, &wi);
-                            let pb = bsdf.pdf(&n, &wo, &wi);
-                            let le = V3::from(self.materials[lt.material as usize].emission);
-                            let w = power_heuristic(pl, pb);
-                            radiance +=
-                                throughput.component_mul(&f).component_mul(&le) * (cos_x * w / pl);
-                        }
+            if let Some(li) = (depth + 2 <= max_depth)
+                .then(|| self.sample_light(rng))
+                .flatten()
+            {
+                let lt = &self.bvh.triangles[li as usize];
+                let (mut a, mut b) = (rng.unit() as f32, rng.unit() as f32);
+                if a + b > 1.0 {
+                    a = 1.0 - a;
+                    b = 1.0 - b;
+                }
+                let y = lt.v0 + lt.e1 * a + lt.e2 * b;
+                let to = y - p;
+                let d2 = to.norm_squared();
+                let dist = d2.sqrt();
+                let wi = to / dist;
+                let cos_x = n.dot(&wi);
+                let cos_l = lt.normal.dot(&-wi);
+                if cos_x > 0.0 && cos_l > 0.0 {
+                    let shadow = Ray::new(p + n * 1e-4, wi);
+                    if !self.bvh.occluded(&shadow, 0.0, dist * (1.0 - 1e-4)) {
+                        let pl = self.light_pmf[li as usize] / lt.area() * d2 / cos_l;
+                        let f = bsdf.eval(&n, &wo, &wi);
+                        let pb = bsdf.pdf(&n, &wo, &wi);
+                        let le = V3::from(self.materials[lt.material as usize].emission);
+                        let w = power_heuristic(pl, pb);
+                        radiance +=
+                            throughput.component_mul(&f).component_mul(&le) * (cos_x * w / pl);
                     }
                 }
             }
@@ -399,8 +411,14 @@ impl Bsdf {
         if co <= 0.0 || ci <= 0.0 {
             return V3::zeros();
         }
-        let fresnel_o = F0 + (1.0 - F0) * (1.0 - co).powi(5);
-        let mut f = self.albedo * ((1.0 - fresnel_o) / PI);
+        // The coat's Fresnel reflectance leaves (1 − F) for the diffuse base; without a coat
+        // the material is purely Lambertian.
+        let coat = if self.alpha.is_some() {
+            F0 + (1.0 - F0) * (1.0 - co).powi(5)
+        } else {
+            0.0
+        };
+        let mut f = self.albedo * ((1.0 - coat) / PI);
         if let Some(a) = self.alpha {
             let hv = (wo + wi).normalize();
             let ch = n.dot(&hv).max(0.0);

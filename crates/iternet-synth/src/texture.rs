@@ -82,6 +82,20 @@ fn mix(a: [f32; 3], b: [f32; 3], t: f32) -> [f32; 3] {
 }
 
 impl Texture {
+    /// The mean colour of the pattern (used for flat exports and the plain-diffuse scene).
+    pub fn mean(&self) -> [f32; 3] {
+        let avg = |a: &[f32; 3], b: &[f32; 3]| [0, 1, 2].map(|i| 0.5 * (a[i] + b[i]));
+        match self {
+            Texture::Solid(c) => *c,
+            Texture::Wood { light, dark, .. } | Texture::Parquet { light, dark, .. } => {
+                avg(light, dark)
+            }
+            Texture::Tiles { tile, .. } => *tile,
+            Texture::Fabric { color, .. } => *color,
+            Texture::Wallpaper { a, b, .. } => avg(a, b),
+        }
+    }
+
     /// Albedo at local point `p` with local normal `n`.
     pub fn eval(&self, p: V3, n: V3) -> [f32; 3] {
         // Planar coordinates on the plane most facing the normal.

@@ -14,6 +14,31 @@ use std::time::Instant;
 pub enum BenchCommand {
     /// HHA encoding of a depth frame, single-threaded (default: the NYU reference frame).
     Hha(HhaBenchArgs),
+    /// Path-tracing throughput on the fixed benchmark room (plain diffuse materials), in
+    /// million samples per CPU-second; --export writes the same scene for
+    /// scripts/bench_mitsuba.py.
+    Render(RenderBenchArgs),
+}
+
+#[derive(Args, Debug)]
+pub struct RenderBenchArgs {
+    #[arg(long, default_value_t = 320)]
+    width: usize,
+    #[arg(long, default_value_t = 240)]
+    height: usize,
+    #[arg(long, default_value_t = 64)]
+    spp: u32,
+    #[arg(long, default_value_t = 5)]
+    max_depth: u32,
+    /// Render threads (default: all cores).
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Export the scene (OBJ per material + bench_scene.json) to this directory.
+    #[arg(long)]
+    export: Option<PathBuf>,
+    /// Write the result as JSON.
+    #[arg(long)]
+    json: Option<PathBuf>,
 }
 
 #[derive(Args, Debug)]
@@ -29,6 +54,7 @@ pub struct HhaBenchArgs {
 pub fn run(cmd: BenchCommand) -> Result<()> {
     match cmd {
         BenchCommand::Hha(a) => bench_hha(a),
+        BenchCommand::Render(a) => bench_render(a),
     }
 }
 
@@ -61,5 +87,39 @@ fn bench_hha(args: HhaBenchArgs) -> Result<()> {
         times[0],
         times.len()
     );
+    Ok(())
+}
+
+fn bench_render(args: RenderBenchArgs) -> Result<()> {
+    if let Some(t) = args.threads {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(t.max(1))
+            .build_global()
+            .ok();
+    }
+    if let Some(dir) = &args.export {
+        iternet_synth::bench::export(dir, args.width, args.height, args.spp, args.max_depth)
+            .with_context(|| format!("exporting the benchmark scene to {}", dir.display()))?;
+        tracing::info!("exported the benchmark scene to {}", dir.display());
+    }
+    let r = iternet_synth::bench::run(args.width, args.height, args.spp, args.max_depth);
+    println!(
+        "render {}x{} {} spp max depth {}: {} triangles, {} threads, {:.2} s wall, {:.2} CPU-s, {:.3} M samples per CPU-second, mean radiance [{:.4}, {:.4}, {:.4}]",
+        r.width,
+        r.height,
+        r.spp,
+        r.max_depth,
+        r.triangles,
+        r.threads,
+        r.wall_seconds,
+        r.cpu_seconds,
+        r.msamples_per_cpu_second,
+        r.mean_radiance[0],
+        r.mean_radiance[1],
+        r.mean_radiance[2]
+    );
+    if let Some(path) = &args.json {
+        super::write_json(path, &r)?;
+    }
     Ok(())
 }
