@@ -42,6 +42,8 @@ enum Command {
     Synth(commands::synth::SynthArgs),
     /// Contact sheet of a dataset scene: colour | depth | labels for every view.
     Show(commands::show::ShowArgs),
+    /// Register and fuse the views of a scene (joint 7D global + per-label local alignment).
+    Register(commands::register::RegisterArgs),
     /// Micro-benchmarks of the pipeline stages.
     #[command(subcommand)]
     Bench(commands::bench::BenchCommand),
@@ -80,5 +82,6 @@ fn run(cli: Cli) -> Result<()> {
         Command::Bench(cmd) => commands::bench::run(cmd),
         Command::Synth(args) => commands::synth::run(args),
         Command::Show(args) => commands::show::run(args),
+        Command::Register(args) => commands::register::run(args),
     }
 }

@@ -135,6 +135,12 @@ impl LabelIndex {
         }
     }
 
+    /// Nearest point of label `label` to `p`: `(index, squared distance)`.
+    pub fn nearest(&self, label: u8, p: &Point3<f32>) -> Option<(usize, f32)> {
+        let (index, members) = self.per_label[label as usize].as_ref()?;
+        index.nearest(p).map(|(i, d)| (members[i], d))
+    }
+
     /// The same-label point within `radius` (3D) that minimises the 6D distance
     /// `‖Δxyz‖² + w1 ‖Δrgb‖²`; `colors` are those of the indexed cloud, rgb in 0..=255.
     pub fn best_match(

@@ -4,6 +4,7 @@ pub mod bench;
 pub mod cloud;
 pub mod eval;
 pub mod hha;
+pub mod register;
 pub mod show;
 pub mod synth;
 

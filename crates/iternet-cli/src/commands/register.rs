@@ -1,0 +1,202 @@
+//! `iternet register`: joint global (7D) + local (per-label) registration and fusion of the
+//! views of a scene (paper §III-C).
+
+use anyhow::{Context, Result, bail};
+use clap::{Args, ValueEnum};
+use iternet_core::camera::pose_to_rows;
+use iternet_core::dataset::{Dataset, Frame};
+use iternet_core::ply::{PlyFormat, write_ply};
+use iternet_core::{PointCloud, Pose};
+use iternet_geometry::backproject::backproject;
+use iternet_geometry::rigid::pose_error;
+use iternet_geometry::voxel::voxel_downsample;
+use iternet_register::fusion::{PipelineConfig, PipelineResult, register_views};
+use iternet_register::icp::Method;
+use std::path::{Path, PathBuf};
+
+/// Register the views of a dataset scene (colour + depth + labels + intrinsics) into one
+/// labelled point cloud in the first view's frame. Writes scene.ply (fused, with view ids),
+/// poses.json (estimated T_first_from_view per view with fitness / RMSE, and the error against
+/// the dataset's poses) and view_NN.ply (each registered view).
+#[derive(Args, Debug)]
+pub struct RegisterArgs {
+    /// Dataset directory (iternet-rgbd).
+    #[arg(long)]
+    dataset: PathBuf,
+    /// Scene id.
+    #[arg(long)]
+    scene: String,
+    /// Registration method.
+    #[arg(long, value_enum, default_value_t = MethodArg::Iternet)]
+    method: MethodArg,
+    /// Voxel size (m) for down-sampling each view before registration.
+    #[arg(long, default_value_t = 0.02)]
+    voxel: f64,
+    /// Output directory.
+    #[arg(long)]
+    out: PathBuf,
+}
+
+#[derive(Clone, Copy, Debug, ValueEnum, PartialEq, Eq)]
+pub enum MethodArg {
+    /// 7D global alignment + local per-label refinement + fusion (the paper's method).
+    Iternet,
+    /// 7D global alignment only.
+    GlobalOnly,
+    /// Global alignment with colour but without the semantic term.
+    NoSemantic,
+    /// Standard point-to-point ICP.
+    Icp,
+    /// Point-to-plane ICP.
+    IcpPlane,
+}
+
+impl MethodArg {
+    pub fn pipeline(self) -> PipelineConfig {
+        let (method, local) = match self {
+            MethodArg::Iternet => (Method::SevenD, true),
+            MethodArg::GlobalOnly => (Method::SevenD, false),
+            MethodArg::NoSemantic => (Method::ColorOnly, false),
+            MethodArg::Icp => (Method::PointToPoint, false),
+            MethodArg::IcpPlane => (Method::PointToPlane, false),
+        };
+        PipelineConfig {
+            method,
+            local,
+            ..PipelineConfig::default()
+        }
+    }
+}
+
+/// A frame's camera-frame cloud, down-sampled.
+pub fn frame_cloud(frame: &Frame, voxel: f64) -> Result<PointCloud> {
+    let cloud = backproject(
+        &frame.depth,
+        &frame.camera.intrinsics,
+        Some(&frame.rgb),
+        frame.labels.as_ref(),
+    )?;
+    Ok(if voxel > 0.0 {
+        voxel_downsample(&cloud, voxel)?
+    } else {
+        cloud
+    })
+}
+
+/// Writes the outputs of a registration run; `truth` holds dataset poses `T_world_from_view`.
+pub fn write_outputs(
+    out: &Path,
+    views: &[PointCloud],
+    names: &[String],
+    result: &PipelineResult,
+    truth: Option<&[Pose]>,
+) -> Result<serde_json::Value> {
+    write_ply(
+        &out.join("scene.ply"),
+        &result.fused,
+        PlyFormat::BinaryLittleEndian,
+    )?;
+    let mut entries = Vec::new();
+    for (i, v) in result.views.iter().enumerate() {
+        let mut e = serde_json::json!({ "view": names[i] });
+        if let Some(p) = &v.pose {
+            let mut c = iternet_register::fusion::apply_local(&views[i], p, &v.local_labels);
+            c.set_view(i as u8);
+            write_ply(
+                &out.join(format!("view_{i:02}.ply")),
+                &c,
+                PlyFormat::BinaryLittleEndian,
+            )?;
+            e["T_first_from_view"] = serde_json::json!(pose_to_rows(p));
+            if let Some(g) = &v.global {
+                e["global"] = serde_json::json!({"fitness": g.fitness, "inlier_rmse": g.inlier_rmse, "iterations": g.iterations, "converged": g.converged});
+            }
+            e["local_labels"] = serde_json::json!(
+                v.local_labels
+                    .iter()
+                    .map(|(l, _)| iternet_core::labels::name(*l))
+                    .collect::<Vec<_>>()
+            );
+            if let Some(t) = truth {
+                let gt = t[0].inverse() * t[i];
+                let (rot, tr) = pose_error(p, &gt);
+                e["error"] = serde_json::json!({"rotation_deg": rot, "translation_m": tr, "success": rot < 5.0 && tr < 0.1});
+            }
+        }
+        if let Some(f) = &v.failure {
+            e["unregistered"] = serde_json::json!(f);
+        }
+        entries.push(e);
+    }
+    let summary = serde_json::json!({ "views": entries, "points": result.fused.len() });
+    super::write_json(&out.join("poses.json"), &summary)?;
+    Ok(summary)
+}
+
+pub fn run(args: RegisterArgs) -> Result<()> {
+    let ds = Dataset::open(&args.dataset)?;
+    let frames: Vec<_> = ds
+        .frames(None)?
+        .into_iter()
+        .filter(|f| f.scene == args.scene)
+        .collect();
+    if frames.is_empty() {
+        bail!(
+            "{}: scene '{}' has no view",
+            args.dataset.display(),
+            args.scene
+        );
+    }
+    let mut clouds = Vec::new();
+    let mut truth = Vec::new();
+    let mut names = Vec::new();
+    for f in &frames {
+        let frame = ds.load(f)?;
+        clouds.push(
+            frame_cloud(&frame, args.voxel)
+                .with_context(|| format!("view {} of scene {}", f.view, f.scene))?,
+        );
+        truth.push(frame.camera.world_from_camera);
+        names.push(f.view.clone());
+    }
+    let start = std::time::Instant::now();
+    let result = register_views(&clouds, &args.method.pipeline())?;
+    tracing::info!(
+        "registered {} views in {:.2} s",
+        clouds.len(),
+        start.elapsed().as_secs_f64()
+    );
+    if clouds.len() > 1 && result.views.iter().skip(1).all(|v| v.pose.is_none()) {
+        bail!(
+            "no view could be registered to the first: {}",
+            result.views[1].failure.clone().unwrap_or_default()
+        );
+    }
+    let summary = write_outputs(&args.out, &clouds, &names, &result, Some(&truth))?;
+    for v in summary["views"].as_array().unwrap() {
+        match (&v["error"], &v["unregistered"]) {
+            (serde_json::Value::Object(e), _) => println!(
+                "view {}: rotation error {:.3}°, translation error {:.4} m{}",
+                v["view"].as_str().unwrap_or(""),
+                e["rotation_deg"].as_f64().unwrap_or(0.0),
+                e["translation_m"].as_f64().unwrap_or(0.0),
+                if e["success"].as_bool() == Some(true) {
+                    ""
+                } else {
+                    "  (failed: ≥ 5° or ≥ 0.1 m)"
+                }
+            ),
+            (_, serde_json::Value::String(why)) => println!(
+                "view {}: unregistered ({why})",
+                v["view"].as_str().unwrap_or("")
+            ),
+            _ => {}
+        }
+    }
+    println!(
+        "fused {} points → {}",
+        result.fused.len(),
+        args.out.join("scene.ply").display()
+    );
+    Ok(())
+}

@@ -1,0 +1,196 @@
+//! Sequential multi-view registration, the local per-label stage and fusion (paper §III-C).
+
+use crate::RegisterError;
+use crate::icp::{IcpConfig, Method, RegistrationResult, Target, register_prepared};
+use iternet_core::{PointCloud, Pose};
+use iternet_geometry::rigid::pose_error;
+use iternet_geometry::spatial::LabelIndex;
+
+/// Settings of the multi-view pipeline.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PipelineConfig {
+    pub icp: IcpConfig,
+    pub method: Method,
+    /// Run the local per-label stage after the global alignment.
+    pub local: bool,
+    /// A label subset is refined only with at least this many points in source and target.
+    pub local_min_points: usize,
+    /// A label's local transform is rejected if it moves more than this from the global
+    /// one (degrees, metres) — the guard against degenerate subsets (a single plane slides).
+    pub local_max_deviation: (f64, f64),
+    /// Same-label points closer than this are averaged when fusing (m).
+    pub fusion_radius: f32,
+}
+
+impl Default for PipelineConfig {
+    fn default() -> Self {
+        PipelineConfig {
+            icp: IcpConfig::default(),
+            method: Method::SevenD,
+            local: true,
+            local_min_points: 200,
+            local_max_deviation: (3.0, 0.05),
+            fusion_radius: 0.015,
+        }
+    }
+}
+
+/// How one view was registered.
+#[derive(Debug, Clone)]
+pub struct ViewResult {
+    /// Estimated `T_first_from_view` (identity for the first view); `None` if unregistered.
+    pub pose: Option<Pose>,
+    pub global: Option<RegistrationResult>,
+    /// Labels refined by the local stage, with their accepted transforms.
+    pub local_labels: Vec<(u8, Pose)>,
+    /// Why the view could not be registered, if it could not.
+    pub failure: Option<String>,
+}
+
+/// The fused scene and the per-view results.
+#[derive(Debug, Clone)]
+pub struct PipelineResult {
+    pub fused: PointCloud,
+    pub views: Vec<ViewResult>,
+}
+
+/// The local stage: refines each label's subset of `source` from `global`; returns the
+/// accepted per-label transforms.
+pub fn local_refine(
+    source: &PointCloud,
+    target: &PointCloud,
+    global: &Pose,
+    cfg: &PipelineConfig,
+) -> Vec<(u8, Pose)> {
+    let mut out = Vec::new();
+    let hs = source.label_histogram();
+    let ht = target.label_histogram();
+    for label in 0..=40u8 {
+        if hs[label as usize] < cfg.local_min_points || ht[label as usize] < cfg.local_min_points {
+            continue;
+        }
+        let pick = |c: &PointCloud| {
+            c.select(
+                &(0..c.len())
+                    .filter(|&i| c.labels[i] == label)
+                    .collect::<Vec<_>>(),
+            )
+        };
+        let (s, t) = (pick(source), pick(target));
+        let prepared = Target::new(&t, cfg.method);
+        let Ok(r) = register_prepared(&s, &prepared, global, &cfg.icp, cfg.method) else {
+            continue;
+        };
+        let (rot, tr) = pose_error(&r.transformation, global);
+        if rot <= cfg.local_max_deviation.0 && tr <= cfg.local_max_deviation.1 && r.fitness >= 0.3 {
+            out.push((label, r.transformation));
+        }
+    }
+    out
+}
+
+/// Applies per-label transforms (global for the others) to `source`.
+pub fn apply_local(source: &PointCloud, global: &Pose, local: &[(u8, Pose)]) -> PointCloud {
+    let mut out = source.clone();
+    let mut table = [*global; 256];
+    for (l, p) in local {
+        table[*l as usize] = *p;
+    }
+    for i in 0..out.len() {
+        out.points[i] =
+            (table[out.labels[i] as usize] * source.points[i].cast::<f64>()).cast::<f32>();
+    }
+    if let Some(normals) = &mut out.normals {
+        for (i, n) in normals.iter_mut().enumerate() {
+            *n = (table[source.labels[i] as usize].rotation * n.cast::<f64>()).cast::<f32>();
+        }
+    }
+    out
+}
+
+/// Fuses `source` (already in the target frame) into `target`: each source point with a
+/// same-label target point within `radius` is averaged into it (running mean), the rest is
+/// appended. `weights` holds the number of observations averaged into each target point.
+pub fn fuse(target: &mut PointCloud, weights: &mut Vec<u32>, source: &PointCloud, radius: f32) {
+    let index = LabelIndex::new(&target.points, &target.labels);
+    let n0 = target.len();
+    let mut matched = vec![false; n0];
+    let mut appended = Vec::new();
+    for i in 0..source.len() {
+        let p = source.points[i];
+        let best = index
+            .within(source.labels[i], &p, radius)
+            .into_iter()
+            .filter(|(j, _)| !matched[*j])
+            .min_by(|a, b| a.1.total_cmp(&b.1));
+        match best {
+            Some((j, _)) => {
+                matched[j] = true;
+                let w = weights[j] as f32;
+                target.points[j] =
+                    nalgebra::Point3::from((target.points[j].coords * w + p.coords) / (w + 1.0));
+                weights[j] += 1;
+            }
+            None => appended.push(i),
+        }
+    }
+    let extra = source.select(&appended);
+    target.append(&extra);
+    weights.extend(std::iter::repeat_n(1, extra.len()));
+}
+
+/// Registers `views` (each in its own camera frame) in order against the fused cloud of the
+/// views before, starting each from the previous view's estimate, and fuses them in the first
+/// view's frame. A view that cannot be registered is reported and left out.
+pub fn register_views(
+    views: &[PointCloud],
+    cfg: &PipelineConfig,
+) -> Result<PipelineResult, RegisterError> {
+    let Some(first) = views.first() else {
+        return Err(RegisterError::Degenerate("no view to register".into()));
+    };
+    let mut fused = first.clone();
+    fused.set_view(0);
+    let mut weights = vec![1u32; fused.len()];
+    let mut results = vec![ViewResult {
+        pose: Some(Pose::identity()),
+        global: None,
+        local_labels: vec![],
+        failure: None,
+    }];
+    let mut last_pose = Pose::identity();
+    for (vi, view) in views.iter().enumerate().skip(1) {
+        let target = Target::new(&fused, cfg.method);
+        match register_prepared(view, &target, &last_pose, &cfg.icp, cfg.method) {
+            Ok(global) => {
+                let pose = global.transformation;
+                let local = if cfg.local {
+                    local_refine(view, &fused, &pose, cfg)
+                } else {
+                    Vec::new()
+                };
+                let mut registered = apply_local(view, &pose, &local);
+                registered.set_view(vi as u8);
+                drop(target);
+                fuse(&mut fused, &mut weights, &registered, cfg.fusion_radius);
+                last_pose = pose;
+                results.push(ViewResult {
+                    pose: Some(pose),
+                    global: Some(global),
+                    local_labels: local,
+                    failure: None,
+                });
+            }
+            Err(e) => results.push(ViewResult {
+                pose: None,
+                global: None,
+                local_labels: vec![],
+                failure: Some(e.to_string()),
+            }),
+        }
+    }
+    Ok(PipelineResult {
+        fused,
+        views: results,
+    })
+}

@@ -1,0 +1,383 @@
+//! The ICP loop shared by every registration method (Open3D-style: a method object decides
+//! correspondences and the transform estimate; the loop, convergence test and result type are
+//! common, so baselines and IterNet are compared under one interface).
+
+use crate::RegisterError;
+use iternet_core::{PointCloud, Pose};
+use iternet_geometry::rigid::fit_rigid;
+use iternet_geometry::spatial::{LabelIndex, PointIndex};
+use nalgebra::{Isometry3, Matrix6, Point3, Translation3, UnitQuaternion, Vector3, Vector6};
+use rayon::prelude::*;
+
+/// Registration method.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Method {
+    /// Position + colour + label (paper Eq. (6)–(7)): same-label candidates within the gate,
+    /// best by `‖Δxyz‖² + w1 ‖Δrgb‖²`, Kabsch.
+    SevenD,
+    /// Position + colour, no semantic term (the "global without semantics" baseline).
+    ColorOnly,
+    /// Nearest neighbour in 3D, Kabsch (standard point-to-point ICP).
+    PointToPoint,
+    /// Nearest neighbour in 3D, linearised point-to-plane (needs target normals).
+    PointToPlane,
+}
+
+impl Method {
+    pub fn name(self) -> &'static str {
+        match self {
+            Method::SevenD => "7d",
+            Method::ColorOnly => "color-only",
+            Method::PointToPoint => "point-to-point",
+            Method::PointToPlane => "point-to-plane",
+        }
+    }
+}
+
+/// ICP settings (DESIGN §6 constants by default).
+#[derive(Debug, Clone, PartialEq)]
+pub struct IcpConfig {
+    /// Correspondence gate (m).
+    pub max_distance: f32,
+    /// Colour weight (rgb in [0, 1]).
+    pub w1: f32,
+    /// Semantic weight; with the gate it makes the 7D search a same-label search.
+    pub w2: f32,
+    pub max_iterations: usize,
+    /// Stop when an iteration moves the estimate by less than this (rad and m).
+    pub epsilon: f64,
+    /// Minimum number of correspondences for a fit.
+    pub min_correspondences: usize,
+    /// Coarse gates (m) run to convergence before the final `max_distance`, so that motions
+    /// beyond the 5 cm gate converge; coarse stages match each point to its nearest neighbour
+    /// (of the same label for the 7D method), the final stage uses the exact metric.
+    pub coarse_gates: Vec<f32>,
+}
+
+impl Default for IcpConfig {
+    fn default() -> Self {
+        IcpConfig {
+            max_distance: 0.05,
+            w1: 0.1,
+            w2: 10.0,
+            max_iterations: 60,
+            epsilon: 1e-7,
+            min_correspondences: 30,
+            coarse_gates: vec![0.4, 0.2, 0.1],
+        }
+    }
+}
+
+/// The outcome of a registration (Open3D's `RegistrationResult`).
+#[derive(Debug, Clone)]
+pub struct RegistrationResult {
+    /// `T_target_from_source`.
+    pub transformation: Pose,
+    /// Fraction of source points with a correspondence at the end.
+    pub fitness: f64,
+    /// RMS 3D distance of the final correspondences (m).
+    pub inlier_rmse: f64,
+    pub correspondences: usize,
+    pub iterations: usize,
+    pub converged: bool,
+}
+
+/// A target prepared once for repeated queries.
+pub struct Target<'a> {
+    cloud: &'a PointCloud,
+    index: PointIndex,
+    labels: Option<LabelIndex>,
+    normals: Option<Vec<Vector3<f32>>>,
+}
+
+impl<'a> Target<'a> {
+    /// Indexes `cloud` for `method` (point-to-plane estimates normals if absent).
+    pub fn new(cloud: &'a PointCloud, method: Method) -> Self {
+        let labels =
+            matches!(method, Method::SevenD).then(|| LabelIndex::new(&cloud.points, &cloud.labels));
+        let normals = match (method, &cloud.normals) {
+            (Method::PointToPlane, Some(n)) => Some(n.clone()),
+            (Method::PointToPlane, None) => {
+                let centroid = cloud
+                    .points
+                    .iter()
+                    .fold(Vector3::zeros(), |a, p| a + p.coords)
+                    / cloud.len().max(1) as f32;
+                Some(iternet_geometry::normals::estimate_normals(
+                    cloud,
+                    16,
+                    Point3::from(centroid),
+                ))
+            }
+            _ => None,
+        };
+        Target {
+            cloud,
+            index: PointIndex::new(&cloud.points),
+            labels,
+            normals,
+        }
+    }
+}
+
+/// Finds the correspondence of one (transformed) source point.
+fn correspond(
+    t: &Target,
+    p: &Point3<f32>,
+    color: [u8; 3],
+    label: u8,
+    method: Method,
+    cfg: &IcpConfig,
+    gate: Option<f32>,
+) -> Option<usize> {
+    if let Some(g) = gate {
+        let nn = match (method, &t.labels) {
+            (Method::SevenD, Some(l)) => l.nearest(label, p),
+            _ => t.index.nearest(p),
+        };
+        return nn.filter(|&(_, d2)| d2 <= g * g).map(|(i, _)| i);
+    }
+    match method {
+        Method::SevenD => t
+            .labels
+            .as_ref()
+            .and_then(|l| l.best_match(label, p, color, &t.cloud.colors, cfg.w1, cfg.max_distance))
+            .map(|m| m.index),
+        Method::ColorOnly => {
+            let mut best: Option<(usize, f32)> = None;
+            for (i, d2) in t.index.within(p, cfg.max_distance) {
+                let c = t.cloud.colors[i];
+                let dc: f32 = (0..3)
+                    .map(|k| ((c[k] as f32 - color[k] as f32) / 255.0).powi(2))
+                    .sum();
+                let d = d2 + cfg.w1 * dc;
+                if best.is_none_or(|b| d < b.1 || (d == b.1 && i < b.0)) {
+                    best = Some((i, d));
+                }
+            }
+            best.map(|b| b.0)
+        }
+        Method::PointToPoint | Method::PointToPlane => t
+            .index
+            .nearest(p)
+            .filter(|&(_, d2)| d2 <= cfg.max_distance * cfg.max_distance)
+            .map(|(i, _)| i),
+    }
+}
+
+/// Registers `source` to `target` starting from `init` (`T_target_from_source`).
+pub fn register(
+    source: &PointCloud,
+    target: &PointCloud,
+    init: &Pose,
+    cfg: &IcpConfig,
+    method: Method,
+) -> Result<RegistrationResult, RegisterError> {
+    let t = Target::new(target, method);
+    register_prepared(source, &t, init, cfg, method)
+}
+
+/// As [`register`] with a target indexed once (for several sources or methods).
+pub fn register_prepared(
+    source: &PointCloud,
+    t: &Target,
+    init: &Pose,
+    cfg: &IcpConfig,
+    method: Method,
+) -> Result<RegistrationResult, RegisterError> {
+    if source.len() < cfg.min_correspondences || t.cloud.len() < cfg.min_correspondences {
+        return Err(RegisterError::Degenerate(format!(
+            "{} source and {} target points (need ≥ {})",
+            source.len(),
+            t.cloud.len(),
+            cfg.min_correspondences
+        )));
+    }
+    let mut pose = *init;
+    let mut iterations = 0;
+    let mut converged = false;
+    let mut pairs: Vec<(usize, usize)> = Vec::new();
+    let stages: Vec<Option<f32>> = cfg
+        .coarse_gates
+        .iter()
+        .filter(|&&g| g > cfg.max_distance)
+        .map(|&g| Some(g))
+        .chain(std::iter::once(None))
+        .collect();
+    for gate in &stages {
+        converged = false;
+        for _ in 0..cfg.max_iterations {
+            iterations += 1;
+            let m = pose.to_homogeneous().cast::<f32>();
+            let r = m.fixed_view::<3, 3>(0, 0).into_owned();
+            let tr = Vector3::new(m[(0, 3)], m[(1, 3)], m[(2, 3)]);
+            pairs = (0..source.len())
+                .into_par_iter()
+                .filter_map(|i| {
+                    let p = Point3::from(r * source.points[i].coords + tr);
+                    correspond(
+                        t,
+                        &p,
+                        source.colors[i],
+                        source.labels[i],
+                        method,
+                        cfg,
+                        *gate,
+                    )
+                    .map(|j| (i, j))
+                })
+                .collect();
+            if pairs.len() < cfg.min_correspondences {
+                return Err(RegisterError::Degenerate(format!(
+                    "only {} correspondences within {} m after {iterations} iterations (views may not overlap)",
+                    pairs.len(),
+                    gate.unwrap_or(cfg.max_distance)
+                )));
+            }
+            let step = match method {
+                Method::PointToPlane => point_to_plane_step(source, t, &pose, &pairs)?,
+                _ => {
+                    let src: Vec<Point3<f64>> = pairs
+                        .iter()
+                        .map(|&(i, _)| pose * source.points[i].cast::<f64>())
+                        .collect();
+                    let dst: Vec<Point3<f64>> = pairs
+                        .iter()
+                        .map(|&(_, j)| t.cloud.points[j].cast::<f64>())
+                        .collect();
+                    fit_rigid(&src, &dst, None)
+                        .map_err(|e| RegisterError::Degenerate(e.to_string()))?
+                }
+            };
+            pose = step * pose;
+            if step.rotation.angle() < cfg.epsilon && step.translation.vector.norm() < cfg.epsilon {
+                converged = true;
+                break;
+            }
+        }
+    }
+    let rmse = (pairs
+        .iter()
+        .map(|&(i, j)| {
+            ((pose * source.points[i].cast::<f64>()) - t.cloud.points[j].cast::<f64>())
+                .norm_squared()
+        })
+        .sum::<f64>()
+        / pairs.len().max(1) as f64)
+        .sqrt();
+    Ok(RegistrationResult {
+        transformation: pose,
+        fitness: pairs.len() as f64 / source.len() as f64,
+        inlier_rmse: rmse,
+        correspondences: pairs.len(),
+        iterations,
+        converged,
+    })
+}
+
+/// One Gauss–Newton step of point-to-plane ICP (small-angle linearisation).
+fn point_to_plane_step(
+    source: &PointCloud,
+    t: &Target,
+    pose: &Pose,
+    pairs: &[(usize, usize)],
+) -> Result<Pose, RegisterError> {
+    let normals = t
+        .normals
+        .as_ref()
+        .expect("point-to-plane target has normals");
+    let (mut ata, mut atb) = (Matrix6::<f64>::zeros(), Vector6::<f64>::zeros());
+    for &(i, j) in pairs {
+        let p = (pose * source.points[i].cast::<f64>()).coords;
+        let q = t.cloud.points[j].cast::<f64>().coords;
+        let n = normals[j].cast::<f64>();
+        let a = p.cross(&n);
+        let row = Vector6::new(a.x, a.y, a.z, n.x, n.y, n.z);
+        let r = (p - q).dot(&n);
+        ata += row * row.transpose();
+        atb -= row * r;
+    }
+    let x = ata.cholesky().map(|c| c.solve(&atb)).ok_or_else(|| {
+        RegisterError::Degenerate(
+            "point-to-plane system is singular (planar or degenerate overlap)".into(),
+        )
+    })?;
+    Ok(Isometry3::from_parts(
+        Translation3::new(x[3], x[4], x[5]),
+        UnitQuaternion::from_scaled_axis(Vector3::new(x[0], x[1], x[2])),
+    ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A box-shaped room corner with floor (label 2) and two walls (label 1), textured.
+    pub(crate) fn corner(n: usize) -> PointCloud {
+        let mut c = PointCloud::default();
+        for i in 0..n {
+            for j in 0..n {
+                let (a, b) = (i as f32 * 2.0 / n as f32, j as f32 * 2.0 / n as f32);
+                let tex = |x: f32, y: f32| {
+                    (((x * 7.0).sin() * (y * 5.0).cos() * 0.5 + 0.5) * 255.0) as u8
+                };
+                c.push(Point3::new(a, b, 0.0), [tex(a, b), 40, 40], 2);
+                c.push(Point3::new(a, 0.0, b), [40, tex(a, b), 40], 1);
+                c.push(Point3::new(0.0, a, b), [40, 40, tex(a, b)], 1);
+                if i % 4 == 0 && j % 4 == 0 {
+                    // A box on the floor (label 3) to break the symmetry.
+                    c.push(Point3::new(0.8 + a * 0.1, 0.8, b * 0.1), [200, 200, 0], 3);
+                }
+            }
+        }
+        c
+    }
+
+    #[test]
+    fn all_methods_recover_a_small_motion() {
+        let target = corner(60);
+        let truth = Isometry3::new(
+            Vector3::new(0.02, -0.015, 0.01),
+            Vector3::new(0.01, -0.02, 0.015),
+        );
+        let source = target.transformed(&truth.inverse());
+        for method in [
+            Method::SevenD,
+            Method::ColorOnly,
+            Method::PointToPoint,
+            Method::PointToPlane,
+        ] {
+            let r = register(
+                &source,
+                &target,
+                &Pose::identity(),
+                &IcpConfig::default(),
+                method,
+            )
+            .unwrap();
+            let (rot, tr) = iternet_geometry::rigid::pose_error(&r.transformation, &truth);
+            assert!(
+                rot < 0.05 && tr < 0.002,
+                "{}: {rot}° {tr} m after {} iterations",
+                method.name(),
+                r.iterations
+            );
+            assert!(r.fitness > 0.9);
+        }
+    }
+
+    #[test]
+    fn disjoint_clouds_are_reported() {
+        let target = corner(20);
+        let source = target.transformed(&Pose::translation(10.0, 0.0, 0.0));
+        let err = register(
+            &source,
+            &target,
+            &Pose::identity(),
+            &IcpConfig::default(),
+            Method::SevenD,
+        )
+        .unwrap_err();
+        assert!(err.to_string().contains("correspondences"), "{err}");
+    }
+}
