@@ -9,6 +9,7 @@ use tracing_subscriber::EnvFilter;
 
 mod commands;
 mod progress;
+mod report;
 
 /// IterNet in Rust: joint depth + semantics from sparse photos of a room, fused into one
 /// labelled 3D point cloud (Yang et al., IEEE TIP 2020).
@@ -31,6 +32,9 @@ struct Cli {
 
 #[derive(Subcommand, Debug)]
 enum Command {
+    /// Render a small room, reconstruct it, evaluate it and write the 3D scene and a report
+    /// (the README's main command).
+    Demo(commands::demo::DemoArgs),
     /// Encode a depth map as an HHA image (disparity, height, angle to gravity).
     Hha(commands::hha::HhaArgs),
     /// Back-project an RGB-D frame (and labels) to a coloured, labelled PLY point cloud.
@@ -76,6 +80,7 @@ fn main() -> std::process::ExitCode {
 
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
+        Command::Demo(args) => commands::demo::run(args),
         Command::Hha(args) => commands::hha::run(args),
         Command::Cloud(args) => commands::cloud::run(args),
         Command::Eval(cmd) => commands::eval::run(cmd),

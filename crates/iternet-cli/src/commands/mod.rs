@@ -2,6 +2,7 @@
 
 pub mod bench;
 pub mod cloud;
+pub mod demo;
 pub mod eval;
 pub mod hha;
 pub mod register;
