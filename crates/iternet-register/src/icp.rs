@@ -52,6 +52,12 @@ pub struct IcpConfig {
     /// beyond the 5 cm gate converge; coarse stages match each point to its nearest neighbour
     /// (of the same label for the 7D method), the final stage uses the exact metric.
     pub coarse_gates: Vec<f32>,
+    /// Iteration cap and convergence threshold of each coarse stage.
+    pub coarse_iterations: usize,
+    pub coarse_epsilon: f64,
+    /// Iterations of the final full-resolution pass once the exact metric has converged on a
+    /// sub-sample of the source.
+    pub polish_iterations: usize,
 }
 
 impl Default for IcpConfig {
@@ -61,9 +67,12 @@ impl Default for IcpConfig {
             w1: 0.1,
             w2: 10.0,
             max_iterations: 60,
-            epsilon: 1e-7,
+            epsilon: 1e-5,
             min_correspondences: 30,
             coarse_gates: vec![0.4, 0.2, 0.1],
+            coarse_iterations: 15,
+            coarse_epsilon: 1e-4,
+            polish_iterations: 4,
         }
     }
 }
@@ -197,34 +206,44 @@ pub fn register_prepared(
     let mut iterations = 0;
     let mut converged = false;
     let mut pairs: Vec<(usize, usize)> = Vec::new();
-    let stages: Vec<Option<f32>> = cfg
+    // Stages: (coarse gate, or None for the exact final metric; source stride). The final
+    // metric first runs on every 4th source point (cheap iterations while the pose still
+    // moves), then on all points.
+    let mut stages: Vec<(Option<f32>, usize)> = cfg
         .coarse_gates
         .iter()
         .filter(|&&g| g > cfg.max_distance)
-        .map(|&g| Some(g))
-        .chain(std::iter::once(None))
+        .map(|&g| (Some(g), 1))
         .collect();
-    for gate in &stages {
+    if source.len() >= 16 * cfg.min_correspondences {
+        stages.push((None, 4));
+    }
+    stages.push((None, 1));
+    let n_stages = stages.len();
+    for (si, &(gate, stride)) in stages.iter().enumerate() {
         converged = false;
-        for _ in 0..cfg.max_iterations {
+        let (max_iter, eps) = match (gate, stride) {
+            (Some(_), _) => (cfg.coarse_iterations, cfg.coarse_epsilon),
+            // The full-resolution pass after a converged sub-sampled pass only polishes.
+            (None, 1) if n_stages > 1 && stages[si - 1].0.is_none() => {
+                (cfg.polish_iterations, cfg.epsilon)
+            }
+            (None, _) => (cfg.max_iterations, cfg.epsilon),
+        };
+        let stage_start = std::time::Instant::now();
+        let stage_iter0 = iterations;
+        for _ in 0..max_iter {
             iterations += 1;
             let m = pose.to_homogeneous().cast::<f32>();
             let r = m.fixed_view::<3, 3>(0, 0).into_owned();
             let tr = Vector3::new(m[(0, 3)], m[(1, 3)], m[(2, 3)]);
             pairs = (0..source.len())
                 .into_par_iter()
+                .step_by(stride)
                 .filter_map(|i| {
                     let p = Point3::from(r * source.points[i].coords + tr);
-                    correspond(
-                        t,
-                        &p,
-                        source.colors[i],
-                        source.labels[i],
-                        method,
-                        cfg,
-                        *gate,
-                    )
-                    .map(|j| (i, j))
+                    correspond(t, &p, source.colors[i], source.labels[i], method, cfg, gate)
+                        .map(|j| (i, j))
                 })
                 .collect();
             if pairs.len() < cfg.min_correspondences {
@@ -250,11 +269,19 @@ pub fn register_prepared(
                 }
             };
             pose = step * pose;
-            if step.rotation.angle() < cfg.epsilon && step.translation.vector.norm() < cfg.epsilon {
+            if step.rotation.angle() < eps && step.translation.vector.norm() < eps {
                 converged = true;
                 break;
             }
         }
+        tracing::debug!(
+            "ICP {} stage gate {:?} stride {stride}: {} iterations in {:.3} s, {} correspondences",
+            method.name(),
+            gate,
+            iterations - stage_iter0,
+            stage_start.elapsed().as_secs_f64(),
+            pairs.len()
+        );
     }
     let rmse = (pairs
         .iter()
