@@ -32,6 +32,8 @@
 //! assert!((result.transformation.translation.vector - truth.translation.vector).norm() < 1e-3);
 //! ```
 
+pub mod corrupt;
+pub mod evaluate;
 pub mod fusion;
 pub mod icp;
 

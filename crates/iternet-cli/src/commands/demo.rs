@@ -106,7 +106,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
 
     tracing::info!("[3/4] joint global (7D) + local (per-label) registration and fusion");
     let t = Instant::now();
-    let result = register_views(&clouds, &MethodArg::Iternet.pipeline())?;
+    let result = register_views(&clouds, &MethodArg::Iternet.spec().pipeline())?;
     let t_register = t.elapsed().as_secs_f64();
     let summary = write_outputs(&args.out, &clouds, &names, &result, Some(&truth))?;
 

@@ -23,6 +23,33 @@ pub enum EvalCommand {
     /// Reconstruction accuracy / completeness / precision / recall / F-score of a cloud
     /// against a ground-truth cloud (both in the same frame).
     Recon(ReconArgs),
+    /// Registration of every scene's views by each method: success rate (< 5°, < 0.1 m),
+    /// median pose errors and reconstruction accuracy / completeness / F-score of the fused
+    /// cloud against gt_points.ply (the paper's Table VI).
+    Registration(RegistrationArgs),
+}
+
+#[derive(Args, Debug)]
+pub struct RegistrationArgs {
+    /// Dataset directory (iternet-rgbd).
+    #[arg(long)]
+    dataset: PathBuf,
+    /// Split to evaluate (train, val, test; "all" for every scene).
+    #[arg(long, default_value = "test")]
+    split: String,
+    /// Comma-separated methods: iternet, global-only, no-semantic, icp, icp-plane.
+    #[arg(long, default_value = "iternet,global-only,no-semantic,icp,icp-plane")]
+    methods: String,
+    /// View depth: gt (exact) or corrupt (smooth per-view scale and warp plus noise, the
+    /// model of monocular predictions documented in iternet_register::corrupt).
+    #[arg(long, default_value = "gt")]
+    depth: String,
+    /// Voxel size (m) for down-sampling each view.
+    #[arg(long, default_value_t = 0.02)]
+    voxel: f64,
+    /// Write the results as JSON.
+    #[arg(long)]
+    json: Option<PathBuf>,
 }
 
 #[derive(Args, Debug)]
@@ -90,6 +117,7 @@ pub fn run(cmd: EvalCommand) -> Result<()> {
         EvalCommand::Depth(a) => depth(a),
         EvalCommand::Seg(a) => seg(a),
         EvalCommand::Recon(a) => recon_cmd(a),
+        EvalCommand::Registration(a) => registration(a),
     }
 }
 
@@ -198,6 +226,81 @@ fn recon_cmd(args: ReconArgs) -> Result<()> {
     if let Some(path) = &args.json {
         write_json(path, &m)?;
         tracing::info!("wrote {}", path.display());
+    }
+    Ok(())
+}
+
+fn registration(args: RegistrationArgs) -> Result<()> {
+    use iternet_register::corrupt::Corruption;
+    use iternet_register::evaluate::{DepthSource, MethodSpec, evaluate};
+    let ds = iternet_core::dataset::Dataset::open(&args.dataset)?;
+    let scenes = ds.scenes(if args.split == "all" {
+        None
+    } else {
+        Some(args.split.as_str())
+    })?;
+    if scenes.is_empty() {
+        bail!(
+            "{}: split '{}' has no scene",
+            args.dataset.display(),
+            args.split
+        );
+    }
+    let methods: Vec<MethodSpec> = args
+        .methods
+        .split(',')
+        .map(|m| MethodSpec::parse(m.trim()).with_context(|| format!("unknown method '{m}'")))
+        .collect::<Result<_>>()?;
+    let depth = match args.depth.as_str() {
+        "gt" => DepthSource::GroundTruth,
+        "corrupt" => DepthSource::Corrupted(Corruption::default()),
+        other => bail!(
+            "--depth must be gt or corrupt, got '{other}' (pred:DIR arrives with the networks)"
+        ),
+    };
+    let pb = progress::bar(scenes.len() as u64, "scenes");
+    let results = evaluate(&ds, &scenes, &methods, &depth, args.voxel, &|_| pb.inc(1))?;
+    pb.finish_and_clear();
+    let rows: Vec<Vec<String>> = results
+        .iter()
+        .map(|r| {
+            vec![
+                r.method.clone(),
+                format!("{}/{}", r.successes, r.views),
+                format!("{:.1}", r.success_rate),
+                format!("{:.3}", r.median_rotation_deg),
+                format!("{:.2}", 100.0 * r.median_translation_m),
+                format!("{:.2}", 100.0 * r.accuracy),
+                format!("{:.2}", r.completeness),
+                format!("{:.2}", r.fscore),
+                format!("{:.1}", r.seconds),
+            ]
+        })
+        .collect();
+    println!(
+        "{} scenes, depth {}:\n{}",
+        scenes.len(),
+        args.depth,
+        iternet_eval::table::render(
+            &[
+                "method",
+                "success",
+                "success %",
+                "median rot (°)",
+                "median trans (cm)",
+                "accuracy (cm)",
+                "completeness %",
+                "F-score %",
+                "time (s)"
+            ],
+            &rows
+        )
+    );
+    if let Some(path) = &args.json {
+        write_json(
+            path,
+            &serde_json::json!({"dataset": args.dataset, "split": args.split, "depth": args.depth, "methods": results}),
+        )?;
     }
     Ok(())
 }

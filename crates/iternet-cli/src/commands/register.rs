@@ -10,8 +10,8 @@ use iternet_core::{PointCloud, Pose};
 use iternet_geometry::backproject::backproject;
 use iternet_geometry::rigid::pose_error;
 use iternet_geometry::voxel::voxel_downsample;
-use iternet_register::fusion::{PipelineConfig, PipelineResult, register_views};
-use iternet_register::icp::Method;
+use iternet_register::evaluate::MethodSpec;
+use iternet_register::fusion::{PipelineResult, register_views};
 use std::path::{Path, PathBuf};
 
 /// Register the views of a dataset scene (colour + depth + labels + intrinsics) into one
@@ -52,18 +52,13 @@ pub enum MethodArg {
 }
 
 impl MethodArg {
-    pub fn pipeline(self) -> PipelineConfig {
-        let (method, local) = match self {
-            MethodArg::Iternet => (Method::SevenD, true),
-            MethodArg::GlobalOnly => (Method::SevenD, false),
-            MethodArg::NoSemantic => (Method::ColorOnly, false),
-            MethodArg::Icp => (Method::PointToPoint, false),
-            MethodArg::IcpPlane => (Method::PointToPlane, false),
-        };
-        PipelineConfig {
-            method,
-            local,
-            ..PipelineConfig::default()
+    pub fn spec(self) -> MethodSpec {
+        match self {
+            MethodArg::Iternet => MethodSpec::Iternet,
+            MethodArg::GlobalOnly => MethodSpec::GlobalOnly,
+            MethodArg::NoSemantic => MethodSpec::NoSemantic,
+            MethodArg::Icp => MethodSpec::Icp,
+            MethodArg::IcpPlane => MethodSpec::IcpPlane,
         }
     }
 }
@@ -160,7 +155,7 @@ pub fn run(args: RegisterArgs) -> Result<()> {
         names.push(f.view.clone());
     }
     let start = std::time::Instant::now();
-    let result = register_views(&clouds, &args.method.pipeline())?;
+    let result = register_views(&clouds, &args.method.spec().pipeline())?;
     tracing::info!(
         "registered {} views in {:.2} s",
         clouds.len(),
