@@ -101,8 +101,8 @@ mod tests {
         // Low frequency: neighbouring pixels differ by far less than the full range.
         let max_step = a
             .data
-            .windows(2)
-            .map(|p| (p[0] - p[1]).abs())
+            .chunks(64)
+            .flat_map(|row| row.windows(2).map(|p| (p[0] - p[1]).abs()))
             .fold(0.0, f32::max);
         assert!(max_step < 0.01, "{max_step}");
     }

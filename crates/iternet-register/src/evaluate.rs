@@ -144,6 +144,7 @@ pub fn evaluate(
     methods: &[MethodSpec],
     depth: &DepthSource,
     voxel: f64,
+    global_init: Option<&crate::global::GlobalConfig>,
     on_scene: &dyn Fn(&str),
 ) -> Result<Vec<MethodSummary>, CoreError> {
     let frames_all = ds.frames(None)?;
@@ -173,7 +174,11 @@ pub fn evaluate(
             .transformed(&truth[0].inverse());
         for (mi, m) in methods.iter().enumerate() {
             let t = std::time::Instant::now();
-            let result = register_views(&clouds, &m.pipeline());
+            let cfg = PipelineConfig {
+                global_init: global_init.cloned(),
+                ..m.pipeline()
+            };
+            let result = register_views(&clouds, &cfg);
             let a = &mut acc[mi];
             a.seconds += t.elapsed().as_secs_f64();
             let Ok(result) = result else {

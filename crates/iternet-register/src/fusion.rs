@@ -1,6 +1,7 @@
 //! Sequential multi-view registration, the local per-label stage and fusion (paper §III-C).
 
 use crate::RegisterError;
+use crate::global::{GlobalConfig, global_register, view_gravity};
 use crate::icp::{IcpConfig, Method, RegistrationResult, Target, register_prepared};
 use iternet_core::{PointCloud, Pose};
 use iternet_geometry::rigid::pose_error;
@@ -20,6 +21,10 @@ pub struct PipelineConfig {
     pub local_max_deviation: (f64, f64),
     /// Same-label points closer than this are averaged when fusing (m).
     pub fusion_radius: f32,
+    /// With `Some`, each view is also initialised by the FPFH + RANSAC global registration
+    /// (label-aware, gravity-constrained); the ICP result with the higher fitness of the two
+    /// starts (previous view's pose, global estimate) is kept.
+    pub global_init: Option<GlobalConfig>,
 }
 
 impl Default for PipelineConfig {
@@ -31,6 +36,7 @@ impl Default for PipelineConfig {
             local_min_points: 200,
             local_max_deviation: (3.0, 0.05),
             fusion_radius: 0.015,
+            global_init: None,
         }
     }
 }
@@ -159,10 +165,31 @@ pub fn register_views(
         failure: None,
     }];
     let mut last_pose = Pose::identity();
+    let gravity0 = cfg.global_init.as_ref().map(|_| view_gravity(first));
     for (vi, view) in views.iter().enumerate().skip(1) {
         let target = Target::new(&fused, cfg.method);
-        match register_prepared(view, &target, &last_pose, &cfg.icp, cfg.method) {
-            Ok(global) => {
+        let mut starts = vec![last_pose];
+        if let (Some(gc), Some(g0)) = (&cfg.global_init, gravity0) {
+            match global_register(view, &fused, Some((view_gravity(view), g0)), gc) {
+                Ok((pose, _)) => starts.push(pose),
+                Err(e) => tracing::debug!("view {vi}: global initialiser failed: {e}"),
+            }
+        }
+        let mut best: Option<RegistrationResult> = None;
+        let mut last_error = None;
+        for start in &starts {
+            match register_prepared(view, &target, start, &cfg.icp, cfg.method) {
+                Ok(r) => {
+                    if best.as_ref().is_none_or(|b| r.fitness > b.fitness) {
+                        best = Some(r);
+                    }
+                }
+                Err(e) => last_error = Some(e.to_string()),
+            }
+        }
+        drop(target);
+        match best {
+            Some(global) => {
                 let pose = global.transformation;
                 let local = if cfg.local {
                     local_refine(view, &fused, &pose, cfg)
@@ -171,7 +198,6 @@ pub fn register_views(
                 };
                 let mut registered = apply_local(view, &pose, &local);
                 registered.set_view(vi as u8);
-                drop(target);
                 fuse(&mut fused, &mut weights, &registered, cfg.fusion_radius);
                 last_pose = pose;
                 results.push(ViewResult {
@@ -181,11 +207,11 @@ pub fn register_views(
                     failure: None,
                 });
             }
-            Err(e) => results.push(ViewResult {
+            None => results.push(ViewResult {
                 pose: None,
                 global: None,
                 local_labels: vec![],
-                failure: Some(e.to_string()),
+                failure: last_error,
             }),
         }
     }

@@ -34,7 +34,9 @@
 
 pub mod corrupt;
 pub mod evaluate;
+pub mod features;
 pub mod fusion;
+pub mod global;
 pub mod icp;
 
 /// Errors of registration.

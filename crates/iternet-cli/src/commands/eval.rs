@@ -47,6 +47,10 @@ pub struct RegistrationArgs {
     /// Voxel size (m) for down-sampling each view.
     #[arg(long, default_value_t = 0.02)]
     voxel: f64,
+    /// Initialisation: identity (each view from the previous view's estimate, as the paper) or
+    /// global (also try the FPFH + RANSAC initialiser, for wide baselines).
+    #[arg(long, default_value = "identity", value_parser = ["identity", "global"])]
+    init: String,
     /// Write the results as JSON.
     #[arg(long)]
     json: Option<PathBuf>,
@@ -259,7 +263,16 @@ fn registration(args: RegistrationArgs) -> Result<()> {
         ),
     };
     let pb = progress::bar(scenes.len() as u64, "scenes");
-    let results = evaluate(&ds, &scenes, &methods, &depth, args.voxel, &|_| pb.inc(1))?;
+    let global = (args.init == "global").then(iternet_register::global::GlobalConfig::default);
+    let results = evaluate(
+        &ds,
+        &scenes,
+        &methods,
+        &depth,
+        args.voxel,
+        global.as_ref(),
+        &|_| pb.inc(1),
+    )?;
     pb.finish_and_clear();
     let rows: Vec<Vec<String>> = results
         .iter()
@@ -278,9 +291,10 @@ fn registration(args: RegistrationArgs) -> Result<()> {
         })
         .collect();
     println!(
-        "{} scenes, depth {}:\n{}",
+        "{} scenes, depth {}, init {}:\n{}",
         scenes.len(),
         args.depth,
+        args.init,
         iternet_eval::table::render(
             &[
                 "method",
@@ -299,7 +313,7 @@ fn registration(args: RegistrationArgs) -> Result<()> {
     if let Some(path) = &args.json {
         write_json(
             path,
-            &serde_json::json!({"dataset": args.dataset, "split": args.split, "depth": args.depth, "methods": results}),
+            &serde_json::json!({"dataset": args.dataset, "split": args.split, "depth": args.depth, "init": args.init, "methods": results}),
         )?;
     }
     Ok(())

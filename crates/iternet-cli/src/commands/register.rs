@@ -29,6 +29,10 @@ pub struct RegisterArgs {
     /// Registration method.
     #[arg(long, value_enum, default_value_t = MethodArg::Iternet)]
     method: MethodArg,
+    /// Initialisation: identity (each view from the previous view's estimate) or global (also
+    /// FPFH + RANSAC, label-aware and gravity-constrained, for wide baselines).
+    #[arg(long, default_value = "identity", value_parser = ["identity", "global"])]
+    init: String,
     /// Voxel size (m) for down-sampling each view before registration.
     #[arg(long, default_value_t = 0.02)]
     voxel: f64,
@@ -155,7 +159,11 @@ pub fn run(args: RegisterArgs) -> Result<()> {
         names.push(f.view.clone());
     }
     let start = std::time::Instant::now();
-    let result = register_views(&clouds, &args.method.spec().pipeline())?;
+    let mut cfg = args.method.spec().pipeline();
+    if args.init == "global" {
+        cfg.global_init = Some(iternet_register::global::GlobalConfig::default());
+    }
+    let result = register_views(&clouds, &cfg)?;
     tracing::info!(
         "registered {} views in {:.2} s",
         clouds.len(),
