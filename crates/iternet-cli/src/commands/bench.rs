@@ -18,6 +18,26 @@ pub enum BenchCommand {
     /// million samples per CPU-second; --export writes the same scene for
     /// scripts/bench_mitsuba.py.
     Render(RenderBenchArgs),
+    /// Two-view registration on a fixed pair of ~200k-point clouds of the benchmark room (the
+    /// second camera 10° and 20 cm from the first): time and pose error per method; --export
+    /// writes the pair as PLY for scripts/bench_open3d.py.
+    Register(RegisterBenchArgs),
+}
+
+#[derive(Args, Debug)]
+pub struct RegisterBenchArgs {
+    /// Render width (height = 3/4); 576 gives ~249k points per view.
+    #[arg(long, default_value_t = 576)]
+    width: usize,
+    /// Registration threads (default: all cores).
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Export source.ply, target.ply and truth.json here.
+    #[arg(long)]
+    export: Option<PathBuf>,
+    /// Write the results as JSON.
+    #[arg(long)]
+    json: Option<PathBuf>,
 }
 
 #[derive(Args, Debug)]
@@ -55,6 +75,7 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
     match cmd {
         BenchCommand::Hha(a) => bench_hha(a),
         BenchCommand::Render(a) => bench_render(a),
+        BenchCommand::Register(a) => bench_register(a),
     }
 }
 
@@ -120,6 +141,119 @@ fn bench_render(args: RenderBenchArgs) -> Result<()> {
     );
     if let Some(path) = &args.json {
         super::write_json(path, &r)?;
+    }
+    Ok(())
+}
+
+fn bench_register(args: RegisterBenchArgs) -> Result<()> {
+    use iternet_core::ply::{PlyFormat, write_ply};
+    use iternet_geometry::backproject::backproject;
+    use iternet_geometry::rigid::pose_error;
+    use iternet_register::icp::{IcpConfig, Method, register};
+    use iternet_synth::render::{RenderScene, RenderSettings};
+    if let Some(t) = args.threads {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(t.max(1))
+            .build_global()
+            .ok();
+    }
+    let (w, h) = (args.width, args.width * 3 / 4);
+    let (geometry, _, pose_a) = iternet_synth::bench::benchmark_scene(w, h);
+    let k = Intrinsics::from_horizontal_fov(w, h, 60f64.to_radians());
+    // The second camera: 10° about the vertical and 20 cm sideways.
+    let offset = nalgebra::Isometry3::new(
+        nalgebra::Vector3::new(0.2, 0.0, 0.0),
+        nalgebra::Vector3::new(0.0, 10f64.to_radians(), 0.0),
+    );
+    let pose_b = pose_a * offset;
+    let scene = RenderScene::new(&geometry);
+    let mut clouds = Vec::new();
+    for pose in [&pose_a, &pose_b] {
+        let r = scene.render(
+            &k,
+            pose,
+            &RenderSettings {
+                spp: 4,
+                max_depth: 3,
+                seed: 3,
+            },
+        );
+        let exposure = iternet_synth::denoise::auto_exposure(&r.radiance);
+        let rgb = iternet_core::ImageBuf::from_vec(
+            w,
+            h,
+            iternet_synth::denoise::tonemap(&r.radiance, exposure),
+        )
+        .expect("sized");
+        let depth = iternet_core::ImageBuf::from_vec(w, h, r.depth.clone()).expect("sized");
+        let labels = iternet_core::ImageBuf::from_vec(w, h, r.label.clone()).expect("sized");
+        clouds.push(backproject(&depth, &k, Some(&rgb), Some(&labels))?);
+    }
+    let (target, source) = (&clouds[0], &clouds[1]);
+    let truth = pose_a.inverse() * pose_b; // T_target_from_source
+    if let Some(dir) = &args.export {
+        write_ply(
+            &dir.join("target.ply"),
+            target,
+            PlyFormat::BinaryLittleEndian,
+        )?;
+        write_ply(
+            &dir.join("source.ply"),
+            source,
+            PlyFormat::BinaryLittleEndian,
+        )?;
+        super::write_json(
+            &dir.join("truth.json"),
+            &serde_json::json!({"T_target_from_source": iternet_core::camera::pose_to_rows(&truth)}),
+        )?;
+    }
+    println!(
+        "pair: {} and {} points, {} threads, initial offset 10° / 20 cm",
+        source.len(),
+        target.len(),
+        rayon::current_num_threads()
+    );
+    let mut results = Vec::new();
+    for method in [
+        Method::SevenD,
+        Method::PointToPlane,
+        Method::ColorOnly,
+        Method::PointToPoint,
+    ] {
+        let t = Instant::now();
+        let r = register(
+            source,
+            target,
+            &nalgebra::Isometry3::identity(),
+            &IcpConfig::default(),
+            method,
+        );
+        let secs = t.elapsed().as_secs_f64();
+        match r {
+            Ok(r) => {
+                let (rot, tr) = pose_error(&r.transformation, &truth);
+                println!(
+                    "{:<15} {:>7.2} s  rotation error {:.4}°  translation error {:.3} cm  fitness {:.3}  ({} iterations)",
+                    method.name(),
+                    secs,
+                    rot,
+                    100.0 * tr,
+                    r.fitness,
+                    r.iterations
+                );
+                results.push(serde_json::json!({"method": method.name(), "seconds": secs, "rotation_deg": rot, "translation_m": tr, "fitness": r.fitness, "iterations": r.iterations}));
+            }
+            Err(e) => {
+                println!("{:<15} {:>7.2} s  failed: {e}", method.name(), secs);
+                results.push(serde_json::json!({"method": method.name(), "seconds": secs, "failed": e.to_string()}));
+            }
+        }
+    }
+    if let Some(path) = &args.json {
+        super::write_json(
+            path,
+            &serde_json::json!({"source_points": source.len(), "target_points": target.len(), "threads": rayon::current_num_threads(), "results": results}),
+        )?;
     }
     Ok(())
 }
