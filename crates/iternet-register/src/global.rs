@@ -77,11 +77,11 @@ pub fn global_register(
         .into_par_iter()
         .filter_map(|i| {
             let mut best = (usize::MAX, f32::INFINITY);
-            for j in 0..t.len() {
-                if cfg.label_aware && s.labels[i] != t.labels[j] {
+            for (j, (fj, &lj)) in ft.iter().zip(&t.labels).enumerate() {
+                if cfg.label_aware && s.labels[i] != lj {
                     continue;
                 }
-                let d: f32 = (0..FPFH_DIM).map(|b| (fs[i][b] - ft[j][b]).powi(2)).sum();
+                let d: f32 = (0..FPFH_DIM).map(|b| (fs[i][b] - fj[b]).powi(2)).sum();
                 if d < best.1 {
                     best = (j, d);
                 }
@@ -123,10 +123,12 @@ pub fn global_register(
         let Ok(pose) = fit_rigid(&idx.map(|k| sp[k]), &idx.map(|k| tp[k]), None) else {
             continue;
         };
-        if let (Some(c), Some((gs, gt))) = (cos_tol, gravity) {
-            if (pose.rotation * gs).dot(&gt) < c {
-                continue;
-            }
+        let tilted = match (cos_tol, gravity) {
+            (Some(c), Some((gs, gt))) => (pose.rotation * gs).dot(&gt) < c,
+            _ => false,
+        };
+        if tilted {
+            continue;
         }
         let inliers = sp
             .iter()
