@@ -143,6 +143,11 @@ impl LabelIndex {
 
     /// The same-label point within `radius` (3D) that minimises the 6D distance
     /// `‖Δxyz‖² + w1 ‖Δrgb‖²`; `colors` are those of the indexed cloud, rgb in 0..=255.
+    ///
+    /// Exact, and usually cheap: the 6D cost of a candidate is at least its squared 3D
+    /// distance, so once the `k` nearest same-label points have been scored, any farther point
+    /// can only win if the `k`-th distance is still below the best cost; only then are all
+    /// points within `radius` enumerated.
     pub fn best_match(
         &self,
         label: u8,
@@ -152,9 +157,11 @@ impl LabelIndex {
         w1: f32,
         radius: f32,
     ) -> Option<Match> {
-        let mut best: Option<Match> = None;
-        for (index, d2) in self.within(label, p, radius) {
-            let c = colors[index];
+        const K: usize = 8;
+        let (index, members) = self.per_label[label as usize].as_ref()?;
+        let score = |best: &mut Option<Match>, local: usize, d2: f32| {
+            let gi = members[local];
+            let c = colors[gi];
             let dc: f32 = (0..3)
                 .map(|k| {
                     let d = (c[k] as f32 - color[k] as f32) / 255.0;
@@ -162,13 +169,29 @@ impl LabelIndex {
                 })
                 .sum();
             let d6 = d2 + w1 * dc;
-            if best.is_none_or(|b| d6 < b.dist2_6d || (d6 == b.dist2_6d && index < b.index)) {
-                best = Some(Match {
-                    index,
+            if best.is_none_or(|b| d6 < b.dist2_6d || (d6 == b.dist2_6d && gi < b.index)) {
+                *best = Some(Match {
+                    index: gi,
                     dist2_xyz: d2,
                     dist2_6d: d6,
                 });
             }
+        };
+        let r2 = radius * radius;
+        let near = index.nearest_k(p, K);
+        let mut best = None;
+        for &(i, d2) in near.iter().filter(|(_, d2)| *d2 <= r2) {
+            score(&mut best, i, d2);
+        }
+        let exhausted = near.len() < K || near.last().is_some_and(|&(_, d2)| d2 > r2);
+        let settled =
+            best.is_some_and(|b: Match| near.last().is_some_and(|&(_, d2)| d2 > b.dist2_6d));
+        if exhausted || settled {
+            return best;
+        }
+        let mut best = None;
+        for (i, d2) in index.within(p, radius) {
+            score(&mut best, i, d2);
         }
         best
     }

@@ -69,6 +69,11 @@ pub fn local_refine(
     cfg: &PipelineConfig,
 ) -> Vec<(u8, Pose)> {
     let mut out = Vec::new();
+    // Starting from the global pose, only the final (exact, 5 cm) stage is needed.
+    let icp = IcpConfig {
+        coarse_gates: Vec::new(),
+        ..cfg.icp.clone()
+    };
     let hs = source.label_histogram();
     let ht = target.label_histogram();
     for label in 0..=40u8 {
@@ -84,7 +89,7 @@ pub fn local_refine(
         };
         let (s, t) = (pick(source), pick(target));
         let prepared = Target::new(&t, cfg.method);
-        let Ok(r) = register_prepared(&s, &prepared, global, &cfg.icp, cfg.method) else {
+        let Ok(r) = register_prepared(&s, &prepared, global, &icp, cfg.method) else {
             continue;
         };
         let (rot, tr) = pose_error(&r.transformation, global);
