@@ -34,7 +34,7 @@ impl Default for PipelineConfig {
             method: Method::SevenD,
             local: true,
             local_min_points: 200,
-            local_max_deviation: (3.0, 0.05),
+            local_max_deviation: (5.0, 0.15),
             fusion_radius: 0.015,
             global_init: None,
         }

@@ -206,17 +206,21 @@ pub fn register_prepared(
     let mut iterations = 0;
     let mut converged = false;
     let mut pairs: Vec<(usize, usize)> = Vec::new();
-    // Stages: (coarse gate, or None for the exact final metric; source stride). The final
-    // metric first runs on every 4th source point (cheap iterations while the pose still
-    // moves), then on all points.
+    // Stages: (coarse gate, or None for the exact final metric; source stride). Coarse stages
+    // use a sub-sample of at most ~`COARSE_POINTS` source points, the final metric first runs on
+    // every `sub_stride`-th point (at most ~`SUBSAMPLED_POINTS`; cheap iterations while the pose still moves), then polishes on all.
+    const COARSE_POINTS: usize = 30_000;
+    const SUBSAMPLED_POINTS: usize = 50_000;
+    let coarse_stride = source.len().div_ceil(COARSE_POINTS).max(1);
+    let sub_stride = source.len().div_ceil(SUBSAMPLED_POINTS).max(4);
     let mut stages: Vec<(Option<f32>, usize)> = cfg
         .coarse_gates
         .iter()
         .filter(|&&g| g > cfg.max_distance)
-        .map(|&g| (Some(g), 1))
+        .map(|&g| (Some(g), coarse_stride))
         .collect();
     if source.len() >= 16 * cfg.min_correspondences {
-        stages.push((None, 4));
+        stages.push((None, sub_stride));
     }
     stages.push((None, 1));
     let n_stages = stages.len();

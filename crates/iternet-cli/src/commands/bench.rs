@@ -173,16 +173,18 @@ fn bench_register(args: RegisterBenchArgs) -> Result<()> {
             &k,
             pose,
             &RenderSettings {
-                spp: 4,
+                spp: 16,
                 max_depth: 3,
                 seed: 3,
             },
         );
-        let exposure = iternet_synth::denoise::auto_exposure(&r.radiance);
+        // Photo-like colour: denoised 16 spp.
+        let radiance = iternet_synth::denoise::denoise(&r, &Default::default());
+        let exposure = iternet_synth::denoise::auto_exposure(&radiance);
         let rgb = iternet_core::ImageBuf::from_vec(
             w,
             h,
-            iternet_synth::denoise::tonemap(&r.radiance, exposure),
+            iternet_synth::denoise::tonemap(&radiance, exposure),
         )
         .expect("sized");
         let depth = iternet_core::ImageBuf::from_vec(w, h, r.depth.clone()).expect("sized");
