@@ -76,12 +76,35 @@ pub fn write_obj(path: &Path, g: &SceneGeometry) -> Result<(), CoreError> {
             for v in &p.vertices {
                 writeln!(w, "v {} {} {}", v.x, v.y, v.z).map_err(err)?;
             }
-            let idx: Vec<String> = (0..p.vertices.len())
-                .map(|i| (vcount + i + 1).to_string())
-                .collect();
-            writeln!(w, "f {}", idx.join(" ")).map_err(err)?;
+            // Fan triangles, as the renderer uses (some loaders skip polygons).
+            for k in 1..p.vertices.len() - 1 {
+                writeln!(w, "f {} {} {}", vcount + 1, vcount + k + 1, vcount + k + 2)
+                    .map_err(err)?;
+            }
             vcount += p.vertices.len();
         }
         Ok(())
     })
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn obj_holds_every_triangle_and_one_group_per_object() {
+        let layout = crate::layout::generate(3, crate::layout::RoomType::Office);
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("scene.obj");
+        super::write_obj(&path, &layout.geometry).unwrap();
+        let text = std::fs::read_to_string(&path).unwrap();
+        let faces = text.lines().filter(|l| l.starts_with("f ")).count();
+        assert_eq!(faces, layout.geometry.triangles().len());
+        let groups: std::collections::BTreeSet<&str> =
+            text.lines().filter(|l| l.starts_with("g ")).collect();
+        let used: std::collections::BTreeSet<u32> =
+            layout.geometry.patches.iter().map(|p| p.instance).collect();
+        assert_eq!(groups.len(), used.len());
+        let mtl = std::fs::read_to_string(path.with_extension("mtl")).unwrap();
+        assert!(mtl.contains("newmtl wall__") && mtl.contains("newmtl floor__"));
+        assert!(text.contains("mtllib scene.mtl"));
+    }
 }
