@@ -112,12 +112,7 @@ fn bench_hha(args: HhaBenchArgs) -> Result<()> {
 }
 
 fn bench_render(args: RenderBenchArgs) -> Result<()> {
-    if let Some(t) = args.threads {
-        rayon::ThreadPoolBuilder::new()
-            .num_threads(t.max(1))
-            .build_global()
-            .ok();
-    }
+    super::set_threads(args.threads);
     if let Some(dir) = &args.export {
         iternet_synth::bench::export(dir, args.width, args.height, args.spp, args.max_depth)
             .with_context(|| format!("exporting the benchmark scene to {}", dir.display()))?;
@@ -151,12 +146,7 @@ fn bench_register(args: RegisterBenchArgs) -> Result<()> {
     use iternet_geometry::rigid::pose_error;
     use iternet_register::icp::{IcpConfig, Method, register};
     use iternet_synth::render::{RenderScene, RenderSettings};
-    if let Some(t) = args.threads {
-        rayon::ThreadPoolBuilder::new()
-            .num_threads(t.max(1))
-            .build_global()
-            .ok();
-    }
+    super::set_threads(args.threads);
     let (w, h) = (args.width, args.width * 3 / 4);
     let (geometry, _, pose_a) = iternet_synth::bench::benchmark_scene(w, h);
     let k = Intrinsics::from_horizontal_fov(w, h, 60f64.to_radians());

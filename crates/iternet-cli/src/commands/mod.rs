@@ -39,3 +39,14 @@ pub fn require_extension(path: &Path, extensions: &[&str], what: &str) -> Result
     }
     Ok(())
 }
+
+/// Sets the size of the global worker pool (`--threads`); `None` keeps one thread per core.
+pub fn set_threads(threads: Option<usize>) {
+    if let Some(t) = threads {
+        // Fails only if the pool was already built, in which case it keeps its size.
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(t.max(1))
+            .build_global()
+            .ok();
+    }
+}

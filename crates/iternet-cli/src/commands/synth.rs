@@ -131,12 +131,7 @@ pub fn run(args: SynthArgs) -> Result<()> {
         export_obj: args.export_obj,
     };
     config.validate()?;
-    if let Some(t) = args.threads {
-        rayon::ThreadPoolBuilder::new()
-            .num_threads(t.max(1))
-            .build_global()
-            .ok();
-    }
+    super::set_threads(args.threads);
     let my_scenes = (0..config.scenes).filter(|&k| shard.contains(k)).count();
     tracing::info!(
         "rendering {my_scenes} of {} scenes (shard {}/{}) × {} views at {}x{}, {} spp → {}",
