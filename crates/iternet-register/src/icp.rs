@@ -72,7 +72,7 @@ impl Default for IcpConfig {
             coarse_gates: vec![0.4, 0.2, 0.1],
             coarse_iterations: 15,
             coarse_epsilon: 1e-4,
-            polish_iterations: 4,
+            polish_iterations: 1,
         }
     }
 }
@@ -226,6 +226,7 @@ pub fn register_prepared(
     let n_stages = stages.len();
     for (si, &(gate, stride)) in stages.iter().enumerate() {
         converged = false;
+        let mut previous_step: Option<Vector6<f64>> = None;
         let (max_iter, eps) = match (gate, stride) {
             (Some(_), _) => (cfg.coarse_iterations, cfg.coarse_epsilon),
             // The full-resolution pass after a converged sub-sampled pass only polishes.
@@ -272,11 +273,32 @@ pub fn register_prepared(
                         .map_err(|e| RegisterError::Degenerate(e.to_string()))?
                 }
             };
-            pose = step * pose;
             if step.rotation.angle() < eps && step.translation.vector.norm() < eps {
+                pose = step * pose;
                 converged = true;
                 break;
             }
+            // Point-to-point updates creep along planes in ever smaller, aligned steps; when two
+            // successive steps point the same way, take the step twice (the line extrapolation
+            // of Besl & McKay 1992, §IV-C, in its simplest form). The next correspondence pass
+            // corrects any overshoot.
+            let v = Vector6::new(
+                step.rotation.scaled_axis().x,
+                step.rotation.scaled_axis().y,
+                step.rotation.scaled_axis().z,
+                step.translation.vector.x,
+                step.translation.vector.y,
+                step.translation.vector.z,
+            );
+            let aligned = method != Method::PointToPlane
+                && previous_step
+                    .is_some_and(|u: Vector6<f64>| u.dot(&v) > 0.95 * u.norm() * v.norm());
+            pose = if aligned {
+                step * step * pose
+            } else {
+                step * pose
+            };
+            previous_step = Some(v);
         }
         tracing::debug!(
             "ICP {} stage gate {:?} stride {stride}: {} iterations in {:.3} s, {} correspondences",
