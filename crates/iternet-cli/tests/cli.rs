@@ -426,3 +426,64 @@ fn demo_reconstructs_a_room_and_refuses_to_overwrite() {
     assert_fails(&o, "exists; pass --force");
     assert!(out.join("report.html").exists());
 }
+
+#[test]
+fn register_views_from_directories() {
+    let dir = tempfile::tempdir().unwrap();
+    let ds = dir.path().join("ds");
+    let o = iternet(&[
+        "synth",
+        "--out",
+        s(&ds),
+        "--scenes",
+        "1",
+        "--views",
+        "3",
+        "--width",
+        "96",
+        "--height",
+        "72",
+        "--spp",
+        "1",
+        "--baseline",
+        "narrow",
+        "--seed",
+        "4",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let views: Vec<PathBuf> = (0..3)
+        .map(|v| ds.join(format!("scenes/000000/views/{v:02}")))
+        .collect();
+    let out = dir.path().join("reg");
+    let mut args = vec!["register", "--out", s(&out), "--views"];
+    args.extend(views.iter().map(|p| s(p)));
+    let o = iternet(&args);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let poses: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("poses.json")).unwrap()).unwrap();
+    let v = poses["views"].as_array().unwrap();
+    assert_eq!(v.len(), 3);
+    for view in v {
+        assert_eq!(view["error"]["success"], true, "{view}");
+    }
+    // One view: its cloud, no registration.
+    let one = dir.path().join("one");
+    let o = iternet(&["register", "--out", s(&one), "--views", s(&views[0])]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(read_ply(&one.join("scene.ply")).unwrap().0.len() > 100);
+    // A view directory without camera.json nor --intrinsics.
+    let bare = dir.path().join("bare");
+    std::fs::create_dir_all(&bare).unwrap();
+    for f in ["rgb.png", "depth.png"] {
+        std::fs::copy(views[1].join(f), bare.join(f)).unwrap();
+    }
+    let o = iternet(&[
+        "register",
+        "--out",
+        s(&dir.path().join("x")),
+        "--views",
+        s(&views[0]),
+        s(&bare),
+    ]);
+    assert_fails(&o, "no camera.json and no --intrinsics");
+}

@@ -20,12 +20,19 @@ use std::path::{Path, PathBuf};
 /// the dataset's poses) and view_NN.ply (each registered view).
 #[derive(Args, Debug)]
 pub struct RegisterArgs {
-    /// Dataset directory (iternet-rgbd).
+    /// View directories, in order, each with rgb.png, depth.png (16-bit mm), optional
+    /// label.png, and camera.json or the --intrinsics flag (the iternet-rgbd view layout).
+    #[arg(long, num_args = 1.., conflicts_with_all = ["dataset", "scene"], required_unless_present = "dataset")]
+    views: Vec<PathBuf>,
+    /// Intrinsics fx,fy,cx,cy for --views directories without camera.json.
     #[arg(long)]
-    dataset: PathBuf,
-    /// Scene id.
+    intrinsics: Option<String>,
+    /// Dataset directory (iternet-rgbd); with --scene.
+    #[arg(long, requires = "scene")]
+    dataset: Option<PathBuf>,
+    /// Scene id of --dataset.
     #[arg(long)]
-    scene: String,
+    scene: Option<String>,
     /// Registration method.
     #[arg(long, value_enum, default_value_t = MethodArg::Iternet)]
     method: MethodArg,
@@ -133,30 +140,68 @@ pub fn write_outputs(
 }
 
 pub fn run(args: RegisterArgs) -> Result<()> {
-    let ds = Dataset::open(&args.dataset)?;
-    let frames: Vec<_> = ds
-        .frames(None)?
-        .into_iter()
-        .filter(|f| f.scene == args.scene)
-        .collect();
-    if frames.is_empty() {
-        bail!(
-            "{}: scene '{}' has no view",
-            args.dataset.display(),
-            args.scene
-        );
-    }
     let mut clouds = Vec::new();
     let mut truth = Vec::new();
     let mut names = Vec::new();
-    for f in &frames {
-        let frame = ds.load(f)?;
-        clouds.push(
-            frame_cloud(&frame, args.voxel)
-                .with_context(|| format!("view {} of scene {}", f.view, f.scene))?,
-        );
-        truth.push(frame.camera.world_from_camera);
-        names.push(f.view.clone());
+    let have_truth;
+    if let (Some(dataset), Some(scene)) = (&args.dataset, &args.scene) {
+        let ds = Dataset::open(dataset)?;
+        let frames: Vec<_> = ds
+            .frames(None)?
+            .into_iter()
+            .filter(|f| &f.scene == scene)
+            .collect();
+        if frames.is_empty() {
+            bail!("{}: scene '{scene}' has no view", dataset.display());
+        }
+        for f in &frames {
+            let frame = ds.load(f)?;
+            clouds.push(
+                frame_cloud(&frame, args.voxel)
+                    .with_context(|| format!("view {} of scene {}", f.view, f.scene))?,
+            );
+            truth.push(frame.camera.world_from_camera);
+            names.push(f.view.clone());
+        }
+        have_truth = true;
+    } else {
+        for dir in &args.views {
+            let label = dir.join("label.png");
+            let camera_path = dir.join("camera.json");
+            let frame = iternet_core::dataset::load_frame(
+                &dir.join("rgb.png"),
+                &dir.join("depth.png"),
+                label.exists().then_some(label.as_path()),
+                iternet_core::io::DepthEncoding::MILLIMETRES,
+                |w, h| match (&args.intrinsics, camera_path.exists()) {
+                    (Some(text), _) => Ok(iternet_core::camera::Camera {
+                        intrinsics: iternet_core::Intrinsics::parse(text, w, h)
+                            .map_err(|m| iternet_core::CoreError::invalid(dir, m))?,
+                        world_from_camera: Pose::identity(),
+                    }),
+                    (None, true) => iternet_core::camera::Camera::read(&camera_path),
+                    (None, false) => Err(iternet_core::CoreError::invalid(
+                        dir,
+                        "no camera.json and no --intrinsics",
+                    )),
+                },
+            )?;
+            clouds.push(
+                frame_cloud(&frame, args.voxel)
+                    .with_context(|| format!("view {}", dir.display()))?,
+            );
+            truth.push(frame.camera.world_from_camera);
+            names.push(
+                dir.file_name()
+                    .map(|n| n.to_string_lossy().into_owned())
+                    .unwrap_or_default(),
+            );
+        }
+        // Poses in camera.json files are compared only if they are not all identity.
+        have_truth = args.intrinsics.is_none() && truth.iter().any(|p| p != &Pose::identity());
+    }
+    if clouds.len() == 1 {
+        tracing::warn!("one view: writing its cloud without registration");
     }
     let start = std::time::Instant::now();
     let mut cfg = args.method.spec().pipeline();
@@ -175,7 +220,13 @@ pub fn run(args: RegisterArgs) -> Result<()> {
             result.views[1].failure.clone().unwrap_or_default()
         );
     }
-    let summary = write_outputs(&args.out, &clouds, &names, &result, Some(&truth))?;
+    let summary = write_outputs(
+        &args.out,
+        &clouds,
+        &names,
+        &result,
+        have_truth.then_some(truth.as_slice()),
+    )?;
     for v in summary["views"].as_array().unwrap() {
         match (&v["error"], &v["unregistered"]) {
             (serde_json::Value::Object(e), _) => println!(
