@@ -66,6 +66,36 @@ pub fn backproject_with_pixels(
     Ok((cloud, pixels))
 }
 
+/// Removes flying pixels: a valid pixel whose depth differs from a valid 4-neighbour by more
+/// than `relative` × its depth lies on a depth discontinuity, where sensors and networks
+/// interpolate between foreground and background; it is set invalid.
+pub fn remove_flying_pixels(depth: &DepthMap, relative: f32) -> DepthMap {
+    let (w, h) = depth.size();
+    let mut out = depth.clone();
+    for v in 0..h {
+        for u in 0..w {
+            let z = *depth.get(u, v);
+            if !is_valid_depth(z) {
+                continue;
+            }
+            let jump = [(1i64, 0i64), (-1, 0), (0, 1), (0, -1)]
+                .iter()
+                .any(|(du, dv)| {
+                    let (uu, vv) = (u as i64 + du, v as i64 + dv);
+                    if uu < 0 || vv < 0 || uu >= w as i64 || vv >= h as i64 {
+                        return false;
+                    }
+                    let zn = *depth.get(uu as usize, vv as usize);
+                    is_valid_depth(zn) && (zn - z).abs() > relative * z
+                });
+            if jump {
+                *out.get_mut(u, v) = 0.0;
+            }
+        }
+    }
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -85,6 +115,18 @@ mod tests {
             assert!((q[0] - (i % 8) as f64).abs() < 1e-5 && (q[1] - (i / 8) as f64).abs() < 1e-5);
         }
         assert!(cloud.labels.iter().all(|&l| l == 7));
+        let mut step = DepthMap::filled(8, 6, 1.0);
+        for v in 0..6 {
+            for u in 4..8 {
+                *step.get_mut(u, v) = 3.0;
+            }
+        }
+        let cleaned = remove_flying_pixels(&step, 0.05);
+        assert_eq!(
+            cleaned.valid_count(),
+            48 - 12,
+            "both sides of the edge are dropped"
+        );
         let bad = ImageBuf::filled(4, 6, [0u8; 3]);
         assert!(backproject(&depth, &k, Some(&bad), None).is_err());
     }

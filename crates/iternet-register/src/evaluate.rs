@@ -60,9 +60,12 @@ impl MethodSpec {
             MethodSpec::Icp => (Method::PointToPoint, false),
             MethodSpec::IcpPlane => (Method::PointToPlane, false),
         };
+        // The full method also cleans each view by the plane constraint before fusion.
+        let filter = (self == MethodSpec::Iternet).then(crate::filter::FilterConfig::default);
         PipelineConfig {
             method,
             local,
+            filter,
             ..PipelineConfig::default()
         }
     }

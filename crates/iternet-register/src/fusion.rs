@@ -1,6 +1,7 @@
 //! Sequential multi-view registration, the local per-label stage and fusion (paper §III-C).
 
 use crate::RegisterError;
+use crate::filter::{FilterConfig, filter_view};
 use crate::global::{GlobalConfig, global_register, view_gravity};
 use crate::icp::{IcpConfig, Method, RegistrationResult, Target, register_prepared};
 use iternet_core::{PointCloud, Pose};
@@ -25,6 +26,8 @@ pub struct PipelineConfig {
     /// (label-aware, gravity-constrained); the ICP result with the higher fitness of the two
     /// starts (previous view's pose, global estimate) is kept.
     pub global_init: Option<GlobalConfig>,
+    /// Plane-constraint filtering and outlier removal of each view before registration.
+    pub filter: Option<FilterConfig>,
 }
 
 impl Default for PipelineConfig {
@@ -37,6 +40,7 @@ impl Default for PipelineConfig {
             local_max_deviation: (5.0, 0.15),
             fusion_radius: 0.015,
             global_init: None,
+            filter: None,
         }
     }
 }
@@ -157,6 +161,14 @@ pub fn register_views(
     views: &[PointCloud],
     cfg: &PipelineConfig,
 ) -> Result<PipelineResult, RegisterError> {
+    let filtered: Vec<PointCloud>;
+    let views = match &cfg.filter {
+        Some(fc) => {
+            filtered = views.iter().map(|v| filter_view(v, fc).0).collect();
+            filtered.as_slice()
+        }
+        None => views,
+    };
     let Some(first) = views.first() else {
         return Err(RegisterError::Degenerate("no view to register".into()));
     };

@@ -35,6 +35,7 @@
 pub mod corrupt;
 pub mod evaluate;
 pub mod features;
+pub mod filter;
 pub mod fusion;
 pub mod global;
 pub mod icp;
