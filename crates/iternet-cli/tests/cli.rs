@@ -9,15 +9,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 fn shared_data() -> PathBuf {
-    let dir = std::env::var_os("ITERNET_SHARED_DATA")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data"));
-    assert!(
-        dir.is_dir(),
-        "reference data not found at {} (set ITERNET_SHARED_DATA)",
-        dir.display()
-    );
-    dir
+    iternet_core::reference::shared_data_dir().unwrap()
 }
 
 fn iternet(args: &[&str]) -> Output {

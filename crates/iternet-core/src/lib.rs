@@ -37,6 +37,7 @@ pub mod image_buf;
 pub mod io;
 pub mod labels;
 pub mod ply;
+pub mod reference;
 pub mod viz;
 
 pub use camera::{Intrinsics, Pose};

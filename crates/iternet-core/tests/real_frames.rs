@@ -5,16 +5,9 @@ use iternet_core::io::{DepthEncoding, check_same_size, read_depth, read_rgb};
 use std::path::PathBuf;
 
 fn single() -> PathBuf {
-    let dir = std::env::var_os("ITERNET_SHARED_DATA")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data"))
-        .join("rgbd-frames/single");
-    assert!(
-        dir.is_dir(),
-        "reference data not found at {}",
-        dir.display()
-    );
-    dir
+    iternet_core::reference::shared_data_dir()
+        .unwrap()
+        .join("rgbd-frames/single")
 }
 
 #[test]

@@ -5,12 +5,10 @@ use criterion::{Criterion, criterion_group, criterion_main};
 use iternet_core::Intrinsics;
 use iternet_core::io::{DepthEncoding, read_depth, read_u16};
 use iternet_geometry::hha::{HhaConfig, encode};
-use std::path::PathBuf;
 
 fn bench_hha(c: &mut Criterion) {
-    let dir = std::env::var_os("ITERNET_SHARED_DATA")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data"))
+    let dir = iternet_core::reference::shared_data_dir()
+        .expect("reference data")
         .join("hha-nyu");
     let depth = read_depth(
         &dir.join("depth.png"),

@@ -8,15 +8,7 @@ use iternet_geometry::hha::{HhaConfig, encode};
 use std::path::PathBuf;
 
 fn shared_data() -> PathBuf {
-    let dir = std::env::var_os("ITERNET_SHARED_DATA")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data"));
-    assert!(
-        dir.join("hha-nyu").is_dir(),
-        "reference data not found at {} (set ITERNET_SHARED_DATA)",
-        dir.display()
-    );
-    dir
+    iternet_core::reference::shared_data_dir().unwrap()
 }
 
 #[test]

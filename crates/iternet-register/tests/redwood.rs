@@ -13,16 +13,9 @@ use iternet_register::icp::Method;
 use std::path::PathBuf;
 
 fn redwood() -> PathBuf {
-    let dir = std::env::var_os("ITERNET_SHARED_DATA")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data"))
-        .join("rgbd-frames/redwood");
-    assert!(
-        dir.is_dir(),
-        "reference data not found at {}",
-        dir.display()
-    );
-    dir
+    iternet_core::reference::shared_data_dir()
+        .unwrap()
+        .join("rgbd-frames/redwood")
 }
 
 #[test]
