@@ -70,7 +70,7 @@ impl Default for IcpConfig {
             epsilon: 1e-5,
             min_correspondences: 30,
             coarse_gates: vec![0.4, 0.2, 0.1],
-            coarse_iterations: 15,
+            coarse_iterations: 10,
             coarse_epsilon: 1e-4,
             polish_iterations: 1,
         }
@@ -210,7 +210,7 @@ pub fn register_prepared(
     // use a sub-sample of at most ~`COARSE_POINTS` source points, the final metric first runs on
     // every `sub_stride`-th point (at most ~`SUBSAMPLED_POINTS`; cheap iterations while the pose still moves), then polishes on all.
     const COARSE_POINTS: usize = 30_000;
-    const SUBSAMPLED_POINTS: usize = 50_000;
+    const SUBSAMPLED_POINTS: usize = 25_000;
     let coarse_stride = source.len().div_ceil(COARSE_POINTS).max(1);
     let sub_stride = source.len().div_ceil(SUBSAMPLED_POINTS).max(4);
     let mut stages: Vec<(Option<f32>, usize)> = cfg
