@@ -463,6 +463,46 @@ fn register_views_from_directories() {
     let o = iternet(&["register", "--out", s(&one), "--views", s(&views[0])]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     assert!(read_ply(&one.join("scene.ply")).unwrap().0.len() > 100);
+    // The evaluation reads predicted depth from pred:DIR/<scene>/<view>.png (here: the exact
+    // depth, so every method must succeed), and names a missing prediction.
+    let pred = dir.path().join("pred/000000");
+    for v in 0..3 {
+        std::fs::create_dir_all(&pred).unwrap();
+        std::fs::copy(views[v].join("depth.png"), pred.join(format!("{v:02}.png"))).unwrap();
+    }
+    let json = dir.path().join("reg.json");
+    let depth_arg = format!("pred:{}", s(&dir.path().join("pred")));
+    let o = iternet(&[
+        "eval",
+        "registration",
+        "--dataset",
+        s(&ds),
+        "--split",
+        "all",
+        "--depth",
+        &depth_arg,
+        "--methods",
+        "global-only,ransac",
+        "--json",
+        s(&json),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let r: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
+    for m in r["methods"].as_array().unwrap() {
+        assert_eq!(m["successes"], 2, "{m}");
+    }
+    std::fs::remove_file(pred.join("02.png")).unwrap();
+    let o = iternet(&[
+        "eval",
+        "registration",
+        "--dataset",
+        s(&ds),
+        "--split",
+        "all",
+        "--depth",
+        &depth_arg,
+    ]);
+    assert_fails(&o, "02.png");
     // A view directory without camera.json nor --intrinsics.
     let bare = dir.path().join("bare");
     std::fs::create_dir_all(&bare).unwrap();

@@ -27,15 +27,18 @@ pub enum MethodSpec {
     Icp,
     /// Point-to-plane ICP.
     IcpPlane,
+    /// Label-aware, gravity-constrained FPFH + RANSAC alone (no ICP).
+    Ransac,
 }
 
 impl MethodSpec {
-    pub const ALL: [MethodSpec; 5] = [
+    pub const ALL: [MethodSpec; 6] = [
         MethodSpec::Iternet,
         MethodSpec::GlobalOnly,
         MethodSpec::NoSemantic,
         MethodSpec::Icp,
         MethodSpec::IcpPlane,
+        MethodSpec::Ransac,
     ];
 
     pub fn name(self) -> &'static str {
@@ -45,6 +48,7 @@ impl MethodSpec {
             MethodSpec::NoSemantic => "no-semantic",
             MethodSpec::Icp => "icp",
             MethodSpec::IcpPlane => "icp-plane",
+            MethodSpec::Ransac => "ransac",
         }
     }
 
@@ -59,13 +63,17 @@ impl MethodSpec {
             MethodSpec::NoSemantic => (Method::ColorOnly, false),
             MethodSpec::Icp => (Method::PointToPoint, false),
             MethodSpec::IcpPlane => (Method::PointToPlane, false),
+            MethodSpec::Ransac => (Method::SevenD, false),
         };
         // The full method also cleans each view by the plane constraint before fusion.
         let filter = (self == MethodSpec::Iternet).then(crate::filter::FilterConfig::default);
+        let ransac_only = self == MethodSpec::Ransac;
         PipelineConfig {
             method,
             local,
             filter,
+            ransac_only,
+            global_init: ransac_only.then(crate::global::GlobalConfig::default),
             ..PipelineConfig::default()
         }
     }
@@ -78,6 +86,8 @@ pub enum DepthSource {
     GroundTruth,
     /// The dataset's depth corrupted as monocular predictions are ([`crate::corrupt`]).
     Corrupted(Corruption),
+    /// Predicted depth: `DIR/<scene>/<view>.png`, 16-bit millimetres, the view's size.
+    Predicted(std::path::PathBuf),
 }
 
 /// Per-method results over the dataset.
@@ -112,6 +122,20 @@ pub fn load_scene(
         let frame = ds.load(f)?;
         let d = match depth {
             DepthSource::GroundTruth => frame.depth.clone(),
+            DepthSource::Predicted(dir) => {
+                let path = dir.join(&f.scene).join(format!("{}.png", f.view));
+                let d = iternet_core::io::read_depth(
+                    &path,
+                    iternet_core::io::DepthEncoding::MILLIMETRES,
+                )?;
+                iternet_core::io::check_same_size(
+                    &path,
+                    &d,
+                    "the view's colour image",
+                    &frame.rgb,
+                )?;
+                d
+            }
             DepthSource::Corrupted(c) => corrupt_depth(
                 &frame.depth,
                 c,
@@ -177,9 +201,10 @@ pub fn evaluate(
             .transformed(&truth[0].inverse());
         for (mi, m) in methods.iter().enumerate() {
             let t = std::time::Instant::now();
+            let base = m.pipeline();
             let cfg = PipelineConfig {
-                global_init: global_init.cloned(),
-                ..m.pipeline()
+                global_init: global_init.cloned().or(base.global_init.clone()),
+                ..base
             };
             let result = register_views(&clouds, &cfg);
             let a = &mut acc[mi];

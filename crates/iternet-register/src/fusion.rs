@@ -28,6 +28,9 @@ pub struct PipelineConfig {
     pub global_init: Option<GlobalConfig>,
     /// Plane-constraint filtering and outlier removal of each view before registration.
     pub filter: Option<FilterConfig>,
+    /// Use the global initialiser's pose as it is, without ICP (the "FPFH + RANSAC alone"
+    /// baseline, in the role of the paper's 4PCS); needs `global_init`.
+    pub ransac_only: bool,
 }
 
 impl Default for PipelineConfig {
@@ -41,6 +44,7 @@ impl Default for PipelineConfig {
             fusion_radius: 0.015,
             global_init: None,
             filter: None,
+            ransac_only: false,
         }
     }
 }
@@ -191,6 +195,38 @@ pub fn register_views(
                 Ok((pose, _)) => starts.push(pose),
                 Err(e) => tracing::debug!("view {vi}: global initialiser failed: {e}"),
             }
+        }
+        if cfg.ransac_only {
+            drop(target);
+            let found = match (&cfg.global_init, gravity0) {
+                (Some(gc), Some(g0)) => {
+                    global_register(view, &fused, Some((view_gravity(view), g0)), gc)
+                }
+                _ => Err(RegisterError::Degenerate(
+                    "the RANSAC baseline needs a global initialiser".into(),
+                )),
+            };
+            match found {
+                Ok((pose, _)) => {
+                    let mut registered = view.transformed(&pose);
+                    registered.set_view(vi as u8);
+                    fuse(&mut fused, &mut weights, &registered, cfg.fusion_radius);
+                    last_pose = pose;
+                    results.push(ViewResult {
+                        pose: Some(pose),
+                        global: None,
+                        local_labels: vec![],
+                        failure: None,
+                    });
+                }
+                Err(e) => results.push(ViewResult {
+                    pose: None,
+                    global: None,
+                    local_labels: vec![],
+                    failure: Some(e.to_string()),
+                }),
+            }
+            continue;
         }
         let mut best: Option<RegistrationResult> = None;
         let mut last_error = None;

@@ -37,11 +37,15 @@ pub struct RegistrationArgs {
     /// Split to evaluate (train, val, test; "all" for every scene).
     #[arg(long, default_value = "test")]
     split: String,
-    /// Comma-separated methods: iternet, global-only, no-semantic, icp, icp-plane.
-    #[arg(long, default_value = "iternet,global-only,no-semantic,icp,icp-plane")]
+    /// Comma-separated methods: iternet, global-only, no-semantic, icp, icp-plane, ransac.
+    #[arg(
+        long,
+        default_value = "iternet,global-only,no-semantic,icp,icp-plane,ransac"
+    )]
     methods: String,
-    /// View depth: gt (exact) or corrupt (smooth per-view scale and warp plus noise, the
-    /// model of monocular predictions documented in iternet_register::corrupt).
+    /// View depth: gt (exact), corrupt (smooth per-view scale and warp plus noise, the model of
+    /// monocular predictions documented in iternet_register::corrupt) or pred:DIR (predicted
+    /// depth PNGs in millimetres at DIR/<scene>/<view>.png).
     #[arg(long, default_value = "gt")]
     depth: String,
     /// Voxel size (m) for down-sampling each view.
@@ -258,9 +262,10 @@ fn registration(args: RegistrationArgs) -> Result<()> {
     let depth = match args.depth.as_str() {
         "gt" => DepthSource::GroundTruth,
         "corrupt" => DepthSource::Corrupted(Corruption::default()),
-        other => bail!(
-            "--depth must be gt or corrupt, got '{other}' (pred:DIR arrives with the networks)"
-        ),
+        other => match other.strip_prefix("pred:") {
+            Some(dir) if !dir.is_empty() => DepthSource::Predicted(PathBuf::from(dir)),
+            _ => bail!("--depth must be gt, corrupt or pred:DIR, got '{other}'"),
+        },
     };
     let pb = progress::bar(scenes.len() as u64, "scenes");
     let global = (args.init == "global").then(iternet_register::global::GlobalConfig::default);

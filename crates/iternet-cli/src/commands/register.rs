@@ -60,6 +60,8 @@ pub enum MethodArg {
     Icp,
     /// Point-to-plane ICP.
     IcpPlane,
+    /// FPFH + RANSAC alone (label-aware, gravity-constrained), no ICP.
+    Ransac,
 }
 
 impl MethodArg {
@@ -70,6 +72,7 @@ impl MethodArg {
             MethodArg::NoSemantic => MethodSpec::NoSemantic,
             MethodArg::Icp => MethodSpec::Icp,
             MethodArg::IcpPlane => MethodSpec::IcpPlane,
+            MethodArg::Ransac => MethodSpec::Ransac,
         }
     }
 }
