@@ -466,9 +466,9 @@ fn register_views_from_directories() {
     // The evaluation reads predicted depth from pred:DIR/<scene>/<view>.png (here: the exact
     // depth, so every method must succeed), and names a missing prediction.
     let pred = dir.path().join("pred/000000");
-    for v in 0..3 {
-        std::fs::create_dir_all(&pred).unwrap();
-        std::fs::copy(views[v].join("depth.png"), pred.join(format!("{v:02}.png"))).unwrap();
+    std::fs::create_dir_all(&pred).unwrap();
+    for (v, view) in views.iter().enumerate() {
+        std::fs::copy(view.join("depth.png"), pred.join(format!("{v:02}.png"))).unwrap();
     }
     let json = dir.path().join("reg.json");
     let depth_arg = format!("pred:{}", s(&dir.path().join("pred")));
