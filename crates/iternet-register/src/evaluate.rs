@@ -109,6 +109,19 @@ pub struct MethodSummary {
     pub seconds: f64,
 }
 
+/// Reads the predicted depth of view `f`: `dir/<scene>/<view>.png`, 16-bit millimetres, of the
+/// colour image's size.
+pub fn read_predicted_depth(
+    dir: &std::path::Path,
+    f: &FrameRef,
+    rgb: &iternet_core::RgbImage,
+) -> Result<iternet_core::DepthMap, CoreError> {
+    let path = dir.join(&f.scene).join(format!("{}.png", f.view));
+    let d = iternet_core::io::read_depth(&path, iternet_core::io::DepthEncoding::MILLIMETRES)?;
+    iternet_core::io::check_same_size(&path, &d, "the view's colour image", rgb)?;
+    Ok(d)
+}
+
 /// Loads a scene's views as down-sampled camera-frame clouds with their true poses.
 pub fn load_scene(
     ds: &Dataset,
@@ -122,20 +135,7 @@ pub fn load_scene(
         let frame = ds.load(f)?;
         let d = match depth {
             DepthSource::GroundTruth => frame.depth.clone(),
-            DepthSource::Predicted(dir) => {
-                let path = dir.join(&f.scene).join(format!("{}.png", f.view));
-                let d = iternet_core::io::read_depth(
-                    &path,
-                    iternet_core::io::DepthEncoding::MILLIMETRES,
-                )?;
-                iternet_core::io::check_same_size(
-                    &path,
-                    &d,
-                    "the view's colour image",
-                    &frame.rgb,
-                )?;
-                d
-            }
+            DepthSource::Predicted(dir) => read_predicted_depth(dir, f, &frame.rgb)?,
             DepthSource::Corrupted(c) => corrupt_depth(
                 &frame.depth,
                 c,

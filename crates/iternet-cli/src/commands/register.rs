@@ -33,6 +33,10 @@ pub struct RegisterArgs {
     /// Scene id of --dataset.
     #[arg(long)]
     scene: Option<String>,
+    /// Depth of --dataset views: gt, or pred:DIR for predicted depth PNGs (mm) at
+    /// DIR/<scene>/<view>.png.
+    #[arg(long, default_value = "gt")]
+    depth: String,
     /// Registration method.
     #[arg(long, value_enum, default_value_t = MethodArg::Iternet)]
     method: MethodArg,
@@ -157,8 +161,18 @@ pub fn run(args: RegisterArgs) -> Result<()> {
         if frames.is_empty() {
             bail!("{}: scene '{scene}' has no view", dataset.display());
         }
+        let pred_dir = match args.depth.as_str() {
+            "gt" => None,
+            other => match other.strip_prefix("pred:") {
+                Some(dir) if !dir.is_empty() => Some(PathBuf::from(dir)),
+                _ => bail!("--depth must be gt or pred:DIR, got '{other}'"),
+            },
+        };
         for f in &frames {
-            let frame = ds.load(f)?;
+            let mut frame = ds.load(f)?;
+            if let Some(dir) = &pred_dir {
+                frame.depth = iternet_register::evaluate::read_predicted_depth(dir, f, &frame.rgb)?;
+            }
             clouds.push(
                 frame_cloud(&frame, args.voxel)
                     .with_context(|| format!("view {} of scene {}", f.view, f.scene))?,
