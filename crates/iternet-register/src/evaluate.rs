@@ -6,9 +6,10 @@
 use crate::corrupt::{Corruption, corrupt_depth};
 use crate::fusion::{PipelineConfig, register_views};
 use crate::icp::Method;
-use iternet_core::dataset::{Dataset, FrameRef};
+use iternet_core::dataset::{Dataset, Frame, FrameRef};
 use iternet_core::ply::read_ply_requiring;
-use iternet_core::{CoreError, PointCloud, Pose};
+use iternet_core::{CoreError, DepthMap, PointCloud, Pose};
+use iternet_geometry::GeometryError;
 use iternet_geometry::backproject::backproject;
 use iternet_geometry::rigid::pose_error;
 use iternet_geometry::voxel::voxel_downsample;
@@ -122,6 +123,62 @@ pub fn read_predicted_depth(
     Ok(d)
 }
 
+impl DepthSource {
+    /// Parses `gt`, `corrupt` or `pred:DIR`.
+    pub fn parse(text: &str) -> Result<Self, String> {
+        match text {
+            "gt" => Ok(DepthSource::GroundTruth),
+            "corrupt" => Ok(DepthSource::Corrupted(Corruption::default())),
+            other => match other.strip_prefix("pred:") {
+                Some(dir) if !dir.is_empty() => {
+                    Ok(DepthSource::Predicted(std::path::PathBuf::from(dir)))
+                }
+                _ => Err(format!(
+                    "--depth must be gt, corrupt or pred:DIR, got '{other}'"
+                )),
+            },
+        }
+    }
+
+    /// The depth of view `f` (the `index`-th view of its scene) under this source.
+    pub fn depth_of(
+        &self,
+        frame: &Frame,
+        f: &FrameRef,
+        index: usize,
+    ) -> Result<DepthMap, CoreError> {
+        Ok(match self {
+            DepthSource::GroundTruth => frame.depth.clone(),
+            DepthSource::Predicted(dir) => read_predicted_depth(dir, f, &frame.rgb)?,
+            DepthSource::Corrupted(c) => corrupt_depth(
+                &frame.depth,
+                c,
+                (index as u64 + 1) * 7919 + f.scene.len() as u64,
+            ),
+        })
+    }
+}
+
+/// A view's camera-frame cloud from `depth` with the frame's colour and labels, down-sampled on
+/// `voxel`-metre voxels (no down-sampling for `voxel <= 0`).
+pub fn view_cloud(
+    frame: &Frame,
+    depth: &DepthMap,
+    voxel: f64,
+) -> Result<PointCloud, GeometryError> {
+    let cloud = backproject(
+        depth,
+        &frame.camera.intrinsics,
+        Some(&frame.rgb),
+        frame.labels.as_ref(),
+    )?;
+    if voxel > 0.0 {
+        voxel_downsample(&cloud, voxel)
+    } else {
+        Ok(cloud)
+    }
+}
+
 /// Loads a scene's views as down-sampled camera-frame clouds with their true poses.
 pub fn load_scene(
     ds: &Dataset,
@@ -133,24 +190,10 @@ pub fn load_scene(
     let mut poses = Vec::new();
     for (i, f) in frames.iter().enumerate() {
         let frame = ds.load(f)?;
-        let d = match depth {
-            DepthSource::GroundTruth => frame.depth.clone(),
-            DepthSource::Predicted(dir) => read_predicted_depth(dir, f, &frame.rgb)?,
-            DepthSource::Corrupted(c) => corrupt_depth(
-                &frame.depth,
-                c,
-                (i as u64 + 1) * 7919 + f.scene.len() as u64,
-            ),
-        };
-        let invalid = |m: String| CoreError::invalid(&ds.scene_dir(&f.scene), m);
-        let cloud = backproject(
-            &d,
-            &frame.camera.intrinsics,
-            Some(&frame.rgb),
-            frame.labels.as_ref(),
-        )
-        .map_err(|e| invalid(e.to_string()))?;
-        clouds.push(voxel_downsample(&cloud, voxel).map_err(|e| invalid(e.to_string()))?);
+        let d = depth.depth_of(&frame, f, i)?;
+        let cloud = view_cloud(&frame, &d, voxel)
+            .map_err(|e| CoreError::invalid(&ds.scene_dir(&f.scene), e.to_string()))?;
+        clouds.push(cloud);
         poses.push(frame.camera.world_from_camera);
     }
     Ok((clouds, poses))

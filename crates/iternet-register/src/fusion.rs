@@ -188,26 +188,20 @@ pub fn register_views(
     let mut last_pose = Pose::identity();
     let gravity0 = cfg.global_init.as_ref().map(|_| view_gravity(first));
     for (vi, view) in views.iter().enumerate().skip(1) {
-        let target = Target::new(&fused, cfg.method);
-        let mut starts = vec![last_pose];
-        if let (Some(gc), Some(g0)) = (&cfg.global_init, gravity0) {
-            match global_register(view, &fused, Some((view_gravity(view), g0)), gc) {
-                Ok((pose, _)) => starts.push(pose),
-                Err(e) => tracing::debug!("view {vi}: global initialiser failed: {e}"),
-            }
-        }
+        // The global initialiser runs once per view: as the RANSAC baseline's answer, or as a
+        // second ICP start.
+        let global = match (&cfg.global_init, gravity0) {
+            (Some(gc), Some(g0)) => Some(global_register(
+                view,
+                &fused,
+                Some((view_gravity(view), g0)),
+                gc,
+            )),
+            _ => None,
+        };
         if cfg.ransac_only {
-            drop(target);
-            let found = match (&cfg.global_init, gravity0) {
-                (Some(gc), Some(g0)) => {
-                    global_register(view, &fused, Some((view_gravity(view), g0)), gc)
-                }
-                _ => Err(RegisterError::Degenerate(
-                    "the RANSAC baseline needs a global initialiser".into(),
-                )),
-            };
-            match found {
-                Ok((pose, _)) => {
+            match global {
+                Some(Ok((pose, _))) => {
                     let mut registered = view.transformed(&pose);
                     registered.set_view(vi as u8);
                     fuse(&mut fused, &mut weights, &registered, cfg.fusion_radius);
@@ -219,14 +213,27 @@ pub fn register_views(
                         failure: None,
                     });
                 }
-                Err(e) => results.push(ViewResult {
+                Some(Err(e)) => results.push(ViewResult {
                     pose: None,
                     global: None,
                     local_labels: vec![],
                     failure: Some(e.to_string()),
                 }),
+                None => results.push(ViewResult {
+                    pose: None,
+                    global: None,
+                    local_labels: vec![],
+                    failure: Some("the RANSAC baseline needs a global initialiser".into()),
+                }),
             }
             continue;
+        }
+        let target = Target::new(&fused, cfg.method);
+        let mut starts = vec![last_pose];
+        match global {
+            Some(Ok((pose, _))) => starts.push(pose),
+            Some(Err(e)) => tracing::debug!("view {vi}: global initialiser failed: {e}"),
+            None => {}
         }
         let mut best: Option<RegistrationResult> = None;
         let mut last_error = None;

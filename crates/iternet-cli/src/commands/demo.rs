@@ -3,7 +3,7 @@
 //! joint 7D global + per-label local method, evaluates against the known geometry and writes
 //! the 3D scene, a summary and an HTML report.
 
-use super::register::{MethodArg, frame_cloud, write_outputs};
+use super::register::{frame_cloud, write_outputs};
 use crate::report;
 use anyhow::{Context, Result, bail};
 use clap::Args;
@@ -106,7 +106,10 @@ pub fn run(args: DemoArgs) -> Result<()> {
 
     tracing::info!("[3/4] joint global (7D) + local (per-label) registration and fusion");
     let t = Instant::now();
-    let result = register_views(&clouds, &MethodArg::Iternet.spec().pipeline())?;
+    let result = register_views(
+        &clouds,
+        &iternet_register::evaluate::MethodSpec::Iternet.pipeline(),
+    )?;
     let t_register = t.elapsed().as_secs_f64();
     let summary = write_outputs(&args.out, &clouds, &names, &result, Some(&truth))?;
 

@@ -239,7 +239,6 @@ fn recon_cmd(args: ReconArgs) -> Result<()> {
 }
 
 fn registration(args: RegistrationArgs) -> Result<()> {
-    use iternet_register::corrupt::Corruption;
     use iternet_register::evaluate::{DepthSource, MethodSpec, evaluate};
     let ds = iternet_core::dataset::Dataset::open(&args.dataset)?;
     let scenes = ds.scenes(if args.split == "all" {
@@ -259,14 +258,7 @@ fn registration(args: RegistrationArgs) -> Result<()> {
         .split(',')
         .map(|m| MethodSpec::parse(m.trim()).with_context(|| format!("unknown method '{m}'")))
         .collect::<Result<_>>()?;
-    let depth = match args.depth.as_str() {
-        "gt" => DepthSource::GroundTruth,
-        "corrupt" => DepthSource::Corrupted(Corruption::default()),
-        other => match other.strip_prefix("pred:") {
-            Some(dir) if !dir.is_empty() => DepthSource::Predicted(PathBuf::from(dir)),
-            _ => bail!("--depth must be gt, corrupt or pred:DIR, got '{other}'"),
-        },
-    };
+    let depth = DepthSource::parse(&args.depth).map_err(anyhow::Error::msg)?;
     let pb = progress::bar(scenes.len() as u64, "scenes");
     let global = (args.init == "global").then(iternet_register::global::GlobalConfig::default);
     let results = evaluate(

@@ -2,15 +2,13 @@
 //! views of a scene (paper §III-C).
 
 use anyhow::{Context, Result, bail};
-use clap::{Args, ValueEnum};
+use clap::Args;
 use iternet_core::camera::pose_to_rows;
 use iternet_core::dataset::{Dataset, Frame};
 use iternet_core::ply::{PlyFormat, write_ply};
 use iternet_core::{PointCloud, Pose};
-use iternet_geometry::backproject::backproject;
 use iternet_geometry::rigid::pose_error;
-use iternet_geometry::voxel::voxel_downsample;
-use iternet_register::evaluate::MethodSpec;
+use iternet_register::evaluate::{DepthSource, MethodSpec, view_cloud};
 use iternet_register::fusion::{PipelineResult, register_views};
 use std::path::{Path, PathBuf};
 
@@ -33,13 +31,16 @@ pub struct RegisterArgs {
     /// Scene id of --dataset.
     #[arg(long)]
     scene: Option<String>,
-    /// Depth of --dataset views: gt, or pred:DIR for predicted depth PNGs (mm) at
+    /// Depth of --dataset views: gt, corrupt (the monocular-prediction model of
+    /// iternet_register::corrupt), or pred:DIR for predicted depth PNGs (mm) at
     /// DIR/<scene>/<view>.png.
     #[arg(long, default_value = "gt")]
     depth: String,
-    /// Registration method.
-    #[arg(long, value_enum, default_value_t = MethodArg::Iternet)]
-    method: MethodArg,
+    /// Registration method: iternet (7D global + plane filter + local per-label stage + fusion,
+    /// the paper's method), global-only (7D global), no-semantic (colour without the semantic
+    /// term), icp (point-to-point), icp-plane (point-to-plane), ransac (FPFH + RANSAC alone).
+    #[arg(long, default_value = "iternet", value_parser = parse_method)]
+    method: MethodSpec,
     /// Initialisation: identity (each view from the previous view's estimate) or global (also
     /// FPFH + RANSAC, label-aware and gravity-constrained, for wide baselines).
     #[arg(long, default_value = "identity", value_parser = ["identity", "global"])]
@@ -52,48 +53,16 @@ pub struct RegisterArgs {
     out: PathBuf,
 }
 
-#[derive(Clone, Copy, Debug, ValueEnum, PartialEq, Eq)]
-pub enum MethodArg {
-    /// 7D global alignment + local per-label refinement + fusion (the paper's method).
-    Iternet,
-    /// 7D global alignment only.
-    GlobalOnly,
-    /// Global alignment with colour but without the semantic term.
-    NoSemantic,
-    /// Standard point-to-point ICP.
-    Icp,
-    /// Point-to-plane ICP.
-    IcpPlane,
-    /// FPFH + RANSAC alone (label-aware, gravity-constrained), no ICP.
-    Ransac,
-}
-
-impl MethodArg {
-    pub fn spec(self) -> MethodSpec {
-        match self {
-            MethodArg::Iternet => MethodSpec::Iternet,
-            MethodArg::GlobalOnly => MethodSpec::GlobalOnly,
-            MethodArg::NoSemantic => MethodSpec::NoSemantic,
-            MethodArg::Icp => MethodSpec::Icp,
-            MethodArg::IcpPlane => MethodSpec::IcpPlane,
-            MethodArg::Ransac => MethodSpec::Ransac,
-        }
-    }
-}
-
-/// A frame's camera-frame cloud, down-sampled.
-pub fn frame_cloud(frame: &Frame, voxel: f64) -> Result<PointCloud> {
-    let cloud = backproject(
-        &frame.depth,
-        &frame.camera.intrinsics,
-        Some(&frame.rgb),
-        frame.labels.as_ref(),
-    )?;
-    Ok(if voxel > 0.0 {
-        voxel_downsample(&cloud, voxel)?
-    } else {
-        cloud
+fn parse_method(text: &str) -> std::result::Result<MethodSpec, String> {
+    MethodSpec::parse(text).ok_or_else(|| {
+        let names: Vec<&str> = MethodSpec::ALL.iter().map(|m| m.name()).collect();
+        format!("unknown method '{text}' (one of {})", names.join(", "))
     })
+}
+
+/// A frame's camera-frame cloud from its own depth, down-sampled.
+pub fn frame_cloud(frame: &Frame, voxel: f64) -> Result<PointCloud> {
+    Ok(view_cloud(frame, &frame.depth, voxel)?)
 }
 
 /// Writes the outputs of a registration run; `truth` holds dataset poses `T_world_from_view`.
@@ -161,18 +130,10 @@ pub fn run(args: RegisterArgs) -> Result<()> {
         if frames.is_empty() {
             bail!("{}: scene '{scene}' has no view", dataset.display());
         }
-        let pred_dir = match args.depth.as_str() {
-            "gt" => None,
-            other => match other.strip_prefix("pred:") {
-                Some(dir) if !dir.is_empty() => Some(PathBuf::from(dir)),
-                _ => bail!("--depth must be gt or pred:DIR, got '{other}'"),
-            },
-        };
-        for f in &frames {
+        let depth = DepthSource::parse(&args.depth).map_err(anyhow::Error::msg)?;
+        for (i, f) in frames.iter().enumerate() {
             let mut frame = ds.load(f)?;
-            if let Some(dir) = &pred_dir {
-                frame.depth = iternet_register::evaluate::read_predicted_depth(dir, f, &frame.rgb)?;
-            }
+            frame.depth = depth.depth_of(&frame, f, i)?;
             clouds.push(
                 frame_cloud(&frame, args.voxel)
                     .with_context(|| format!("view {} of scene {}", f.view, f.scene))?,
@@ -221,7 +182,7 @@ pub fn run(args: RegisterArgs) -> Result<()> {
         tracing::warn!("one view: writing its cloud without registration");
     }
     let start = std::time::Instant::now();
-    let mut cfg = args.method.spec().pipeline();
+    let mut cfg = args.method.pipeline();
     if args.init == "global" {
         cfg.global_init = Some(iternet_register::global::GlobalConfig::default());
     }
