@@ -48,6 +48,8 @@ enum Command {
     Show(commands::show::ShowArgs),
     /// Register and fuse the views of a scene (joint 7D global + per-label local alignment).
     Register(commands::register::RegisterArgs),
+    /// Train the IterNet networks (the paper's sequential stages; checkpoints, --resume).
+    Train(commands::train::TrainArgs),
     /// Micro-benchmarks of the pipeline stages.
     #[command(subcommand)]
     Bench(commands::bench::BenchCommand),
@@ -85,6 +87,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Cloud(args) => commands::cloud::run(args),
         Command::Eval(cmd) => commands::eval::run(cmd),
         Command::Bench(cmd) => commands::bench::run(cmd),
+        Command::Train(args) => commands::train::run(args),
         Command::Synth(args) => commands::synth::run(args),
         Command::Show(args) => commands::show::run(args),
         Command::Register(args) => commands::register::run(args),

@@ -7,7 +7,7 @@ pub fn bar(len: u64, message: &str) -> ProgressBar {
     let pb = ProgressBar::new(len);
     pb.set_style(
         ProgressStyle::with_template(
-            "{msg:>12} [{bar:30}] {pos}/{len} {elapsed_precise} ETA {eta}",
+            "{msg:>12} [{bar:30}] {pos}/{len} {prefix} {elapsed_precise} ETA {eta}",
         )
         .expect("valid template")
         .progress_chars("=> "),

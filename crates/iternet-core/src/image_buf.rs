@@ -86,3 +86,110 @@ impl DepthMap {
         self.data.iter().filter(|&&d| is_valid_depth(d)).count()
     }
 }
+
+impl<T: Clone> ImageBuf<T> {
+    /// Nearest-neighbour resampling of the window `[x0, x0 + cw) × [y0, y0 + ch)` (source pixels,
+    /// may be fractional) to `out_w × out_h`. Keeps values exact (depth, labels).
+    pub fn crop_resize_nearest(&self, window: [f32; 4], out_w: usize, out_h: usize) -> ImageBuf<T> {
+        let [x0, y0, cw, ch] = window;
+        let mut data = Vec::with_capacity(out_w * out_h);
+        for v in 0..out_h {
+            let sy = y0 + (v as f32 + 0.5) * ch / out_h as f32;
+            let y = (sy.floor().max(0.0) as usize).min(self.height - 1);
+            for u in 0..out_w {
+                let sx = x0 + (u as f32 + 0.5) * cw / out_w as f32;
+                let x = (sx.floor().max(0.0) as usize).min(self.width - 1);
+                data.push(self.data[y * self.width + x].clone());
+            }
+        }
+        ImageBuf {
+            width: out_w,
+            height: out_h,
+            data,
+        }
+    }
+
+    /// Nearest-neighbour resize of the whole image.
+    pub fn resize_nearest(&self, out_w: usize, out_h: usize) -> ImageBuf<T> {
+        self.crop_resize_nearest(
+            [0.0, 0.0, self.width as f32, self.height as f32],
+            out_w,
+            out_h,
+        )
+    }
+
+    /// Mirror image (left ↔ right).
+    pub fn flipped_horizontal(&self) -> ImageBuf<T> {
+        let mut data = Vec::with_capacity(self.data.len());
+        for row in self.data.chunks(self.width.max(1)) {
+            data.extend(row.iter().rev().cloned());
+        }
+        ImageBuf {
+            width: self.width,
+            height: self.height,
+            data,
+        }
+    }
+}
+
+impl RgbImage {
+    /// Resamples the window `[x0, x0 + cw) × [y0, y0 + ch)` to `out_w × out_h`: bilinear where
+    /// the output is at least as dense as the source, the mean over each output pixel's
+    /// footprint where it is sparser (no aliasing when a photo is shrunk by a large factor).
+    pub fn crop_resize(&self, window: [f32; 4], out_w: usize, out_h: usize) -> RgbImage {
+        let [x0, y0, cw, ch] = window;
+        let (sx, sy) = (cw / out_w as f32, ch / out_h as f32);
+        let (w, h) = (self.width as i64, self.height as i64);
+        let px = |x: i64, y: i64| self.data[(y.clamp(0, h - 1) * w + x.clamp(0, w - 1)) as usize];
+        let mut data = Vec::with_capacity(out_w * out_h);
+        for v in 0..out_h {
+            for u in 0..out_w {
+                let fx = x0 + (u as f32 + 0.5) * sx;
+                let fy = y0 + (v as f32 + 0.5) * sy;
+                let mut acc = [0f32; 3];
+                if sx <= 1.0 && sy <= 1.0 {
+                    let (gx, gy) = (fx - 0.5, fy - 0.5);
+                    let (ix, iy) = (gx.floor() as i64, gy.floor() as i64);
+                    let (tx, ty) = (gx - ix as f32, gy - iy as f32);
+                    for (dx, dy, wgt) in [
+                        (0, 0, (1.0 - tx) * (1.0 - ty)),
+                        (1, 0, tx * (1.0 - ty)),
+                        (0, 1, (1.0 - tx) * ty),
+                        (1, 1, tx * ty),
+                    ] {
+                        let p = px(ix + dx, iy + dy);
+                        (0..3).for_each(|c| acc[c] += wgt * p[c] as f32);
+                    }
+                } else {
+                    let xa = (fx - 0.5 * sx).floor() as i64;
+                    let xb = ((fx + 0.5 * sx).ceil() as i64).max(xa + 1);
+                    let ya = (fy - 0.5 * sy).floor() as i64;
+                    let yb = ((fy + 0.5 * sy).ceil() as i64).max(ya + 1);
+                    let n = ((xb - xa) * (yb - ya)) as f32;
+                    for y in ya..yb {
+                        for x in xa..xb {
+                            let p = px(x, y);
+                            (0..3).for_each(|c| acc[c] += p[c] as f32);
+                        }
+                    }
+                    acc.iter_mut().for_each(|a| *a /= n);
+                }
+                data.push(acc.map(|a| a.round().clamp(0.0, 255.0) as u8));
+            }
+        }
+        ImageBuf {
+            width: out_w,
+            height: out_h,
+            data,
+        }
+    }
+
+    /// Resize of the whole image (see [`RgbImage::crop_resize`]).
+    pub fn resized(&self, out_w: usize, out_h: usize) -> RgbImage {
+        self.crop_resize(
+            [0.0, 0.0, self.width as f32, self.height as f32],
+            out_w,
+            out_h,
+        )
+    }
+}

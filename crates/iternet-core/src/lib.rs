@@ -43,4 +43,4 @@ pub mod viz;
 pub use camera::{Intrinsics, Pose};
 pub use cloud::PointCloud;
 pub use error::{CoreError, Result};
-pub use image_buf::{DepthMap, ImageBuf, LabelMap, RgbImage};
+pub use image_buf::{DepthMap, ImageBuf, LabelMap, RgbImage, is_valid_depth};

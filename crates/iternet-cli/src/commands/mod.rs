@@ -8,6 +8,7 @@ pub mod hha;
 pub mod register;
 pub mod show;
 pub mod synth;
+pub mod train;
 
 use anyhow::{Context, Result};
 use iternet_core::Intrinsics;

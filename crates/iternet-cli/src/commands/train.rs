@@ -1,0 +1,141 @@
+//! `iternet train`: the paper's sequential training stages with checkpoints and `--resume`.
+
+use std::path::PathBuf;
+use std::sync::atomic::AtomicBool;
+
+use anyhow::{Context, Result};
+use clap::Args;
+use iternet_net::Preset;
+use iternet_net::train::{self, Stage, TrainData, TrainEvent, TrainOptions};
+
+use crate::progress;
+
+#[derive(Args, Debug)]
+#[command(after_help = "Stages (DESIGN §5, run in this order by `all`):
+  depth-rgb  DepthNet on RGB → depth (side outputs + CRF cascade supervised)
+  depth-sem  the semantic branch on ground-truth labels → depth
+  depth-ft   RGB + ground-truth labels → depth end to end (lr / 10)
+  seg-rgb    SegNet's RGB branch (HHA input zero) → labels
+  seg-hha    SegNet with HHA of the ground-truth depth → labels
+  seg-ft     both SegNet branches end to end (lr / 10)
+
+Every finished epoch is checkpointed atomically in OUT (state.json, checkpoint-NNNN.bpk,
+optimizer-NNNN.bpk, model.bpk, metrics.json). Kill the run at any time and continue with
+the same command plus --resume: it restarts the interrupted epoch from the last checkpoint.
+
+Example (the bundled model, see README):
+  iternet synth --out data/train128 --scenes 120 --views 5 --width 128 --height 96 --spp 16 --seed 1000
+  iternet train --data data/train128 --out runs/small --preset small --seed 1")]
+pub struct TrainArgs {
+    /// Dataset directory (iternet-rgbd layout with train/val splits).
+    #[arg(long)]
+    data: PathBuf,
+    /// Run directory (checkpoints, metrics.json, model.bpk).
+    #[arg(long)]
+    out: PathBuf,
+    /// Architecture size: tiny, small or paper.
+    #[arg(long, default_value = "small")]
+    preset: String,
+    /// Stage(s) to run: one name, a comma-separated list, or `all`.
+    #[arg(long, default_value = "all")]
+    stage: String,
+    /// Epochs per stage (default: the preset's schedule).
+    #[arg(long)]
+    epochs: Option<usize>,
+    /// Batch size.
+    #[arg(long, default_value_t = 8)]
+    batch: usize,
+    /// Base learning rate (fine-tuning stages use a tenth).
+    #[arg(long, default_value_t = 0.01)]
+    lr: f64,
+    /// Multiply the learning rate by 0.9 every this many epochs (default 4; 20 for paper).
+    #[arg(long)]
+    decay_every: Option<usize>,
+    /// Seed of initialisation, shuffling and augmentation.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Continue the run in --out from its last checkpoint (options come from its state.json).
+    #[arg(long)]
+    resume: bool,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    threads: Option<usize>,
+}
+
+pub fn run(args: TrainArgs) -> Result<()> {
+    super::set_threads(args.threads);
+    let preset = Preset::parse(&args.preset)?;
+    let mut options = TrainOptions::new(preset);
+    options.stages = Stage::parse_list(&args.stage)?;
+    options.epochs = args.epochs;
+    options.batch = args.batch;
+    options.lr = args.lr;
+    if let Some(d) = args.decay_every {
+        options.decay_every = d;
+    }
+    options.seed = args.seed;
+    let cancel = AtomicBool::new(false);
+    let mut bar: Option<indicatif::ProgressBar> = None;
+    let mut observer = |event: TrainEvent<'_>| match event {
+        TrainEvent::Loaded { split, frames } => tracing::info!("loaded {frames} {split} frames"),
+        TrainEvent::StageStart {
+            stage,
+            epoch,
+            epochs,
+            batches,
+        } => {
+            let pb = progress::bar(
+                batches as u64,
+                &format!("{} {epoch}/{epochs}", stage.name()),
+            );
+            bar = Some(pb);
+        }
+        TrainEvent::Batch {
+            loss,
+            images_per_second,
+            batch,
+            ..
+        } => {
+            if let Some(pb) = &bar {
+                pb.set_position(batch as u64);
+                pb.set_prefix(format!("loss {loss:.4} {images_per_second:.1} img/s"));
+            }
+        }
+        TrainEvent::EpochEnd(record) => {
+            if let Some(pb) = bar.take() {
+                pb.finish_and_clear();
+            }
+            let val: Vec<String> = record
+                .val
+                .iter()
+                .map(|(k, v)| format!("{k} {v:.4}"))
+                .collect();
+            tracing::info!(
+                "{} epoch {}: loss {:.4}, {:.1} img/s, lr {:.2e}, val {}",
+                record.stage.name(),
+                record.epoch,
+                record.train_loss,
+                record.images_per_second,
+                record.learning_rate,
+                val.join(", ")
+            );
+        }
+    };
+    let state = train::train(
+        &args.out,
+        (!args.resume || !args.out.join("state.json").exists()).then_some(options),
+        TrainData {
+            dataset: &args.data,
+        },
+        args.resume,
+        &cancel,
+        &mut observer,
+    )
+    .with_context(|| format!("training into {}", args.out.display()))?;
+    tracing::info!(
+        "done: {} epochs; model in {}",
+        state.history.len(),
+        args.out.join("model.bpk").display()
+    );
+    Ok(())
+}

@@ -1,0 +1,140 @@
+//! Throughput measurement behind `iternet bench net`: forward latency per image (inference
+//! module, full alternating inference) and training images/s (forward + backward + SGD step)
+//! of each sub-network, on synthetic inputs of the preset's size.
+
+use std::time::Instant;
+
+use burn::module::Module;
+use burn::optim::GradientsParams;
+use burn::tensor::{Distribution, Int, Tensor};
+use iternet_core::{Intrinsics, RgbImage};
+use serde::Serialize;
+
+use crate::model::{InferenceOptions, IterNet};
+use crate::preset::{NUM_LABELS, Preset};
+use crate::train::{masked_l1, seg_loss};
+
+/// Measured figures of one preset.
+#[derive(Debug, Clone, Serialize)]
+pub struct NetBench {
+    pub preset: Preset,
+    pub parameters: usize,
+    pub batch: usize,
+    /// Training images per second of DepthNet (RGB + labels → depth, end to end).
+    pub depth_train_images_per_s: f64,
+    /// Training images per second of SegNet (RGB + HHA → labels).
+    pub seg_train_images_per_s: f64,
+    /// Milliseconds per image of one DepthNet forward pass (batch 1, semantic branch on).
+    pub depth_forward_ms: f64,
+    /// Milliseconds per image of one SegNet forward pass (batch 1).
+    pub seg_forward_ms: f64,
+    /// Milliseconds of the full alternating inference (K = 3) on one 320×240 photo.
+    pub iternet_k3_ms: f64,
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+/// Runs `iters` timed steps (after one warm-up) of each measurement.
+pub fn bench_preset(preset: Preset, batch: usize, iters: usize) -> NetBench {
+    let config = preset.config();
+    let device = crate::cpu_device().autodiff();
+    device.seed(1);
+    let mut model = IterNet::new(&config, &device);
+    let parameters = model.parameter_count();
+    let [h, w] = config.depth_size;
+    let rgb = Tensor::<4>::random([batch, 3, h, w], Distribution::Normal(0.0, 1.0), &device);
+    let colour = Tensor::<4>::random([batch, 3, h, w], Distribution::Uniform(0.0, 255.0), &device);
+    let depth = Tensor::<4>::random([batch, 1, h, w], Distribution::Uniform(0.5, 6.0), &device);
+    let mask = Tensor::<4>::ones([batch, 1, h, w], &device);
+    let labels = Tensor::<3, Int>::random(
+        [batch, h, w],
+        Distribution::Uniform(0.0, NUM_LABELS as f64),
+        &device,
+    );
+    let mut optim = burn::optim::SgdConfig::new().init();
+    let mut time_steps = |model: &mut IterNet, depth_net: bool| {
+        let mut times = Vec::new();
+        for i in 0..=iters {
+            let t = Instant::now();
+            let loss = if depth_net {
+                let out = model
+                    .depth
+                    .forward(rgb.clone(), colour.clone(), Some(labels.clone()));
+                masked_l1(out.depth, depth.clone(), mask.clone())
+            } else {
+                seg_loss(
+                    model.seg.forward(rgb.clone(), colour.clone()),
+                    labels.clone(),
+                )
+            };
+            let grads = GradientsParams::from_grads(loss.backward(), &*model);
+            *model = optim.step(1e-4, model.clone(), grads);
+            if i > 0 {
+                times.push(t.elapsed().as_secs_f64());
+            }
+        }
+        batch as f64 / median(times)
+    };
+    let depth_train = time_steps(&mut model, true);
+    let seg_train = time_steps(&mut model, false);
+
+    let inference = model.valid();
+    let dev = crate::cpu_device();
+    let rgb1 = Tensor::<4>::random([1, 3, h, w], Distribution::Normal(0.0, 1.0), &dev);
+    let colour1 = Tensor::<4>::random([1, 3, h, w], Distribution::Uniform(0.0, 255.0), &dev);
+    let labels1 = Tensor::<3, Int>::random(
+        [1, h, w],
+        Distribution::Uniform(0.0, NUM_LABELS as f64),
+        &dev,
+    );
+    let timed = |f: &dyn Fn()| {
+        let mut t = Vec::new();
+        for i in 0..=iters {
+            let s = Instant::now();
+            f();
+            if i > 0 {
+                t.push(s.elapsed().as_secs_f64() * 1e3);
+            }
+        }
+        median(t)
+    };
+    let depth_forward_ms = timed(&|| {
+        let out = inference
+            .depth
+            .forward(rgb1.clone(), colour1.clone(), Some(labels1.clone()));
+        let _ = out.depth.into_data();
+    });
+    let seg_forward_ms = timed(&|| {
+        let _ = inference
+            .seg
+            .forward(rgb1.clone(), colour1.clone())
+            .into_data();
+    });
+    let photo = RgbImage::from_vec(
+        320,
+        240,
+        (0..320 * 240)
+            .map(|i| [(i % 251) as u8, (i % 241) as u8, (i % 239) as u8])
+            .collect(),
+    )
+    .expect("size");
+    let k = Intrinsics::from_horizontal_fov(320, 240, 60f64.to_radians());
+    let iternet_k3_ms = timed(&|| {
+        inference
+            .infer(&photo, &k, InferenceOptions::default())
+            .expect("inference");
+    });
+    NetBench {
+        preset,
+        parameters,
+        batch,
+        depth_train_images_per_s: depth_train,
+        seg_train_images_per_s: seg_train,
+        depth_forward_ms,
+        seg_forward_ms,
+        iternet_k3_ms,
+    }
+}

@@ -1,0 +1,136 @@
+//! Building blocks shared by both sub-networks: conv + BN + ReLU, pooling that keeps the argmax
+//! indices, SegNet unpooling with those indices, and fixed resizing.
+
+use burn::module::Module;
+use burn::nn::conv::{Conv2d, Conv2dConfig};
+use burn::nn::{BatchNorm, BatchNormConfig, PaddingConfig2d};
+use burn::tensor::activation::relu;
+use burn::tensor::module::{interpolate, max_pool2d_with_indices};
+use burn::tensor::ops::{InterpolateMode, InterpolateOptions, MaxPoolOptions};
+use burn::tensor::{Device, IndexingUpdateOp, Int, Tensor};
+
+/// 3×3 (or k×k) convolution, batch normalisation and ReLU.
+#[derive(Module, Debug)]
+pub struct ConvBnRelu {
+    pub conv: Conv2d,
+    pub bn: BatchNorm,
+}
+
+impl ConvBnRelu {
+    pub fn new(c_in: usize, c_out: usize, kernel: usize, dilation: usize, device: &Device) -> Self {
+        let pad = dilation * (kernel / 2);
+        ConvBnRelu {
+            conv: Conv2dConfig::new([c_in, c_out], [kernel, kernel])
+                .with_dilation([dilation, dilation])
+                .with_padding(PaddingConfig2d::Explicit(pad, pad, pad, pad))
+                .init(device),
+            bn: BatchNormConfig::new(c_out).init(device),
+        }
+    }
+
+    pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
+        relu(self.bn.forward(self.conv.forward(x)))
+    }
+}
+
+/// A stack of [`ConvBnRelu`] layers of one width.
+#[derive(Module, Debug)]
+pub struct ConvStage {
+    pub layers: Vec<ConvBnRelu>,
+}
+
+impl ConvStage {
+    pub fn new(c_in: usize, c_out: usize, n: usize, dilation: usize, device: &Device) -> Self {
+        let layers = (0..n.max(1))
+            .map(|i| {
+                ConvBnRelu::new(
+                    if i == 0 { c_in } else { c_out },
+                    c_out,
+                    3,
+                    dilation,
+                    device,
+                )
+            })
+            .collect();
+        ConvStage { layers }
+    }
+
+    pub fn forward(&self, mut x: Tensor<4>) -> Tensor<4> {
+        for layer in &self.layers {
+            x = layer.forward(x);
+        }
+        x
+    }
+}
+
+/// 1×1 convolution with bias (heads, fusion).
+pub fn conv1x1(c_in: usize, c_out: usize, device: &Device) -> Conv2d {
+    Conv2dConfig::new([c_in, c_out], [1, 1]).init(device)
+}
+
+/// k×k convolution with "same" padding and the given dilation.
+pub fn conv_same(
+    c_in: usize,
+    c_out: usize,
+    kernel: usize,
+    dilation: usize,
+    device: &Device,
+) -> Conv2d {
+    let pad = dilation * (kernel / 2);
+    Conv2dConfig::new([c_in, c_out], [kernel, kernel])
+        .with_dilation([dilation, dilation])
+        .with_padding(PaddingConfig2d::Explicit(pad, pad, pad, pad))
+        .init(device)
+}
+
+/// 2×2 max pooling that also returns, per output cell, the flat index (within its input plane)
+/// of the maximum — what SegNet's decoder unpools with.
+pub fn pool_with_indices(x: Tensor<4>) -> (Tensor<4>, Tensor<4, Int>) {
+    max_pool2d_with_indices(x, MaxPoolOptions::new([2, 2]))
+}
+
+/// 2×2 max pooling.
+pub fn pool(x: Tensor<4>) -> Tensor<4> {
+    pool_with_indices(x).0
+}
+
+/// SegNet unpooling: scatters the values of `x` (`[B, C, h, w]`) into a zero map of
+/// `[B, C, size[0], size[1]]` at the argmax positions `indices` recorded by
+/// [`pool_with_indices`]. burn has no max-unpool op; a scatter over the flattened plane is one
+/// and stays differentiable in `x`.
+pub fn unpool(x: Tensor<4>, indices: Tensor<4, Int>, size: [usize; 2]) -> Tensor<4> {
+    let [b, c, h, w] = x.dims();
+    let zeros = Tensor::<3>::zeros([b, c, size[0] * size[1]], &x.device());
+    zeros
+        .scatter(
+            2,
+            indices.reshape([b, c, h * w]),
+            x.reshape([b, c, h * w]),
+            IndexingUpdateOp::Add,
+        )
+        .reshape([b, c, size[0], size[1]])
+}
+
+/// Bilinear resizing (align-corners) to `[height, width]`.
+pub fn resize_bilinear(x: Tensor<4>, size: [usize; 2]) -> Tensor<4> {
+    let [_, _, h, w] = x.dims();
+    if [h, w] == size {
+        return x;
+    }
+    interpolate(
+        x,
+        InterpolateOptions::new(InterpolateMode::Bilinear).with_output_size(size),
+    )
+}
+
+/// Nearest-neighbour resizing to `[height, width]`.
+pub fn resize_nearest(x: Tensor<4>, size: [usize; 2]) -> Tensor<4> {
+    let [_, _, h, w] = x.dims();
+    if [h, w] == size {
+        return x;
+    }
+    interpolate(
+        x,
+        InterpolateOptions::new(InterpolateMode::Nearest).with_output_size(size),
+    )
+}

@@ -1,0 +1,219 @@
+//! Continuous-CRF mean-field block (DESIGN §5; Xu et al., CVPR 2017, Eq. 10–12 as used by the
+//! IterNet depth sub-network, Yang et al. 2020 §III-A).
+//!
+//! One block refines a depth map `h` towards an observation `o` with T mean-field iterations
+//!
+//! ```text
+//! h⁽ᵗ⁺¹⁾ᵢ = (oᵢ + 2·w_s·S̄ᵢ(h⁽ᵗ⁾) + 2·w_b·B̄ᵢ(h⁽ᵗ⁾)) / (1 + 2·w_s·S̄ᵢ(1) + 2·w_b·B̄ᵢ(1))
+//! ```
+//!
+//! with `h⁽⁰⁾` the block's initial estimate. `S̄` is a Gaussian spatial filter (θγ pixels, centre
+//! excluded, weights summing to one) and `B̄` a bilateral filter on pixel position (θα) and a
+//! guidance image (θβ), normalised by the same spatial-kernel sum so that `B̄(1) ∈ [0, 1]` says
+//! how many similar neighbours a pixel has. The original uses a permutohedral lattice for `B̄`;
+//! here it is a dilated `k×k` window (dilation chosen so the window spans ±1.5 θα), which is
+//! exact on its taps and differentiable in `h` (the guidance weights are constants). The
+//! learnable weights `w_s`, `w_b` (initialised to 3 and 5) are shared across iterations and
+//! clamped at zero; with both at zero the block returns the observation unchanged.
+
+use burn::module::{Module, Param};
+use burn::tensor::activation::relu;
+use burn::tensor::module::{conv2d, unfold4d};
+use burn::tensor::ops::{ConvOptions, UnfoldOptions};
+use burn::tensor::{Device, Tensor, TensorData};
+
+/// Pre-computed bilateral weights of one guidance image (no gradient flows through them).
+#[derive(Debug, Clone)]
+pub struct CrfGuidance {
+    /// `[B, K, H·W]`: spatial × range weight of every window tap, divided by the spatial sum.
+    weights: Tensor<3>,
+    /// `B̄(1)` as `[B, 1, H, W]`.
+    bilateral_norm: Tensor<4>,
+    /// `S̄(1)` as `[1, 1, H, W]`.
+    spatial_norm: Tensor<4>,
+    window: usize,
+    dilation: usize,
+    theta_gamma: f32,
+    size: [usize; 2],
+}
+
+/// How the range term of the bilateral kernel compares two guidance pixels.
+#[derive(Debug, Clone, Copy)]
+pub enum GuidanceKind {
+    /// Colour (0..255 scale): `exp(−|Iᵢ − Iⱼ|² / 2θβ²)`.
+    Colour { theta_beta: f32 },
+    /// Label ids: one-hot vectors, `exp(−|eᵢ − eⱼ|² / 2)`, i.e. 1 for equal labels, e⁻¹ otherwise.
+    Labels,
+}
+
+/// Spatial settings of a guidance: window taps per side, dilation, θα and θγ.
+#[derive(Debug, Clone, Copy)]
+pub struct CrfWindow {
+    pub window: usize,
+    pub dilation: usize,
+    pub theta_alpha: f32,
+    pub theta_gamma: f32,
+}
+
+impl CrfGuidance {
+    /// Builds the bilateral weights of `guidance` (`[B, C, H, W]`; colour in 0..255 or a label-id
+    /// map with C = 1). The result is detached from any autodiff graph.
+    pub fn new(guidance: Tensor<4>, kind: GuidanceKind, win: CrfWindow) -> Self {
+        let guidance = guidance.detach();
+        let device = guidance.device();
+        let [b, c, h, w] = guidance.dims();
+        let k = win.window | 1;
+        let taps = k * k;
+        let half = (k / 2) as i64;
+        let d = win.dilation;
+        let unfold = UnfoldOptions::new([1, 1], [half as usize * d, half as usize * d], [d, d]);
+
+        // Spatial part per tap, centre excluded, normalised to sum 1.
+        let mut spatial = Vec::with_capacity(taps);
+        for dy in -half..=half {
+            for dx in -half..=half {
+                let r2 = ((dx * dx + dy * dy) as f32) * (d * d) as f32;
+                let g = if dx == 0 && dy == 0 {
+                    0.0
+                } else {
+                    (-r2 / (2.0 * win.theta_alpha * win.theta_alpha)).exp()
+                };
+                spatial.push(g);
+            }
+        }
+        let total: f32 = spatial.iter().sum();
+        spatial
+            .iter_mut()
+            .for_each(|g| *g /= total.max(f32::MIN_POSITIVE));
+        let spatial = Tensor::<3>::from_data(TensorData::new(spatial, [1, taps, 1]), &device);
+
+        // Taps that fall outside the image get weight zero.
+        let inside = unfold4d(
+            Tensor::<4>::ones([1, 1, h, w], &device),
+            [k, k],
+            unfold.clone(),
+        );
+
+        let unfolded = unfold4d(guidance.clone(), [k, k], unfold).reshape([b, c, taps, h * w]);
+        let centre = guidance.reshape([b, c, 1, h * w]);
+        let range = match kind {
+            GuidanceKind::Colour { theta_beta } => {
+                let d2 = (unfolded - centre)
+                    .powi_scalar(2)
+                    .sum_dim(1)
+                    .reshape([b, taps, h * w]);
+                d2.mul_scalar(-1.0 / (2.0 * theta_beta * theta_beta)).exp()
+            }
+            GuidanceKind::Labels => {
+                let same =
+                    (unfolded - centre)
+                        .abs()
+                        .lower_elem(0.5)
+                        .float()
+                        .reshape([b, taps, h * w]);
+                let off = (-1.0f32).exp();
+                same.mul_scalar(1.0 - off).add_scalar(off)
+            }
+        };
+        let weights = range * spatial * inside;
+        let bilateral_norm = weights.clone().sum_dim(1).reshape([b, 1, h, w]);
+        let spatial_norm = spatial_filter(
+            Tensor::<4>::ones([1, 1, h, w], &device),
+            win.theta_gamma,
+            &device,
+        );
+        CrfGuidance {
+            weights,
+            bilateral_norm,
+            spatial_norm,
+            window: k,
+            dilation: d,
+            theta_gamma: win.theta_gamma,
+            size: [h, w],
+        }
+    }
+
+    /// `B̄(x)` for `x` of `[B, 1, H, W]`.
+    fn bilateral(&self, x: Tensor<4>) -> Tensor<4> {
+        let [b, _, h, w] = x.dims();
+        let half = self.window / 2;
+        let unfold = UnfoldOptions::new([1, 1], [half * self.dilation; 2], [self.dilation; 2]);
+        let taps = unfold4d(x, [self.window, self.window], unfold);
+        (taps * self.weights.clone())
+            .sum_dim(1)
+            .reshape([b, 1, h, w])
+    }
+
+    pub fn size(&self) -> [usize; 2] {
+        self.size
+    }
+}
+
+/// The Gaussian spatial filter `S̄` (σ = θγ pixels, 5×5 support, centre excluded, sum 1) with
+/// zero padding, so that `S̄(1)` is below one at the border.
+fn spatial_filter(x: Tensor<4>, theta_gamma: f32, device: &Device) -> Tensor<4> {
+    let mut kernel = Vec::with_capacity(25);
+    for dy in -2i32..=2 {
+        for dx in -2i32..=2 {
+            let g = if dx == 0 && dy == 0 {
+                0.0
+            } else {
+                (-((dx * dx + dy * dy) as f32) / (2.0 * theta_gamma * theta_gamma)).exp()
+            };
+            kernel.push(g);
+        }
+    }
+    let total: f32 = kernel.iter().sum();
+    kernel.iter_mut().for_each(|g| *g /= total);
+    let weight = Tensor::<4>::from_data(TensorData::new(kernel, [1, 1, 5, 5]), device);
+    conv2d(x, weight, None, ConvOptions::new([1, 1], [2, 2], [1, 1], 1))
+}
+
+/// One mean-field CRF block with learnable `w_s`, `w_b`.
+#[derive(Module, Debug)]
+pub struct CrfBlock {
+    pub w_spatial: Param<Tensor<1>>,
+    pub w_bilateral: Param<Tensor<1>>,
+    pub iterations: usize,
+}
+
+impl CrfBlock {
+    /// A block with DESIGN §5's initial weights (w_s = 3, w_b = 5).
+    pub fn new(iterations: usize, device: &Device) -> Self {
+        Self::with_weights(iterations, 3.0, 5.0, device)
+    }
+
+    pub fn with_weights(iterations: usize, w_s: f32, w_b: f32, device: &Device) -> Self {
+        CrfBlock {
+            w_spatial: Param::from_tensor(Tensor::from_floats([w_s], device)),
+            w_bilateral: Param::from_tensor(Tensor::from_floats([w_b], device)),
+            iterations,
+        }
+    }
+
+    /// Runs T mean-field iterations from `init` towards `observation` (both `[B, 1, H, W]`).
+    pub fn forward(
+        &self,
+        init: Tensor<4>,
+        observation: Tensor<4>,
+        guidance: &CrfGuidance,
+    ) -> Tensor<4> {
+        let device = init.device();
+        let ws = relu(self.w_spatial.val())
+            .mul_scalar(2.0)
+            .reshape([1, 1, 1, 1]);
+        let wb = relu(self.w_bilateral.val())
+            .mul_scalar(2.0)
+            .reshape([1, 1, 1, 1]);
+        let denominator = ((guidance.spatial_norm.clone() * ws.clone())
+            + (guidance.bilateral_norm.clone() * wb.clone()))
+        .add_scalar(1.0);
+        let mut h = init;
+        for _ in 0..self.iterations {
+            let s = spatial_filter(h.clone(), guidance.theta_gamma, &device);
+            let b = guidance.bilateral(h);
+            h = (observation.clone() + s * ws.clone() + b * wb.clone()) / denominator.clone();
+        }
+        h
+    }
+}

@@ -1,0 +1,134 @@
+//! Training and evaluation samples: dataset frames at a network's input size, with HHA of the
+//! ground-truth depth, and the augmentation of training batches (flips, scale crops, colour
+//! jitter; DESIGN §5 "Training").
+
+use std::path::Path;
+
+use iternet_core::dataset::{Dataset, FrameRef};
+use iternet_core::{DepthMap, Intrinsics, LabelMap, RgbImage, is_valid_depth};
+use iternet_geometry::SplitMix64;
+use rayon::prelude::*;
+
+use crate::NetError;
+use crate::model::hha_of;
+
+/// One frame at a network's input size.
+#[derive(Debug, Clone)]
+pub struct Sample {
+    pub id: FrameRef,
+    pub rgb: RgbImage,
+    pub depth: DepthMap,
+    pub labels: LabelMap,
+    /// HHA of the ground-truth depth (present when the loader was asked for it).
+    pub hha: Option<RgbImage>,
+    /// Intrinsics at this size.
+    pub intrinsics: Intrinsics,
+}
+
+/// Loads every frame of `split` at `[height, width]`; `with_hha` also encodes HHA of the
+/// ground-truth depth. Frames without labels are an error (the networks are trained jointly).
+pub fn load_split(
+    root: &Path,
+    split: &str,
+    size: [usize; 2],
+    with_hha: bool,
+) -> Result<Vec<Sample>, NetError> {
+    let data_err = |cause: String| NetError::Data {
+        path: root.to_path_buf(),
+        cause,
+    };
+    let dataset = Dataset::open(root).map_err(|e| data_err(e.to_string()))?;
+    let frames = dataset
+        .frames(Some(split))
+        .map_err(|e| data_err(e.to_string()))?;
+    if frames.is_empty() {
+        return Err(data_err(format!("split `{split}` has no frames")));
+    }
+    let [h, w] = size;
+    frames
+        .par_iter()
+        .map(|id| {
+            let frame = dataset.load(id).map_err(|e| data_err(e.to_string()))?;
+            let labels = frame.labels.ok_or_else(|| {
+                data_err(format!("frame {}/{} has no label.png", id.scene, id.view))
+            })?;
+            let intrinsics = frame.camera.intrinsics.scaled_to(w, h);
+            let depth = frame.depth.resize_nearest(w, h);
+            let hha = if with_hha {
+                Some(hha_of(&depth, &intrinsics)?)
+            } else {
+                None
+            };
+            Ok(Sample {
+                id: id.clone(),
+                rgb: frame.rgb.resized(w, h),
+                depth,
+                labels: labels.resize_nearest(w, h),
+                hha,
+                intrinsics,
+            })
+        })
+        .collect()
+}
+
+/// Random augmentation of one training sample, reproducible from `seed`:
+/// horizontal flip (p = ½), a crop of scale s ∈ [1, 1.25] resized back to the input size
+/// (depth divided by s, as Eigen et al. do, since the zoom makes everything look s× closer),
+/// and brightness / contrast / saturation jitter of ±20 %.
+pub fn augment(sample: &Sample, seed: u64) -> Sample {
+    let mut rng = SplitMix64::new(seed);
+    let (w, h) = sample.rgb.size();
+    let s = 1.0 + 0.25 * rng.unit() as f32;
+    let (cw, ch) = (w as f32 / s, h as f32 / s);
+    let x0 = rng.unit() as f32 * (w as f32 - cw);
+    let y0 = rng.unit() as f32 * (h as f32 - ch);
+    let window = [x0, y0, cw, ch];
+    let flip = rng.unit() < 0.5;
+    let mut rgb = sample.rgb.crop_resize(window, w, h);
+    let mut depth = sample
+        .depth
+        .crop_resize_nearest(window, w, h)
+        .map(|&d| if is_valid_depth(d) { d / s } else { 0.0 });
+    let mut labels = sample.labels.crop_resize_nearest(window, w, h);
+    let mut hha = sample.hha.as_ref().map(|x| x.crop_resize(window, w, h));
+    if flip {
+        rgb = rgb.flipped_horizontal();
+        depth = depth.flipped_horizontal();
+        labels = labels.flipped_horizontal();
+        hha = hha.map(|x| x.flipped_horizontal());
+    }
+    let brightness = 0.8 + 0.4 * rng.unit() as f32;
+    let contrast = 0.8 + 0.4 * rng.unit() as f32;
+    let saturation = 0.8 + 0.4 * rng.unit() as f32;
+    let mean = rgb.data.iter().map(|p| luma(p)).sum::<f32>() / rgb.len().max(1) as f32;
+    for p in &mut rgb.data {
+        let y = luma(p);
+        for c in p.iter_mut() {
+            let v = y + (*c as f32 - y) * saturation;
+            let v = mean + (v - mean) * contrast;
+            *c = (v * brightness).round().clamp(0.0, 255.0) as u8;
+        }
+    }
+    Sample {
+        id: sample.id.clone(),
+        rgb,
+        depth,
+        labels,
+        hha,
+        intrinsics: sample.intrinsics.clone(),
+    }
+}
+
+fn luma(p: &[u8; 3]) -> f32 {
+    0.299 * p[0] as f32 + 0.587 * p[1] as f32 + 0.114 * p[2] as f32
+}
+
+/// A permutation of `0..n` from `seed` (Fisher–Yates).
+pub fn shuffled(n: usize, seed: u64) -> Vec<usize> {
+    let mut rng = SplitMix64::new(seed);
+    let mut v: Vec<usize> = (0..n).collect();
+    for i in (1..n).rev() {
+        v.swap(i, rng.below(i + 1));
+    }
+    v
+}

@@ -1,0 +1,189 @@
+//! DepthNet: the depth sub-network of IterNet (Yang et al. 2020 §III-A; DESIGN §5).
+//!
+//! A VGG-like encoder whose 2×2 max-pooling keeps the argmax indices, a SegNet-style decoder
+//! that unpools with them, five side outputs (one per decoder scale, upsampled to the input
+//! size), the cascade of four continuous-CRF blocks that fuses them coarse to fine (multi-scale
+//! CCRF of Xu et al. 2017), and IterNet's semantic branch: the label map → 7×7 conv + ReLU →
+//! 1×1 conv → a depth observation that a fifth CRF, guided by the labels, fuses with the
+//! cascade's output. With no labels (the first IterNet iteration) the output is the cascade's.
+
+use burn::module::Module;
+use burn::nn::conv::Conv2d;
+use burn::tensor::activation::relu;
+use burn::tensor::{Device, Int, Tensor};
+
+use crate::blocks::{ConvStage, conv_same, conv1x1, pool_with_indices, resize_bilinear, unpool};
+use crate::crf::{CrfBlock, CrfGuidance, CrfWindow, GuidanceKind};
+use crate::preset::{NUM_LABELS, NetConfig};
+
+/// Depth (metres) that every depth head adds to its output, so that an untrained head starts at
+/// a typical indoor distance.
+pub const DEPTH_OFFSET: f32 = 2.5;
+
+/// Width of the label embedding in front of the semantic branch's 7×7 conv (DESIGN §5 allows
+/// one-hot or embedded labels; the embedding makes the 7×7 conv 5× cheaper than on 41 one-hot
+/// channels).
+pub const SEMANTIC_EMBEDDING: usize = 8;
+
+/// Everything the depth network computes for one batch, each `[B, 1, H, W]` at input size.
+#[derive(Debug, Clone)]
+pub struct DepthOutput {
+    /// Side outputs, coarsest (side 5, 1/16 scale) first.
+    pub sides: Vec<Tensor<4>>,
+    /// Output of the CRF cascade (CRF4).
+    pub cascade: Tensor<4>,
+    /// The semantic branch's depth observation, when labels were given.
+    pub semantic: Option<Tensor<4>>,
+    /// Final depth: CRF5's output with labels, else `cascade`.
+    pub depth: Tensor<4>,
+}
+
+#[derive(Module, Debug)]
+pub struct DepthNet {
+    pub encoder: Vec<ConvStage>,
+    pub decoder: Vec<ConvStage>,
+    pub side_heads: Vec<Conv2d>,
+    pub cascade: Vec<CrfBlock>,
+    pub semantic_embed: Conv2d,
+    pub semantic_conv: Conv2d,
+    pub semantic_head: Conv2d,
+    pub semantic_crf: CrfBlock,
+    #[module(skip)]
+    pub window: CrfWindowConfig,
+}
+
+/// The CRF settings a [`DepthNet`] carries (plain data, not parameters).
+#[derive(Debug, Clone, Copy)]
+pub struct CrfWindowConfig {
+    pub window: usize,
+    pub dilation: usize,
+    pub theta_alpha: f32,
+    pub theta_beta: f32,
+    pub theta_gamma: f32,
+}
+
+impl DepthNet {
+    pub fn new(config: &NetConfig, device: &Device) -> Self {
+        let w = config.depth_widths;
+        let mut encoder = Vec::new();
+        let mut c_in = 3;
+        for s in 0..5 {
+            encoder.push(ConvStage::new(c_in, w[s], config.depth_convs[s], 1, device));
+            c_in = w[s];
+        }
+        // decoder[s] runs at scale 1/2^s after unpooling stage s and maps w[s] → w[s−1].
+        let decoder = (0..5)
+            .map(|s: usize| ConvStage::new(w[s], w[s.saturating_sub(1)], 1, 1, device))
+            .collect();
+        let side_heads = (0..5usize)
+            .map(|s| conv1x1(w[s.saturating_sub(1)], 1, device))
+            .collect();
+        let cascade = (0..4)
+            .map(|_| CrfBlock::new(config.crf_iterations, device))
+            .collect();
+        DepthNet {
+            encoder,
+            decoder,
+            side_heads,
+            cascade,
+            semantic_embed: conv1x1(NUM_LABELS, SEMANTIC_EMBEDDING, device),
+            semantic_conv: conv_same(SEMANTIC_EMBEDDING, config.semantic_width, 7, 1, device),
+            semantic_head: conv1x1(config.semantic_width, 1, device),
+            semantic_crf: CrfBlock::new(config.crf_iterations, device),
+            window: CrfWindowConfig {
+                window: config.crf_window,
+                dilation: config.crf_dilation(),
+                theta_alpha: config.crf_theta_alpha,
+                theta_beta: config.crf_theta_beta,
+                theta_gamma: config.crf_theta_gamma,
+            },
+        }
+    }
+
+    fn crf_window(&self) -> CrfWindow {
+        CrfWindow {
+            window: self.window.window,
+            dilation: self.window.dilation,
+            theta_alpha: self.window.theta_alpha,
+            theta_gamma: self.window.theta_gamma,
+        }
+    }
+
+    /// The five side outputs (coarsest first), each upsampled to the input size.
+    /// `rgb` is `[B, 3, H, W]`, normalised (see [`crate::tensors::normalise_rgb`]).
+    pub fn side_outputs(&self, rgb: Tensor<4>) -> Vec<Tensor<4>> {
+        let [_, _, h, w] = rgb.dims();
+        let mut x = rgb;
+        let mut pools = Vec::new();
+        for stage in &self.encoder {
+            x = stage.forward(x);
+            let [_, _, sh, sw] = x.dims();
+            let (pooled, indices) = pool_with_indices(x);
+            pools.push((indices, [sh, sw]));
+            x = pooled;
+        }
+        let mut sides = Vec::with_capacity(5);
+        for s in (0..5).rev() {
+            let (indices, size) = pools[s].clone();
+            x = self.decoder[s].forward(unpool(x, indices, size));
+            let side = self.side_heads[s]
+                .forward(x.clone())
+                .add_scalar(DEPTH_OFFSET);
+            sides.push(resize_bilinear(side, [h, w]));
+        }
+        sides
+    }
+
+    /// The semantic branch alone: one-hot labels `[B, 41, H, W]` → a learned 8-d label
+    /// embedding (1×1 conv) → 7×7 conv + ReLU → 1×1 conv → depth observation.
+    pub fn semantic_map(&self, onehot: Tensor<4>) -> Tensor<4> {
+        let embedded = self.semantic_embed.forward(onehot);
+        self.semantic_head
+            .forward(relu(self.semantic_conv.forward(embedded)))
+            .add_scalar(DEPTH_OFFSET)
+    }
+
+    /// Full forward pass. `colour` is the guidance image `[B, 3, H, W]` on the 0..255 scale;
+    /// `labels` (ids `[B, H, W]`) switch the semantic branch on.
+    pub fn forward(
+        &self,
+        rgb: Tensor<4>,
+        colour: Tensor<4>,
+        labels: Option<Tensor<3, Int>>,
+    ) -> DepthOutput {
+        let sides = self.side_outputs(rgb);
+        let window = self.crf_window();
+        let guidance = CrfGuidance::new(
+            colour,
+            GuidanceKind::Colour {
+                theta_beta: self.window.theta_beta,
+            },
+            window,
+        );
+        let mut p = sides[0].clone();
+        for (block, side) in self.cascade.iter().zip(&sides[1..]) {
+            p = block.forward(p, side.clone(), &guidance);
+        }
+        let cascade = p;
+        let (semantic, depth) = match labels {
+            Some(labels) => {
+                let onehot = crate::tensors::one_hot(labels.clone());
+                let semantic = self.semantic_map(onehot);
+                let [b, h, w] = labels.dims();
+                let ids = labels.float().reshape([b, 1, h, w]);
+                let label_guidance = CrfGuidance::new(ids, GuidanceKind::Labels, window);
+                let depth =
+                    self.semantic_crf
+                        .forward(cascade.clone(), semantic.clone(), &label_guidance);
+                (Some(semantic), depth)
+            }
+            None => (None, cascade.clone()),
+        };
+        DepthOutput {
+            sides,
+            cascade,
+            semantic,
+            depth,
+        }
+    }
+}

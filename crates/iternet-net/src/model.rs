@@ -1,0 +1,268 @@
+//! The IterNet model (both sub-networks), its file format and the alternating inference of
+//! DESIGN §5 / Yang et al. 2020 §III (Fig. 2): depth⁰ = DepthNet(rgb) with the semantic branch
+//! off; for k = 1..K: labelsᵏ = SegNet(rgb, HHA(depthᵏ⁻¹)), depthᵏ = DepthNet(rgb, labelsᵏ).
+
+use std::path::Path;
+
+use burn::module::Module;
+use burn::store::{BurnpackStore, ModuleSnapshot};
+use burn::tensor::{Device, Tensor};
+use iternet_core::{DepthMap, Intrinsics, LabelMap, RgbImage};
+use iternet_geometry::hha::{self, HhaConfig};
+
+use crate::NetError;
+use crate::blocks::resize_bilinear;
+use crate::depth::DepthNet;
+use crate::preset::{NetConfig, Preset};
+use crate::seg::SegNet;
+use crate::tensors;
+
+/// Version of the model-file layout written in its metadata.
+pub const MODEL_FORMAT: &str = "iternet-model-1";
+
+#[derive(Module, Debug)]
+pub struct IterNet {
+    pub depth: DepthNet,
+    pub seg: SegNet,
+    #[module(skip)]
+    pub config: NetConfig,
+}
+
+/// What an IterNet run gives for one image, at the image's own size.
+#[derive(Debug, Clone)]
+pub struct Iteration {
+    /// `depthᵏ` (k = 0 is the RGB-only estimate).
+    pub depth: DepthMap,
+    /// `labelsᵏ` (`None` for k = 0).
+    pub labels: Option<LabelMap>,
+}
+
+/// Switches of the alternating inference (the ablations of Table VIII).
+#[derive(Debug, Clone, Copy)]
+pub struct InferenceOptions {
+    /// K: number of seg → depth rounds after the initial depth.
+    pub iterations: usize,
+    /// Feed the labels to DepthNet's semantic branch (off: the F-S ablation).
+    pub semantic_branch: bool,
+    /// Feed HHA(depth) to SegNet (off: zero HHA, the F-D ablation).
+    pub depth_for_seg: bool,
+}
+
+impl Default for InferenceOptions {
+    fn default() -> Self {
+        InferenceOptions {
+            iterations: 3,
+            semantic_branch: true,
+            depth_for_seg: true,
+        }
+    }
+}
+
+impl IterNet {
+    pub fn new(config: &NetConfig, device: &Device) -> Self {
+        IterNet {
+            depth: DepthNet::new(config, device),
+            seg: SegNet::new(config, device),
+            config: config.clone(),
+        }
+    }
+
+    /// Number of scalar parameters.
+    pub fn parameter_count(&self) -> usize {
+        self.num_params()
+    }
+
+    /// Writes the weights with the preset and format in the file's metadata, atomically
+    /// (temporary file + rename).
+    pub fn save(&self, path: &Path) -> Result<(), NetError> {
+        let tmp = path.with_extension("bpk.tmp");
+        let config = serde_json::to_string(&self.config).expect("config serialises");
+        let mut store = BurnpackStore::from_file(&tmp)
+            .auto_extension(false)
+            .overwrite(true)
+            .metadata("iternet.format", MODEL_FORMAT)
+            .metadata("iternet.preset", self.config.preset.name())
+            .metadata("iternet.config", config);
+        self.save_into(&mut store).map_err(|e| NetError::Model {
+            path: path.to_path_buf(),
+            cause: e.to_string(),
+        })?;
+        std::fs::rename(&tmp, path).map_err(|e| NetError::Io {
+            path: path.to_path_buf(),
+            cause: e.to_string(),
+        })
+    }
+
+    /// Loads a model file written by [`IterNet::save`].
+    pub fn load(path: &Path, device: &Device) -> Result<Self, NetError> {
+        let bytes = std::fs::read(path).map_err(|e| NetError::Io {
+            path: path.to_path_buf(),
+            cause: e.to_string(),
+        })?;
+        Self::from_bytes(bytes, path, device)
+    }
+
+    /// Loads a model from the bytes of a model file (`origin` names it in errors).
+    pub fn from_bytes(bytes: Vec<u8>, origin: &Path, device: &Device) -> Result<Self, NetError> {
+        let err = |cause: String| NetError::Model {
+            path: origin.to_path_buf(),
+            cause,
+        };
+        let bytes = burn_pack::Bytes::from_bytes_vec(bytes);
+        let reader = burn_pack::Reader::from_bytes(bytes.clone())
+            .map_err(|e| err(format!("not a burnpack model file: {e}")))?;
+        let meta = reader.metadata();
+        match meta.get("iternet.format").map(String::as_str) {
+            Some(MODEL_FORMAT) => {}
+            Some(other) => {
+                return Err(err(format!(
+                    "model format `{other}`, this build reads `{MODEL_FORMAT}`"
+                )));
+            }
+            None => {
+                return Err(err(
+                    "no iternet.format metadata: not an IterNet model".into()
+                ));
+            }
+        }
+        let config: NetConfig = meta
+            .get("iternet.config")
+            .ok_or_else(|| err("no iternet.config metadata".into()))
+            .and_then(|c| serde_json::from_str(c).map_err(|e| err(format!("bad config: {e}"))))?;
+        if config != config.preset.config() {
+            return Err(err(format!(
+                "the file's `{}` configuration differs from this build's preset",
+                config.preset.name()
+            )));
+        }
+        let mut model = IterNet::new(&config, device);
+        let mut store = BurnpackStore::from_bytes(Some(bytes));
+        let result = model
+            .load_from(&mut store)
+            .map_err(|e| err(e.to_string()))?;
+        if !result.errors.is_empty() || !result.missing.is_empty() {
+            return Err(err(format!(
+                "weights do not match the `{}` architecture: {} errors, {} missing",
+                config.preset.name(),
+                result.errors.len(),
+                result.missing.len()
+            )));
+        }
+        Ok(model)
+    }
+
+    /// Loads a model and checks it is of `preset`.
+    pub fn load_expecting(path: &Path, preset: Preset, device: &Device) -> Result<Self, NetError> {
+        let model = Self::load(path, device)?;
+        if model.config.preset != preset {
+            return Err(NetError::Model {
+                path: path.to_path_buf(),
+                cause: format!(
+                    "model is `{}`, expected `{}`",
+                    model.config.preset.name(),
+                    preset.name()
+                ),
+            });
+        }
+        Ok(model)
+    }
+
+    /// Depth from `rgb` resized to the preset, at `out` size (bilinear), as `[1, 1, H, W]`.
+    fn depth_pass(&self, rgb: &RgbImage, labels: Option<&LabelMap>, device: &Device) -> Tensor<4> {
+        let [h, w] = self.config.depth_size;
+        let small = rgb.resized(w, h);
+        let input = tensors::normalise_rgb(&[&small], device);
+        let colour = tensors::colour_guidance(&[&small], device);
+        let labels = labels.map(|l| tensors::label_ids(&[&l.resize_nearest(w, h)], device));
+        self.depth.forward(input, colour, labels).depth
+    }
+
+    /// Labels at the preset's seg size from `rgb` and (optionally) the depth map used for HHA.
+    fn seg_pass(
+        &self,
+        rgb: &RgbImage,
+        depth: Option<&DepthMap>,
+        k: &Intrinsics,
+        device: &Device,
+    ) -> Result<LabelMap, NetError> {
+        let [h, w] = self.config.seg_size;
+        let small = rgb.resized(w, h);
+        let input = tensors::normalise_rgb(&[&small], device);
+        let hha_img = match depth {
+            Some(d) => {
+                let d = d.resize_nearest(w, h);
+                hha_of(&d, &k.scaled_to(w, h))?
+            }
+            None => RgbImage::filled(w, h, [128, 128, 128]),
+        };
+        let hha = if depth.is_some() {
+            tensors::hha_input(&[&hha_img], device)
+        } else {
+            Tensor::zeros([1, 3, h, w], device)
+        };
+        let scores = self.seg.forward(input, hha);
+        Ok(tensors::to_label_maps(scores).remove(0))
+    }
+
+    /// The alternating inference on one image; `intrinsics` are those of `rgb` (any size).
+    /// Returns iterations 0..=K at the image's size.
+    pub fn infer(
+        &self,
+        rgb: &RgbImage,
+        intrinsics: &Intrinsics,
+        options: InferenceOptions,
+    ) -> Result<Vec<Iteration>, NetError> {
+        if rgb.is_empty() {
+            return Err(NetError::Input("empty image".into()));
+        }
+        let device = self
+            .devices()
+            .into_iter()
+            .next()
+            .unwrap_or_else(Device::flex);
+        let (w, h) = rgb.size();
+        let [dh, dw] = self.config.depth_size;
+        // Work at the preset size; bring outputs back to the input size at the end.
+        let to_input = |t: Tensor<4>| tensors::to_depth_maps(resize_bilinear(t, [h, w])).remove(0);
+        let to_preset = |t: Tensor<4>| tensors::to_depth_maps(t).remove(0);
+        let k_depth = intrinsics.scaled_to(dw, dh);
+        let mut depth_t = self.depth_pass(rgb, None, &device);
+        let mut out = vec![Iteration {
+            depth: to_input(depth_t.clone()),
+            labels: None,
+        }];
+        for _ in 0..options.iterations {
+            let depth_small = to_preset(depth_t.clone());
+            let labels_seg = self.seg_pass(
+                rgb,
+                options.depth_for_seg.then_some(&depth_small),
+                &k_depth,
+                &device,
+            )?;
+            if options.semantic_branch {
+                depth_t = self.depth_pass(rgb, Some(&labels_seg), &device);
+            }
+            out.push(Iteration {
+                depth: to_input(depth_t.clone()),
+                labels: Some(labels_seg.resize_nearest(w, h)),
+            });
+        }
+        Ok(out)
+    }
+}
+
+/// HHA image of a (predicted or ground-truth) depth map with 0-based intrinsics.
+pub fn hha_of(depth: &DepthMap, k: &Intrinsics) -> Result<RgbImage, NetError> {
+    let missing: Vec<bool> = depth
+        .data
+        .iter()
+        .map(|&d| !iternet_core::is_valid_depth(d))
+        .collect();
+    let config = HhaConfig {
+        one_based_pixels: false,
+        ..HhaConfig::default()
+    };
+    hha::encode(depth, &missing, k, &config)
+        .map(|h| h.image)
+        .map_err(|e| NetError::Input(format!("HHA encoding failed: {e}")))
+}

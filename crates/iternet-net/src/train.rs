@@ -1,0 +1,652 @@
+//! Training: the paper's sequential stages (DESIGN §5 "Training"; Yang et al. 2020 §IV-A), SGD
+//! with momentum 0.9 (dampening 0, as PyTorch/Caffe) and weight decay, step learning-rate
+//! decay (×0.9), augmentation, validation after every epoch, and checkpoints that make a run
+//! resumable after a kill without losing a finished epoch.
+//!
+//! Run directory layout:
+//! * `state.json` — the options, every finished epoch's record and the current checkpoint
+//!   names; written last (atomically) after each epoch, so it is the commit point;
+//! * `checkpoint-NNNN.bpk` / `optimizer-NNNN.bpk` — weights and SGD momentum after epoch NNNN;
+//! * `model.bpk` — the latest weights (what `predict` loads from a run directory);
+//! * `metrics.json` — the per-epoch history (a copy of the records, for plotting).
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Instant;
+
+use burn::module::Module;
+use burn::nn::loss::CrossEntropyLossConfig;
+use burn::optim::momentum::MomentumConfig;
+use burn::optim::{GradientsParams, ModuleOptimizer, SgdConfig, decay::WeightDecayConfig};
+use burn::tensor::{Device, Int, Tensor};
+use iternet_core::labels::ClassSet;
+use iternet_eval::depth::{Crop, DepthEvaluator};
+use iternet_eval::seg::SegEvaluator;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::NetError;
+use crate::data::{Sample, augment, load_split, shuffled};
+use crate::model::IterNet;
+use crate::preset::Preset;
+use crate::tensors;
+
+/// File-format tag of `state.json`.
+pub const RUN_FORMAT: &str = "iternet-run-1";
+
+/// Which sub-network a stage trains.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Network {
+    Depth,
+    Seg,
+}
+
+/// One of the paper's sequential training stages.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Stage {
+    /// DepthNet on RGB → depth: side outputs and CRF cascade, all supervised.
+    DepthRgb,
+    /// The semantic branch on ground-truth labels → depth.
+    DepthSem,
+    /// RGB + ground-truth labels → depth end to end (CRF5), at a 10× lower rate.
+    DepthFt,
+    /// SegNet's RGB branch (HHA input zero) → labels.
+    SegRgb,
+    /// SegNet with HHA of the ground-truth depth → labels (HHA dropped for 20 % of samples).
+    SegHha,
+    /// Both SegNet branches end to end at a 10× lower rate.
+    SegFt,
+}
+
+impl Stage {
+    pub const ALL: [Stage; 6] = [
+        Stage::DepthRgb,
+        Stage::DepthSem,
+        Stage::DepthFt,
+        Stage::SegRgb,
+        Stage::SegHha,
+        Stage::SegFt,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Stage::DepthRgb => "depth-rgb",
+            Stage::DepthSem => "depth-sem",
+            Stage::DepthFt => "depth-ft",
+            Stage::SegRgb => "seg-rgb",
+            Stage::SegHha => "seg-hha",
+            Stage::SegFt => "seg-ft",
+        }
+    }
+
+    /// A stage name or `all` (the six stages in order).
+    pub fn parse_list(text: &str) -> Result<Vec<Stage>, NetError> {
+        if text == "all" {
+            return Ok(Stage::ALL.to_vec());
+        }
+        text.split(',')
+            .map(|t| {
+                Stage::ALL.into_iter().find(|s| s.name() == t.trim()).ok_or_else(|| {
+                    NetError::Config(format!(
+                        "unknown stage `{t}` (depth-rgb, depth-sem, depth-ft, seg-rgb, seg-hha, seg-ft, all)"
+                    ))
+                })
+            })
+            .collect()
+    }
+
+    pub fn network(self) -> Network {
+        match self {
+            Stage::DepthRgb | Stage::DepthSem | Stage::DepthFt => Network::Depth,
+            _ => Network::Seg,
+        }
+    }
+
+    fn is_fine_tuning(self) -> bool {
+        matches!(self, Stage::DepthFt | Stage::SegFt)
+    }
+
+    /// Paper weight decay: 5e-4 for depth, 5e-3 for segmentation.
+    fn weight_decay(self) -> f64 {
+        match self.network() {
+            Network::Depth => 5e-4,
+            Network::Seg => 5e-3,
+        }
+    }
+
+    /// Default epochs of this stage for a preset.
+    pub fn default_epochs(self, preset: Preset) -> usize {
+        match preset {
+            Preset::Tiny => 2,
+            Preset::Small => match self {
+                Stage::DepthRgb => 14,
+                Stage::DepthSem => 3,
+                Stage::DepthFt => 4,
+                Stage::SegRgb => 10,
+                Stage::SegHha => 6,
+                Stage::SegFt => 3,
+            },
+            Preset::Paper => match self {
+                Stage::DepthRgb | Stage::SegRgb => 100,
+                _ => 30,
+            },
+        }
+    }
+}
+
+/// Everything that defines a training run (stored in `state.json`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrainOptions {
+    pub preset: Preset,
+    pub stages: Vec<Stage>,
+    /// Epochs per stage (overrides the preset's defaults).
+    pub epochs: Option<usize>,
+    /// Batch size (default 8).
+    pub batch: usize,
+    /// Base learning rate (fine-tuning stages use a tenth of it).
+    pub lr: f64,
+    /// Multiply the rate by 0.9 every this many epochs of a stage.
+    pub decay_every: usize,
+    pub seed: u64,
+    pub train_split: String,
+    pub val_split: String,
+    /// Use only the first N training frames (over-fitting checks).
+    pub max_train_frames: Option<usize>,
+}
+
+impl TrainOptions {
+    pub fn new(preset: Preset) -> Self {
+        TrainOptions {
+            preset,
+            stages: Stage::ALL.to_vec(),
+            epochs: None,
+            batch: 8,
+            lr: 0.01,
+            decay_every: if preset == Preset::Paper { 20 } else { 4 },
+            seed: 0,
+            train_split: "train".into(),
+            val_split: "val".into(),
+            max_train_frames: None,
+        }
+    }
+
+    pub fn epochs_of(&self, stage: Stage) -> usize {
+        self.epochs
+            .unwrap_or_else(|| stage.default_epochs(self.preset))
+    }
+
+    fn learning_rate(&self, stage: Stage, epoch: usize) -> f64 {
+        let base = if stage.is_fine_tuning() {
+            self.lr * 0.1
+        } else {
+            self.lr
+        };
+        base * 0.9f64.powi((epoch / self.decay_every.max(1)) as i32)
+    }
+}
+
+/// One finished epoch.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EpochRecord {
+    pub stage: Stage,
+    /// 1-based epoch within the stage.
+    pub epoch: usize,
+    pub learning_rate: f64,
+    pub train_loss: f64,
+    pub images_per_second: f64,
+    pub seconds: f64,
+    /// Validation metrics: `depth_rel`, `depth_rms` (depth stages) or `miou`, `pixel_acc`.
+    pub val: BTreeMap<String, f64>,
+}
+
+/// The persistent state of a run directory.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct RunState {
+    pub format: String,
+    pub options: TrainOptions,
+    pub history: Vec<EpochRecord>,
+    /// Weights after the last finished epoch.
+    pub checkpoint: Option<String>,
+    /// SGD state after the last finished epoch, and the stage it belongs to.
+    pub optimizer: Option<String>,
+    pub optimizer_stage: Option<Stage>,
+}
+
+impl RunState {
+    pub fn read(run: &Path) -> Result<Self, NetError> {
+        let path = run.join("state.json");
+        let text = std::fs::read_to_string(&path).map_err(|e| NetError::Io {
+            path: path.clone(),
+            cause: e.to_string(),
+        })?;
+        let state: RunState = serde_json::from_str(&text).map_err(|e| NetError::Io {
+            path: path.clone(),
+            cause: format!("corrupt run state: {e}"),
+        })?;
+        if state.format != RUN_FORMAT {
+            return Err(NetError::Io {
+                path,
+                cause: format!("run format `{}`, expected `{RUN_FORMAT}`", state.format),
+            });
+        }
+        Ok(state)
+    }
+
+    fn epochs_done(&self, stage: Stage) -> usize {
+        self.history.iter().filter(|r| r.stage == stage).count()
+    }
+
+    /// The next stage with epochs left, and how many of its epochs are done.
+    pub fn next(&self) -> Option<(Stage, usize)> {
+        self.options
+            .stages
+            .iter()
+            .map(|&s| (s, self.epochs_done(s)))
+            .find(|&(s, done)| done < self.options.epochs_of(s))
+    }
+}
+
+/// Progress reports of [`train`].
+#[derive(Debug, Clone)]
+pub enum TrainEvent<'a> {
+    Loaded {
+        split: &'a str,
+        frames: usize,
+    },
+    StageStart {
+        stage: Stage,
+        epoch: usize,
+        epochs: usize,
+        batches: usize,
+    },
+    Batch {
+        stage: Stage,
+        epoch: usize,
+        batch: usize,
+        loss: f64,
+        images_per_second: f64,
+    },
+    EpochEnd(&'a EpochRecord),
+}
+
+/// Where a run's data comes from.
+pub struct TrainData<'a> {
+    pub dataset: &'a Path,
+}
+
+fn write_json_atomic<T: Serialize>(path: &Path, value: &T) -> Result<(), NetError> {
+    iternet_core::atomic::write_json_atomic(path, value).map_err(|e| NetError::Io {
+        path: path.to_path_buf(),
+        cause: e.to_string(),
+    })
+}
+
+fn sgd(stage: Stage) -> ModuleOptimizer {
+    SgdConfig::new()
+        .with_momentum(Some(MomentumConfig {
+            momentum: 0.9,
+            dampening: 0.0,
+            nesterov: false,
+        }))
+        .with_weight_decay(Some(WeightDecayConfig {
+            penalty: stage.weight_decay() as f32,
+        }))
+        .init()
+}
+
+/// Batch tensors of one stage.
+struct Batch {
+    rgb: Tensor<4>,
+    colour: Tensor<4>,
+    depth: Tensor<4>,
+    mask: Tensor<4>,
+    labels: Tensor<3, Int>,
+    hha: Tensor<4>,
+}
+
+fn make_batch(
+    samples: &[Sample],
+    stage: Stage,
+    dropout_seed: Option<u64>,
+    device: &Device,
+) -> Batch {
+    let rgb: Vec<_> = samples.iter().map(|s| &s.rgb).collect();
+    let depth: Vec<_> = samples.iter().map(|s| &s.depth).collect();
+    let labels: Vec<_> = samples.iter().map(|s| &s.labels).collect();
+    let (depth, mask) = tensors::depth_target(&depth, device);
+    let [b, _, h, w] = depth.dims();
+    let hha = match stage {
+        Stage::SegHha | Stage::SegFt => {
+            let imgs: Vec<_> = samples
+                .iter()
+                .map(|s| s.hha.as_ref().expect("HHA loaded"))
+                .collect();
+            let hha = tensors::hha_input(&imgs, device);
+            match dropout_seed {
+                Some(seed) => {
+                    let mut rng = iternet_geometry::SplitMix64::new(seed);
+                    let keep: Vec<f32> = (0..b)
+                        .map(|_| if rng.unit() < 0.2 { 0.0 } else { 1.0 })
+                        .collect();
+                    hha * Tensor::<4>::from_data(
+                        burn::tensor::TensorData::new(keep, [b, 1, 1, 1]),
+                        device,
+                    )
+                }
+                None => hha,
+            }
+        }
+        _ => Tensor::zeros([b, 3, h, w], device),
+    };
+    Batch {
+        rgb: tensors::normalise_rgb(&rgb, device),
+        colour: tensors::colour_guidance(&rgb, device),
+        depth,
+        mask,
+        labels: tensors::label_ids(&labels, device),
+        hha,
+    }
+}
+
+/// Mean absolute error over valid pixels (L1 depth loss).
+pub fn masked_l1(pred: Tensor<4>, gt: Tensor<4>, mask: Tensor<4>) -> Tensor<1> {
+    let n = mask.clone().sum().clamp_min(1.0);
+    ((pred - gt).abs() * mask).sum() / n
+}
+
+/// Cross-entropy over classes 1..40, void (0) ignored.
+pub fn seg_loss(scores: Tensor<4>, labels: Tensor<3, Int>) -> Tensor<1> {
+    let [b, c, h, w] = scores.dims();
+    let logits = scores.permute([0, 2, 3, 1]).reshape([b * h * w, c]);
+    let targets = labels.reshape([b * h * w]);
+    CrossEntropyLossConfig::new()
+        .with_pad_tokens(Some(vec![0]))
+        .init(&logits.device())
+        .forward(logits, targets)
+}
+
+/// The loss a stage minimises.
+fn stage_loss(model: &IterNet, stage: Stage, batch: Batch) -> Tensor<1> {
+    let Batch {
+        rgb,
+        colour,
+        depth,
+        mask,
+        labels,
+        hha,
+    } = batch;
+    match stage {
+        Stage::DepthRgb => {
+            let out = model.depth.forward(rgb, colour, None);
+            let sides = out.sides.len() as f32;
+            let mut loss = masked_l1(out.cascade, depth.clone(), mask.clone());
+            for side in out.sides {
+                loss = loss + masked_l1(side, depth.clone(), mask.clone()).div_scalar(sides);
+            }
+            loss
+        }
+        Stage::DepthSem => {
+            let semantic = model.depth.semantic_map(tensors::one_hot(labels));
+            masked_l1(semantic, depth, mask)
+        }
+        Stage::DepthFt => {
+            // The cascade stays supervised so that the semantic-branch-off model (F-S) remains
+            // a valid estimator; the final CRF5 output is what the stage fine-tunes.
+            let out = model.depth.forward(rgb, colour, Some(labels));
+            masked_l1(out.depth, depth.clone(), mask.clone()) + masked_l1(out.cascade, depth, mask)
+        }
+        Stage::SegRgb | Stage::SegHha | Stage::SegFt => {
+            seg_loss(model.seg.forward(rgb, hha), labels)
+        }
+    }
+}
+
+/// Validation metrics of `stage` on `samples` with the inference model.
+pub fn validate(
+    model: &IterNet,
+    stage: Stage,
+    samples: &[Sample],
+    device: &Device,
+) -> Result<BTreeMap<String, f64>, NetError> {
+    let mut out = BTreeMap::new();
+    match stage.network() {
+        Network::Depth => {
+            let mut eval = DepthEvaluator::new(Crop::None);
+            for chunk in samples.chunks(8) {
+                let batch = make_batch(chunk, stage, None, device);
+                let pred = match stage {
+                    Stage::DepthRgb => model.depth.forward(batch.rgb, batch.colour, None).depth,
+                    Stage::DepthSem => model.depth.semantic_map(tensors::one_hot(batch.labels)),
+                    _ => {
+                        model
+                            .depth
+                            .forward(batch.rgb, batch.colour, Some(batch.labels))
+                            .depth
+                    }
+                };
+                for (p, s) in tensors::to_depth_maps(pred).iter().zip(chunk) {
+                    eval.add(p, &s.depth)
+                        .map_err(|e| NetError::Input(e.to_string()))?;
+                }
+            }
+            let m = eval.finish().map_err(|e| NetError::Input(e.to_string()))?;
+            out.insert("depth_rel".into(), m.rel);
+            out.insert("depth_rms".into(), m.rms);
+        }
+        Network::Seg => {
+            let mut eval = SegEvaluator::new(ClassSet::Nyu40);
+            for chunk in samples.chunks(8) {
+                let batch = make_batch(chunk, stage, None, device);
+                let scores = model.seg.forward(batch.rgb, batch.hha);
+                for (p, s) in tensors::to_label_maps(scores).iter().zip(chunk) {
+                    eval.add(p, &s.labels)
+                        .map_err(|e| NetError::Input(e.to_string()))?;
+                }
+            }
+            let m = eval.finish().map_err(|e| NetError::Input(e.to_string()))?;
+            out.insert("miou".into(), m.miou);
+            out.insert("pixel_acc".into(), m.pixel_acc);
+        }
+    }
+    Ok(out)
+}
+
+/// Starts (`resume = false`, `run` must not hold a run) or resumes a training run and trains
+/// until every stage is done or `cancel` is set (then returns [`NetError::Interrupted`] with
+/// every finished epoch saved).
+pub fn train(
+    run: &Path,
+    options: Option<TrainOptions>,
+    data: TrainData<'_>,
+    resume: bool,
+    cancel: &AtomicBool,
+    observer: &mut dyn FnMut(TrainEvent<'_>),
+) -> Result<RunState, NetError> {
+    let io = |path: &Path, e: std::io::Error| NetError::Io {
+        path: path.to_path_buf(),
+        cause: e.to_string(),
+    };
+    let state_path = run.join("state.json");
+    let mut state = if state_path.exists() {
+        if !resume {
+            return Err(NetError::Io {
+                path: run.to_path_buf(),
+                cause: "already holds a training run; pass --resume to continue it or choose another --out".into(),
+            });
+        }
+        let state = RunState::read(run)?;
+        if let Some(o) = &options
+            && o.preset != state.options.preset
+        {
+            return Err(NetError::Config(format!(
+                "{} was started with preset `{}`, not `{}`",
+                run.display(),
+                state.options.preset.name(),
+                o.preset.name()
+            )));
+        }
+        state
+    } else {
+        let options = options.ok_or_else(|| NetError::Io {
+            path: state_path.clone(),
+            cause: "no run to resume here".into(),
+        })?;
+        std::fs::create_dir_all(run).map_err(|e| io(run, e))?;
+        RunState {
+            format: RUN_FORMAT.into(),
+            options,
+            history: Vec::new(),
+            checkpoint: None,
+            optimizer: None,
+            optimizer_stage: None,
+        }
+    };
+    let options = state.options.clone();
+    let config = options.preset.config();
+    let device = crate::cpu_device().autodiff();
+    let mut model = match &state.checkpoint {
+        Some(name) => IterNet::load(&run.join(name), &device)?,
+        None => {
+            device.seed(options.seed);
+            IterNet::new(&config, &device)
+        }
+    };
+
+    let mut loaded: Option<(Network, Vec<Sample>, Vec<Sample>)> = None;
+    while let Some((stage, done)) = state.next() {
+        if loaded.as_ref().map(|l| l.0) != Some(stage.network()) {
+            let (size, hha) = match stage.network() {
+                Network::Depth => (config.depth_size, false),
+                Network::Seg => (config.seg_size, true),
+            };
+            let mut train = load_split(data.dataset, &options.train_split, size, hha)?;
+            if let Some(n) = options.max_train_frames {
+                train.truncate(n);
+            }
+            observer(TrainEvent::Loaded {
+                split: &options.train_split,
+                frames: train.len(),
+            });
+            let val = load_split(data.dataset, &options.val_split, size, hha)?;
+            observer(TrainEvent::Loaded {
+                split: &options.val_split,
+                frames: val.len(),
+            });
+            loaded = Some((stage.network(), train, val));
+        }
+        let (_, train_set, val_set) = loaded.as_ref().expect("loaded above");
+        let mut optim = sgd(stage);
+        if state.optimizer_stage == Some(stage)
+            && let Some(name) = &state.optimizer
+        {
+            let path = run.join(name);
+            optim = optim.load(&path).map_err(|e| NetError::Io {
+                path: path.clone(),
+                cause: e.to_string(),
+            })?;
+        }
+        let epochs = options.epochs_of(stage);
+        let batch = options.batch.max(2).min(train_set.len().max(2));
+        let batches = train_set.len() / batch;
+        if batches == 0 {
+            return Err(NetError::Data {
+                path: data.dataset.to_path_buf(),
+                cause: format!(
+                    "{} training frames are fewer than one batch of {batch}",
+                    train_set.len()
+                ),
+            });
+        }
+        for epoch in done..epochs {
+            observer(TrainEvent::StageStart {
+                stage,
+                epoch: epoch + 1,
+                epochs,
+                batches,
+            });
+            let lr = options.learning_rate(stage, epoch);
+            let stage_seed = options.seed ^ ((stage as u64 + 1) << 40) ^ ((epoch as u64 + 1) << 20);
+            let order = shuffled(train_set.len(), stage_seed);
+            let started = Instant::now();
+            let mut loss_sum = 0.0;
+            for (bi, chunk) in order.chunks_exact(batch).enumerate() {
+                let samples: Vec<Sample> = chunk
+                    .par_iter()
+                    .map(|&i| augment(&train_set[i], stage_seed.wrapping_add(i as u64 * 7919)))
+                    .collect();
+                let b = make_batch(
+                    &samples,
+                    stage,
+                    Some(stage_seed.wrapping_add(bi as u64)),
+                    &device,
+                );
+                let loss = stage_loss(&model, stage, b);
+                let value = loss.clone().into_scalar::<f32>() as f64;
+                if !value.is_finite() {
+                    return Err(NetError::Config(format!(
+                        "loss became {value} in stage {} epoch {} batch {}: lower --lr",
+                        stage.name(),
+                        epoch + 1,
+                        bi + 1
+                    )));
+                }
+                let grads = GradientsParams::from_grads(loss.backward(), &model);
+                model = optim.step(lr, model, grads);
+                loss_sum += value;
+                let seen = (bi + 1) * batch;
+                observer(TrainEvent::Batch {
+                    stage,
+                    epoch: epoch + 1,
+                    batch: bi + 1,
+                    loss: value,
+                    images_per_second: seen as f64 / started.elapsed().as_secs_f64().max(1e-9),
+                });
+                if cancel.load(Ordering::Relaxed) {
+                    return Err(NetError::Interrupted);
+                }
+            }
+            let seconds = started.elapsed().as_secs_f64();
+            let val = validate(&model.valid(), stage, val_set, &crate::cpu_device())?;
+            let record = EpochRecord {
+                stage,
+                epoch: epoch + 1,
+                learning_rate: lr,
+                train_loss: loss_sum / batches as f64,
+                images_per_second: (batches * batch) as f64 / seconds.max(1e-9),
+                seconds,
+                val,
+            };
+            // Commit: weights and optimizer first, then the state that names them.
+            let n = state.history.len() + 1;
+            let ckpt = format!("checkpoint-{n:04}.bpk");
+            let opt_name = format!("optimizer-{n:04}.bpk");
+            model.save(&run.join(&ckpt))?;
+            let opt_tmp = run.join(format!("{opt_name}.tmp"));
+            optim.save(&opt_tmp).map_err(|e| NetError::Io {
+                path: opt_tmp.clone(),
+                cause: e.to_string(),
+            })?;
+            let opt_final = run.join(&opt_name);
+            std::fs::rename(&opt_tmp, &opt_final).map_err(|e| io(&opt_final, e))?;
+            let previous: Vec<PathBuf> = [state.checkpoint.take(), state.optimizer.take()]
+                .into_iter()
+                .flatten()
+                .map(|p| run.join(p))
+                .collect();
+            state.history.push(record.clone());
+            state.checkpoint = Some(ckpt);
+            state.optimizer = Some(opt_name);
+            state.optimizer_stage = Some(stage);
+            write_json_atomic(&state_path, &state)?;
+            write_json_atomic(&run.join("metrics.json"), &state.history)?;
+            model.save(&run.join("model.bpk"))?;
+            for p in previous {
+                let _ = std::fs::remove_file(p);
+            }
+            observer(TrainEvent::EpochEnd(&record));
+        }
+    }
+    Ok(state)
+}

@@ -1,0 +1,271 @@
+//! Block-level tests of the IterNet networks (tiny preset): shapes, the CRF's identity and
+//! smoothing, unpooling, gradients reaching every parameter, and over-fitting a few images.
+
+use burn::module::{Module, ModuleVisitor, Param};
+use burn::optim::{GradientsParams, SgdConfig, momentum::MomentumConfig};
+use burn::tensor::{Device, Distribution, Int, Tensor, TensorData};
+use iternet_net::blocks::{pool_with_indices, unpool};
+use iternet_net::crf::{CrfBlock, CrfGuidance, CrfWindow, GuidanceKind};
+use iternet_net::preset::NUM_LABELS;
+use iternet_net::train::{masked_l1, seg_loss};
+use iternet_net::{IterNet, Preset};
+
+fn device() -> Device {
+    iternet_net::cpu_device()
+}
+
+fn values(t: Tensor<4>) -> Vec<f32> {
+    t.into_data().convert::<f32>().try_into_vec().unwrap()
+}
+
+#[test]
+fn every_block_has_the_documented_shapes() {
+    let dev = device();
+    let config = Preset::Tiny.config();
+    let model = IterNet::new(&config, &dev);
+    let [h, w] = config.depth_size;
+    let rgb = Tensor::<4>::random([2, 3, h, w], Distribution::Normal(0.0, 1.0), &dev);
+    let colour = Tensor::<4>::random([2, 3, h, w], Distribution::Uniform(0.0, 255.0), &dev);
+    let labels = Tensor::<3, Int>::random([2, h, w], Distribution::Uniform(0.0, 41.0), &dev);
+    let out = model.depth.forward(rgb.clone(), colour.clone(), None);
+    assert_eq!(out.sides.len(), 5);
+    for s in &out.sides {
+        assert_eq!(s.dims(), [2, 1, h, w]);
+    }
+    assert_eq!(out.cascade.dims(), [2, 1, h, w]);
+    assert!(out.semantic.is_none());
+    let with = model.depth.forward(rgb.clone(), colour, Some(labels));
+    assert_eq!(with.semantic.unwrap().dims(), [2, 1, h, w]);
+    assert_eq!(with.depth.dims(), [2, 1, h, w]);
+    let scores = model.seg.forward(rgb.clone(), rgb);
+    assert_eq!(scores.dims(), [2, NUM_LABELS, h, w]);
+    for p in [Preset::Small, Preset::Paper] {
+        let c = p.config();
+        assert_eq!(c.depth_size[0] % 32, 0, "{p:?} depth input divisible by 2⁵");
+        assert_eq!(c.depth_size[1] % 32, 0);
+        assert_eq!(c.seg_size[0] % 8, 0, "{p:?} seg input at output stride 8");
+    }
+}
+
+#[test]
+fn unpooling_puts_each_maximum_back_where_it_was() {
+    let dev = device();
+    let v: Vec<f32> = (0..16).map(|i| ((i * 7) % 16) as f32).collect();
+    let x = Tensor::<4>::from_data(TensorData::new(v.clone(), [1, 1, 4, 4]), &dev);
+    let (pooled, idx) = pool_with_indices(x);
+    let back = values(unpool(pooled, idx, [4, 4]));
+    for by in 0..2 {
+        for bx in 0..2 {
+            let cells: Vec<usize> = (0..4)
+                .map(|k| (by * 2 + k / 2) * 4 + bx * 2 + k % 2)
+                .collect();
+            let max = cells.iter().map(|&i| v[i]).fold(f32::MIN, f32::max);
+            for &i in &cells {
+                let expect = if v[i] == max { max } else { 0.0 };
+                assert_eq!(back[i], expect, "cell {i}");
+            }
+        }
+    }
+}
+
+fn flat_guidance(h: usize, w: usize, dev: &Device) -> CrfGuidance {
+    CrfGuidance::new(
+        Tensor::<4>::full([1, 3, h, w], 100.0, dev),
+        GuidanceKind::Colour { theta_beta: 10.0 },
+        CrfWindow {
+            window: 5,
+            dilation: 2,
+            theta_alpha: 4.0,
+            theta_gamma: 1.0,
+        },
+    )
+}
+
+#[test]
+fn crf_with_zero_weights_returns_the_observation() {
+    let dev = device();
+    let (h, w) = (16, 20);
+    let init = Tensor::<4>::random([1, 1, h, w], Distribution::Uniform(1.0, 3.0), &dev);
+    let obs = Tensor::<4>::random([1, 1, h, w], Distribution::Uniform(1.0, 3.0), &dev);
+    let crf = CrfBlock::with_weights(6, 0.0, 0.0, &dev);
+    let out = crf.forward(init, obs.clone(), &flat_guidance(h, w, &dev));
+    assert_eq!(values(out), values(obs));
+}
+
+#[test]
+fn crf_smooths_a_noisy_ramp_and_stops_at_guidance_edges() {
+    let dev = device();
+    let (h, w) = (24, 32);
+    let mut rng = iternet_geometry::SplitMix64::new(3);
+    let ramp: Vec<f32> = (0..h * w).map(|i| 1.0 + (i % w) as f32 * 0.05).collect();
+    let noisy: Vec<f32> = ramp
+        .iter()
+        .map(|r| r + (rng.unit() as f32 - 0.5) * 0.4)
+        .collect();
+    let t = Tensor::<4>::from_data(TensorData::new(noisy.clone(), [1, 1, h, w]), &dev);
+    let out = values(CrfBlock::new(6, &dev).forward(t.clone(), t, &flat_guidance(h, w, &dev)));
+    let rmse = |a: &[f32]| {
+        let inner: Vec<f32> = (0..h * w)
+            .filter(|i| (3..w - 3).contains(&(i % w)) && (3..h - 3).contains(&(i / w)))
+            .map(|i| a[i] - ramp[i])
+            .collect();
+        (inner.iter().map(|e| e * e).sum::<f32>() / inner.len() as f32).sqrt()
+    };
+    let (before, after) = (rmse(&noisy), rmse(&out));
+    assert!(after < 0.5 * before, "noise rmse {before} → {after}");
+
+    // A step edge in the guidance keeps the bilateral term from averaging across it.
+    let step: Vec<f32> = (0..h * w)
+        .map(|i| if i % w < w / 2 { 1.0 } else { 3.0 })
+        .collect();
+    let guide: Vec<f32> = (0..3 * h * w)
+        .map(|i| {
+            if (i % (h * w)) % w < w / 2 {
+                20.0
+            } else {
+                220.0
+            }
+        })
+        .collect();
+    let g = CrfGuidance::new(
+        Tensor::<4>::from_data(TensorData::new(guide, [1, 3, h, w]), &dev),
+        GuidanceKind::Colour { theta_beta: 10.0 },
+        CrfWindow {
+            window: 5,
+            dilation: 2,
+            theta_alpha: 4.0,
+            theta_gamma: 1.0,
+        },
+    );
+    let st = Tensor::<4>::from_data(TensorData::new(step.clone(), [1, 1, h, w]), &dev);
+    let edge_aware =
+        values(CrfBlock::with_weights(6, 0.0, 5.0, &dev).forward(st.clone(), st.clone(), &g));
+    let blind = values(CrfBlock::with_weights(6, 0.0, 5.0, &dev).forward(
+        st.clone(),
+        st,
+        &flat_guidance(h, w, &dev),
+    ));
+    let at_edge = (h / 2) * w + w / 2 - 1;
+    assert!(
+        (edge_aware[at_edge] - 1.0).abs() < 1e-3,
+        "edge-aware {}",
+        edge_aware[at_edge]
+    );
+    assert!(
+        (blind[at_edge] - 1.0).abs() > 0.1,
+        "unguided filter blurs the step: {}",
+        blind[at_edge]
+    );
+}
+
+struct GradCheck<'a> {
+    grads: &'a burn::tensor::Gradients,
+    missing: Vec<String>,
+    total: usize,
+}
+
+impl ModuleVisitor for GradCheck<'_> {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        // Batch-norm running statistics are visited too; they are state, not trainable.
+        if !param.val().is_require_grad() {
+            return;
+        }
+        self.total += 1;
+        let g = param.val().grad(self.grads);
+        let ok = g.is_some_and(|g| g.abs().sum().into_scalar::<f32>() > 0.0);
+        if !ok {
+            let what = match param.val().grad(self.grads) {
+                None => "none".to_string(),
+                Some(g) => format!("zero (|g| = {})", g.abs().sum().into_scalar::<f32>()),
+            };
+            self.missing
+                .push(format!("{:?}: {what}", param.val().dims()));
+        }
+    }
+}
+
+#[test]
+fn gradients_reach_every_parameter() {
+    let dev = device().autodiff();
+    dev.seed(5);
+    let config = Preset::Tiny.config();
+    let model = IterNet::new(&config, &dev);
+    let [h, w] = config.depth_size;
+    let rgb = Tensor::<4>::random([2, 3, h, w], Distribution::Normal(0.0, 1.0), &dev);
+    let colour = Tensor::<4>::random([2, 3, h, w], Distribution::Uniform(0.0, 255.0), &dev);
+    let hha = Tensor::<4>::random([2, 3, h, w], Distribution::Normal(0.0, 1.0), &dev);
+    let labels = Tensor::<3, Int>::random([2, h, w], Distribution::Uniform(1.0, 41.0), &dev);
+    let gt = Tensor::<4>::random([2, 1, h, w], Distribution::Uniform(1.0, 5.0), &dev);
+    let mask = Tensor::<4>::ones([2, 1, h, w], &dev);
+    let out = model
+        .depth
+        .forward(rgb.clone(), colour, Some(labels.clone()));
+    let mut loss = masked_l1(out.depth, gt.clone(), mask.clone());
+    for s in out.sides {
+        loss = loss + masked_l1(s, gt.clone(), mask.clone());
+    }
+    loss = loss + seg_loss(model.seg.forward(rgb, hha), labels);
+    let grads = loss.backward();
+    let mut check = GradCheck {
+        grads: &grads,
+        missing: Vec::new(),
+        total: 0,
+    };
+    model.visit(&mut check);
+    assert!(check.total > 50, "visited {} parameters", check.total);
+    assert!(
+        check.missing.is_empty(),
+        "no gradient for {:?}",
+        check.missing
+    );
+}
+
+#[test]
+fn tiny_model_overfits_a_handful_of_images() {
+    let dev = device().autodiff();
+    dev.seed(11);
+    let config = Preset::Tiny.config();
+    let mut model = IterNet::new(&config, &dev);
+    let [h, w] = config.depth_size;
+    // Four smooth "rooms": depth varies with position and the colour follows the depth.
+    let mut rgb = Vec::new();
+    let mut depth = Vec::new();
+    for k in 0..4 {
+        let d: Vec<f32> = (0..h * w)
+            .map(|i| 1.5 + k as f32 * 0.5 + ((i % w) as f32 / w as f32) * (1.0 + k as f32 * 0.3))
+            .collect();
+        for c in 0..3 {
+            rgb.extend(d.iter().map(|v| (v - 2.5) * (1.0 + c as f32 * 0.2)));
+        }
+        depth.extend(d);
+    }
+    let rgb = Tensor::<4>::from_data(TensorData::new(rgb, [4, 3, h, w]), &dev);
+    let colour = rgb.clone().mul_scalar(40.0).add_scalar(128.0);
+    let gt = Tensor::<4>::from_data(TensorData::new(depth, [4, 1, h, w]), &dev);
+    let mask = Tensor::<4>::ones([4, 1, h, w], &dev);
+    let mut optim = SgdConfig::new()
+        .with_momentum(Some(MomentumConfig {
+            momentum: 0.9,
+            dampening: 0.0,
+            nesterov: false,
+        }))
+        .init();
+    let mut first = None;
+    let mut last = f32::MAX;
+    for _ in 0..150 {
+        let out = model.depth.forward(rgb.clone(), colour.clone(), None);
+        let mut loss = masked_l1(out.cascade, gt.clone(), mask.clone());
+        for s in out.sides {
+            loss = loss + masked_l1(s, gt.clone(), mask.clone()).div_scalar(5.0);
+        }
+        last = loss.clone().into_scalar::<f32>();
+        first.get_or_insert(last);
+        let grads = GradientsParams::from_grads(loss.backward(), &model);
+        model = optim.step(0.02, model, grads);
+    }
+    let first = first.unwrap();
+    assert!(
+        last * 10.0 <= first,
+        "loss {first} → {last}: less than a 10× drop"
+    );
+}

@@ -1,0 +1,193 @@
+//! Training runs on a tiny generated dataset: a run killed mid-epoch and resumed ends with the
+//! same metrics history as an uninterrupted run; model files round-trip and bad ones are
+//! rejected with the file named.
+
+use std::path::Path;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use iternet_net::train::{RunState, Stage, TrainData, TrainEvent, TrainOptions, train};
+use iternet_net::{IterNet, NetError, Preset};
+use iternet_synth::generate::{Shard, SynthConfig, generate_dataset};
+
+fn tiny_dataset(dir: &Path) {
+    let config = SynthConfig {
+        scenes: 3,
+        views: 4,
+        width: 48,
+        height: 36,
+        spp: 2,
+        seed: 4,
+        ..SynthConfig::default()
+    };
+    generate_dataset(dir, &config, Shard::ALL, &|_| {}).unwrap();
+}
+
+fn options() -> TrainOptions {
+    let mut o = TrainOptions::new(Preset::Tiny);
+    o.stages = vec![Stage::DepthRgb, Stage::SegHha];
+    o.epochs = Some(2);
+    o.batch = 2;
+    o.seed = 9;
+    o
+}
+
+/// Everything but the timings is reproducible (up to summation order in the last digits).
+fn same_epoch(a: &iternet_net::train::EpochRecord, b: &iternet_net::train::EpochRecord) {
+    assert_eq!(
+        (a.stage, a.epoch, a.learning_rate),
+        (b.stage, b.epoch, b.learning_rate)
+    );
+    let close = |x: f64, y: f64| (x - y).abs() <= 1e-6 * (1.0 + x.abs());
+    assert!(
+        close(a.train_loss, b.train_loss),
+        "{:?} {}: loss {} vs {}",
+        a.stage,
+        a.epoch,
+        a.train_loss,
+        b.train_loss
+    );
+    assert_eq!(
+        a.val.keys().collect::<Vec<_>>(),
+        b.val.keys().collect::<Vec<_>>()
+    );
+    for (k, v) in &a.val {
+        assert!(
+            close(*v, b.val[k]),
+            "{:?} {}: {k} {v} vs {}",
+            a.stage,
+            a.epoch,
+            b.val[k]
+        );
+    }
+}
+
+#[test]
+fn a_killed_run_resumes_from_its_last_checkpoint_with_the_same_history() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("data");
+    tiny_dataset(&data);
+    let never = AtomicBool::new(false);
+
+    let full = tmp.path().join("full");
+    let reference = train(
+        &full,
+        Some(options()),
+        TrainData { dataset: &data },
+        false,
+        &never,
+        &mut |_| {},
+    )
+    .unwrap();
+    assert_eq!(reference.history.len(), 4);
+
+    // "Kill" the second run in the middle of its third epoch (the first of seg-hha).
+    let run = tmp.path().join("killed");
+    let cancel = AtomicBool::new(false);
+    let mut batches_seen = 0;
+    let result = train(
+        &run,
+        Some(options()),
+        TrainData { dataset: &data },
+        false,
+        &cancel,
+        &mut |e| {
+            if let TrainEvent::Batch {
+                stage: Stage::SegHha,
+                ..
+            } = e
+            {
+                batches_seen += 1;
+                if batches_seen == 2 {
+                    cancel.store(true, Ordering::Relaxed);
+                }
+            }
+        },
+    );
+    assert!(matches!(result, Err(NetError::Interrupted)), "{result:?}");
+    let saved = RunState::read(&run).unwrap();
+    assert_eq!(
+        saved.history.len(),
+        2,
+        "the two finished epochs are on disk"
+    );
+    for (a, b) in saved.history.iter().zip(&reference.history) {
+        same_epoch(a, b);
+    }
+
+    // Starting again without --resume refuses to overwrite the run.
+    let err = train(
+        &run,
+        Some(options()),
+        TrainData { dataset: &data },
+        false,
+        &never,
+        &mut |_| {},
+    )
+    .unwrap_err();
+    assert!(err.to_string().contains("--resume"), "{err}");
+
+    let resumed = train(
+        &run,
+        None,
+        TrainData { dataset: &data },
+        true,
+        &never,
+        &mut |_| {},
+    )
+    .unwrap();
+    assert_eq!(resumed.history.len(), 4);
+    for (a, b) in resumed.history.iter().zip(&reference.history) {
+        same_epoch(a, b);
+    }
+    let metrics: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("metrics.json")).unwrap()).unwrap();
+    assert_eq!(metrics.as_array().unwrap().len(), 4);
+    // Only the last checkpoint is kept.
+    let ckpts = std::fs::read_dir(&run)
+        .unwrap()
+        .filter(|e| {
+            e.as_ref()
+                .unwrap()
+                .file_name()
+                .to_string_lossy()
+                .starts_with("checkpoint-")
+        })
+        .count();
+    assert_eq!(ckpts, 1);
+
+    // The run's model loads; a file of another preset or a non-model file is refused.
+    let device = iternet_net::cpu_device();
+    let model = IterNet::load(&run.join("model.bpk"), &device).unwrap();
+    assert_eq!(model.config.preset, Preset::Tiny);
+    let err = IterNet::load_expecting(&run.join("model.bpk"), Preset::Small, &device).unwrap_err();
+    assert!(err.to_string().contains("expected `small`"), "{err}");
+    let junk = tmp.path().join("junk.bpk");
+    std::fs::write(&junk, b"not a model at all").unwrap();
+    let err = IterNet::load(&junk, &device).unwrap_err().to_string();
+    assert!(err.contains("junk.bpk"), "{err}");
+    let err = IterNet::load(&tmp.path().join("absent.bpk"), &device)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("absent.bpk"), "{err}");
+}
+
+#[test]
+fn an_empty_split_is_an_error_naming_the_dataset() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("data");
+    tiny_dataset(&data);
+    let mut o = options();
+    o.val_split = "nosuchsplit".into();
+    let never = AtomicBool::new(false);
+    let err = train(
+        &tmp.path().join("run"),
+        Some(o),
+        TrainData { dataset: &data },
+        false,
+        &never,
+        &mut |_| {},
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(err.contains("data"), "{err}");
+}
