@@ -7,6 +7,7 @@ use anyhow::Result;
 use clap::{Parser, Subcommand};
 use tracing_subscriber::EnvFilter;
 
+mod chart;
 mod commands;
 mod progress;
 mod report;
@@ -48,6 +49,8 @@ enum Command {
     Show(commands::show::ShowArgs),
     /// Register and fuse the views of a scene (joint 7D global + per-label local alignment).
     Register(commands::register::RegisterArgs),
+    /// Depth and labels per photo with the IterNet alternating inference.
+    Predict(commands::predict::PredictArgs),
     /// Train the IterNet networks (the paper's sequential stages; checkpoints, --resume).
     Train(commands::train::TrainArgs),
     /// Micro-benchmarks of the pipeline stages.
@@ -88,6 +91,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Eval(cmd) => commands::eval::run(cmd),
         Command::Bench(cmd) => commands::bench::run(cmd),
         Command::Train(args) => commands::train::run(args),
+        Command::Predict(args) => commands::predict::run(args),
         Command::Synth(args) => commands::synth::run(args),
         Command::Show(args) => commands::show::run(args),
         Command::Register(args) => commands::register::run(args),

@@ -401,3 +401,61 @@ mod tests {
         assert!("abc".parse::<DepthEncoding>().is_err());
     }
 }
+
+/// A photo as taken: pixels with the EXIF orientation applied, and the EXIF focal lengths.
+#[derive(Debug, Clone)]
+pub struct Photo {
+    pub rgb: RgbImage,
+    /// EXIF `FocalLengthIn35mmFilm` (mm), when present and positive.
+    pub focal_35mm: Option<f64>,
+    /// The EXIF orientation tag that was applied (1 = none).
+    pub orientation: u8,
+}
+
+/// Reads a photo (JPEG, PNG, PPM; colour, grayscale or 16-bit) as 8-bit sRGB, rotating or
+/// mirroring it as its EXIF orientation says, and reads its 35 mm-equivalent focal length.
+pub fn read_photo(path: &Path) -> Result<Photo> {
+    use image::ImageDecoder;
+    let bytes = std::fs::read(path).map_err(|e| CoreError::io(path, e))?;
+    let image_err = |e| CoreError::Image {
+        path: path.to_path_buf(),
+        cause: e,
+    };
+    let reader = image::ImageReader::new(std::io::Cursor::new(&bytes))
+        .with_guessed_format()
+        .map_err(|e| CoreError::io(path, e))?;
+    if reader.format().is_none() {
+        return Err(CoreError::invalid(
+            path,
+            "not an image file (JPEG, PNG or PPM/PGM expected)",
+        ));
+    }
+    let mut decoder = reader.into_decoder().map_err(image_err)?;
+    let orientation = decoder
+        .orientation()
+        .unwrap_or(image::metadata::Orientation::NoTransforms);
+    let exif = decoder.exif_metadata().ok().flatten();
+    let mut img = DynamicImage::from_decoder(decoder).map_err(image_err)?;
+    check_nonempty(path, img.width(), img.height())?;
+    img.apply_orientation(orientation);
+    let focal_35mm = exif.as_deref().and_then(exif_focal_35mm);
+    let rgb = img.into_rgb8();
+    let (w, h) = (rgb.width() as usize, rgb.height() as usize);
+    Ok(Photo {
+        rgb: ImageBuf {
+            width: w,
+            height: h,
+            data: rgb.pixels().map(|p| p.0).collect(),
+        },
+        focal_35mm,
+        orientation: orientation.to_exif(),
+    })
+}
+
+/// `FocalLengthIn35mmFilm` from raw EXIF (TIFF) bytes.
+fn exif_focal_35mm(raw: &[u8]) -> Option<f64> {
+    let exif = exif::Reader::new().read_raw(raw.to_vec()).ok()?;
+    let field = exif.get_field(exif::Tag::FocalLengthIn35mmFilm, exif::In::PRIMARY)?;
+    let f = field.value.get_uint(0)? as f64;
+    (f > 0.0).then_some(f)
+}

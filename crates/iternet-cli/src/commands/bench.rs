@@ -22,6 +22,29 @@ pub enum BenchCommand {
     /// second camera 10° and 20 cm from the first): time and pose error per method; --export
     /// writes the pair as PLY for scripts/bench_open3d.py.
     Register(RegisterBenchArgs),
+    /// IterNet networks per preset: training images/s of DepthNet and SegNet (forward +
+    /// backward + SGD step, batch --batch) and forward latency per image, plus the full
+    /// alternating inference (K = 3) on a 320×240 photo. Compare the training figures with
+    /// scripts/bench_torch.py (the same `small` architecture in PyTorch).
+    Net(NetBenchArgs),
+}
+
+#[derive(Args, Debug)]
+pub struct NetBenchArgs {
+    /// Presets to measure (comma-separated: tiny, small, paper).
+    #[arg(long, default_value = "tiny,small")]
+    presets: String,
+    #[arg(long, default_value_t = 8)]
+    batch: usize,
+    /// Timed repetitions per measurement (median reported).
+    #[arg(long, default_value_t = 5)]
+    iters: usize,
+    /// Threads (default: all cores).
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Write the results as JSON.
+    #[arg(long)]
+    json: Option<PathBuf>,
 }
 
 #[derive(Args, Debug)]
@@ -73,6 +96,7 @@ pub struct HhaBenchArgs {
 
 pub fn run(cmd: BenchCommand) -> Result<()> {
     match cmd {
+        BenchCommand::Net(a) => net(a),
         BenchCommand::Hha(a) => bench_hha(a),
         BenchCommand::Render(a) => bench_render(a),
         BenchCommand::Register(a) => bench_register(a),
@@ -246,6 +270,36 @@ fn bench_register(args: RegisterBenchArgs) -> Result<()> {
             path,
             &serde_json::json!({"source_points": source.len(), "target_points": target.len(), "threads": rayon::current_num_threads(), "results": results}),
         )?;
+    }
+    Ok(())
+}
+
+fn net(a: NetBenchArgs) -> Result<()> {
+    super::set_threads(a.threads);
+    let presets = a
+        .presets
+        .split(',')
+        .map(|p| iternet_net::Preset::parse(p.trim()))
+        .collect::<Result<Vec<_>, _>>()?;
+    let mut results = Vec::new();
+    for p in presets {
+        tracing::info!("measuring preset {}", p.name());
+        let r = iternet_net::bench::bench_preset(p, a.batch.max(2), a.iters.max(1));
+        println!(
+            "{:>6}: {:>9} params | train img/s: depth {:.2}, seg {:.2} (batch {}) | forward ms/img: depth {:.1}, seg {:.1} | IterNet K=3 on 320x240: {:.0} ms",
+            p.name(),
+            r.parameters,
+            r.depth_train_images_per_s,
+            r.seg_train_images_per_s,
+            r.batch,
+            r.depth_forward_ms,
+            r.seg_forward_ms,
+            r.iternet_k3_ms
+        );
+        results.push(r);
+    }
+    if let Some(p) = &a.json {
+        super::write_json(p, &results)?;
     }
     Ok(())
 }

@@ -27,6 +27,11 @@ pub enum EvalCommand {
     /// median pose errors and reconstruction accuracy / completeness / F-score of the fused
     /// cloud against gt_points.ply (the paper's Table VI).
     Registration(RegistrationArgs),
+    /// The paper's ablation (Table VIII, Fig. 14) on a dataset split: full model F, F-S
+    /// (DepthNet's semantic branch off), F-D (SegNet without depth: HHA zeroed), and the
+    /// metrics after each iteration of the alternating inference, as tables, JSON and a
+    /// convergence plot (PNG).
+    Ablation(AblationArgs),
 }
 
 #[derive(Args, Debug)]
@@ -126,6 +131,7 @@ pub fn run(cmd: EvalCommand) -> Result<()> {
         EvalCommand::Seg(a) => seg(a),
         EvalCommand::Recon(a) => recon_cmd(a),
         EvalCommand::Registration(a) => registration(a),
+        EvalCommand::Ablation(a) => ablation(a),
     }
 }
 
@@ -312,6 +318,103 @@ fn registration(args: RegistrationArgs) -> Result<()> {
             path,
             &serde_json::json!({"dataset": args.dataset, "split": args.split, "depth": args.depth, "init": args.init, "methods": results}),
         )?;
+    }
+    Ok(())
+}
+
+#[derive(Args, Debug)]
+pub struct AblationArgs {
+    /// Model file or training run directory (default: the bundled model).
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// Dataset (iternet-rgbd layout).
+    #[arg(long)]
+    data: PathBuf,
+    #[arg(long, default_value = "test")]
+    split: String,
+    /// K, the iterations of the alternating inference.
+    #[arg(long, default_value_t = 5)]
+    iterations: usize,
+    /// Write all metrics as JSON.
+    #[arg(long)]
+    json: Option<PathBuf>,
+    /// Write the convergence plot (depth rel and mIoU against the iteration) as PNG.
+    #[arg(long)]
+    plot: Option<PathBuf>,
+}
+
+fn ablation(a: AblationArgs) -> Result<()> {
+    if let Some(p) = &a.plot {
+        super::require_extension(p, &["png"], "--plot")?;
+    }
+    let (model, name) = super::netio::load_model(a.model.as_deref())?;
+    tracing::info!("model: {name}");
+    let pb = crate::progress::bar(0, "ablation");
+    let study = iternet_net::ablation::run_ablation(
+        &model,
+        &a.data,
+        &a.split,
+        a.iterations,
+        &mut |i, n| {
+            pb.set_length(n as u64);
+            pb.set_position(i as u64);
+        },
+    )
+    .with_context(|| format!("ablation on {} split {}", a.data.display(), a.split))?;
+    pb.finish_and_clear();
+    let header = [
+        "",
+        "depth rel",
+        "depth rms",
+        "δ<1.25",
+        "pixel acc %",
+        "mIoU %",
+    ];
+    let row = |v: &iternet_net::ablation::VariantMetrics| {
+        let (acc, miou) = v
+            .seg
+            .as_ref()
+            .map(|s| (format!("{:.2}", s.pixel_acc), format!("{:.2}", s.miou)))
+            .unwrap_or(("–".into(), "–".into()));
+        vec![
+            v.name.clone(),
+            format!("{:.4}", v.depth.rel),
+            format!("{:.4}", v.depth.rms),
+            format!("{:.4}", v.depth.delta1),
+            acc,
+            miou,
+        ]
+    };
+    println!(
+        "Ablation (Table VIII) on {} frames of `{}`, K = {}:",
+        study.frames, study.split, study.iterations
+    );
+    println!(
+        "{}",
+        iternet_eval::table::render(&header, &study.variants.iter().map(row).collect::<Vec<_>>())
+    );
+    println!("Convergence of F (Fig. 14):");
+    println!(
+        "{}",
+        iternet_eval::table::render(
+            &header,
+            &study.convergence.iter().map(row).collect::<Vec<_>>()
+        )
+    );
+    if let Some(p) = &a.json {
+        super::write_json(p, &study)?;
+    }
+    if let Some(p) = &a.plot {
+        let depth: Vec<f64> = study.convergence.iter().map(|v| v.depth.rel).collect();
+        let miou: Vec<f64> = study
+            .convergence
+            .iter()
+            .skip(1)
+            .map(|v| v.seg.as_ref().map_or(0.0, |s| s.miou))
+            .collect();
+        let png = crate::chart::convergence_png(&depth, &miou);
+        iternet_core::io::write_rgb_png(p, &png)?;
+        tracing::info!("convergence plot: {}", p.display());
     }
     Ok(())
 }

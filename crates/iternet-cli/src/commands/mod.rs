@@ -5,6 +5,8 @@ pub mod cloud;
 pub mod demo;
 pub mod eval;
 pub mod hha;
+pub mod netio;
+pub mod predict;
 pub mod register;
 pub mod show;
 pub mod synth;
