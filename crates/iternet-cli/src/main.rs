@@ -49,6 +49,8 @@ enum Command {
     Show(commands::show::ShowArgs),
     /// Register and fuse the views of a scene (joint 7D global + per-label local alignment).
     Register(commands::register::RegisterArgs),
+    /// Photos in, labelled 3D room out: IterNet per photo, registration, fusion, report.
+    Reconstruct(commands::reconstruct::ReconstructArgs),
     /// Depth and labels per photo with the IterNet alternating inference.
     Predict(commands::predict::PredictArgs),
     /// Train the IterNet networks (the paper's sequential stages; checkpoints, --resume).
@@ -92,6 +94,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Bench(cmd) => commands::bench::run(cmd),
         Command::Train(args) => commands::train::run(args),
         Command::Predict(args) => commands::predict::run(args),
+        Command::Reconstruct(args) => commands::reconstruct::run(args),
         Command::Synth(args) => commands::synth::run(args),
         Command::Show(args) => commands::show::run(args),
         Command::Register(args) => commands::register::run(args),

@@ -7,6 +7,7 @@ pub mod eval;
 pub mod hha;
 pub mod netio;
 pub mod predict;
+pub mod reconstruct;
 pub mod register;
 pub mod show;
 pub mod synth;

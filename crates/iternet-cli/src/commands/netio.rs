@@ -1,42 +1,22 @@
 //! What the network commands share: loading a model (a file, a run directory or the bundled
-//! one), choosing intrinsics for a photo, and writing per-iteration predictions.
+//! one) and choosing intrinsics for a photo.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use anyhow::{Context, Result};
+use iternet_core::Intrinsics;
 use iternet_core::io::{self, Photo};
-use iternet_core::{Intrinsics, LabelMap};
-use iternet_net::{IterNet, Iteration};
-
-/// The bundled `small` model (trained on generated rooms; README "Bundled model").
-pub const BUNDLED_MODEL: &[u8] = include_bytes!("../../../../models/iternet-small.bpk");
+use iternet_net::IterNet;
+use iternet_recon::ModelChoice;
 
 /// Loads `--model` (a `.bpk` file or a training run directory holding `model.bpk`), or the
 /// bundled model when none is given. Returns the model and a description for logs/reports.
 pub fn load_model(path: Option<&Path>) -> Result<(IterNet, String)> {
-    let device = iternet_net::cpu_device();
-    match path {
-        None => {
-            let model = IterNet::from_bytes(
-                BUNDLED_MODEL.to_vec(),
-                Path::new("<bundled model>"),
-                &device,
-            )?;
-            let name = format!("bundled {} model", model.config.preset.name());
-            Ok((model, name))
-        }
-        Some(p) => {
-            let file: PathBuf = if p.is_dir() {
-                p.join("model.bpk")
-            } else {
-                p.to_path_buf()
-            };
-            let model = IterNet::load(&file, &device)
-                .with_context(|| format!("loading the model {}", file.display()))?;
-            let name = format!("{} ({} preset)", file.display(), model.config.preset.name());
-            Ok((model, name))
-        }
-    }
+    let choice = path.map_or(ModelChoice::Bundled, |p| ModelChoice::File(p.to_path_buf()));
+    iternet_recon::load_model(&choice).with_context(|| match path {
+        Some(p) => format!("loading the model {}", p.display()),
+        None => "loading the bundled model".into(),
+    })
 }
 
 /// Where a photo's intrinsics came from.
@@ -97,49 +77,4 @@ pub fn choose_intrinsics(
 /// Reads a photo, naming the file on failure.
 pub fn read_photo(path: &Path) -> Result<Photo> {
     io::read_photo(path).with_context(|| format!("reading the photo {}", path.display()))
-}
-
-/// Writes depth (16-bit mm + colour map) and labels (ids + colour) of every iteration as
-/// `{stem}_depth_k{k}.png`, `{stem}_depth_k{k}_color.png`, `{stem}_labels_k{k}.png`,
-/// `{stem}_labels_k{k}_color.png`. The colour map spans the 2–98 % depth range of the last
-/// iteration so all iterations are comparable.
-pub fn write_iterations(dir: &Path, stem: &str, iterations: &[Iteration]) -> Result<Vec<PathBuf>> {
-    let mut written = Vec::new();
-    let range = iterations.last().map(|it| depth_range(&it.depth));
-    for (k, it) in iterations.iter().enumerate() {
-        let p = dir.join(format!("{stem}_depth_k{k}.png"));
-        io::write_depth_png(&p, &it.depth)?;
-        written.push(p);
-        let p = dir.join(format!("{stem}_depth_k{k}_color.png"));
-        io::write_rgb_png(&p, &io::colorize_depth(&it.depth, range))?;
-        written.push(p);
-        if let Some(labels) = &it.labels {
-            written.extend(write_labels(dir, &format!("{stem}_labels_k{k}"), labels)?);
-        }
-    }
-    Ok(written)
-}
-
-fn write_labels(dir: &Path, name: &str, labels: &LabelMap) -> Result<Vec<PathBuf>> {
-    let ids = dir.join(format!("{name}.png"));
-    io::write_labels_png(&ids, labels)?;
-    let colour = dir.join(format!("{name}_color.png"));
-    io::write_rgb_png(&colour, &io::colorize_labels(labels))?;
-    Ok(vec![ids, colour])
-}
-
-/// 2nd and 98th percentile of the valid depths.
-pub fn depth_range(depth: &iternet_core::DepthMap) -> (f32, f32) {
-    let mut v: Vec<f32> = depth
-        .data
-        .iter()
-        .copied()
-        .filter(|d| iternet_core::is_valid_depth(*d))
-        .collect();
-    if v.is_empty() {
-        return (0.5, 5.0);
-    }
-    v.sort_by(f32::total_cmp);
-    let at = |q: f64| v[((v.len() - 1) as f64 * q) as usize];
-    (at(0.02), at(0.98).max(at(0.02) + 1e-3))
 }

@@ -71,7 +71,7 @@ pub fn run(args: PredictArgs) -> Result<()> {
             )
             .with_context(|| format!("predicting {}", path.display()))?;
         let seconds = started.elapsed().as_secs_f64();
-        netio::write_iterations(&args.out, &stem, &iterations)?;
+        iternet_recon::report::write_iterations(&args.out, &stem, &iterations)?;
         tracing::info!(
             "{}: {}×{}, intrinsics from {}, {:.2} s",
             path.display(),

@@ -1,0 +1,452 @@
+//! Photos in, labelled 3D room out (the whole pipeline of Yang et al. 2020, Fig. 1).
+//!
+//! This crate owns the end-to-end reconstruction: for each photo, IterNet's alternating
+//! inference gives depth and labels ([`iternet_net`]); each view becomes a coloured, labelled
+//! camera-frame cloud; the joint global (7D) + local (per-label) registration of
+//! [`iternet_register`] aligns and fuses them; [`Reconstruction::write`] writes the scene
+//! (PLY), poses, per-view predictions, a summary and the self-contained HTML report with an
+//! interactive 3D viewer ([`report`]).
+//!
+//! ```no_run
+//! use iternet_recon::{ReconstructConfig, Reconstructor, ViewInput};
+//! # fn main() -> Result<(), Box<dyn std::error::Error>> {
+//! let views: Vec<ViewInput> = ["a.jpg", "b.jpg", "c.jpg"]
+//!     .iter()
+//!     .map(|p| ViewInput::from_photo(std::path::Path::new(p), None))
+//!     .collect::<Result<_, _>>()?;
+//! let reconstruction = Reconstructor::new(ReconstructConfig::default())?.run(&views, &mut |_| {})?;
+//! reconstruction.write(std::path::Path::new("room"), false)?;
+//! # Ok(()) }
+//! ```
+
+pub mod report;
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use iternet_core::io::read_photo;
+use iternet_core::{Intrinsics, PointCloud, Pose, RgbImage};
+use iternet_geometry::backproject::{backproject, remove_flying_pixels};
+use iternet_geometry::voxel::voxel_downsample;
+use iternet_net::{InferenceOptions, IterNet, Iteration};
+use iternet_register::evaluate::MethodSpec;
+use iternet_register::fusion::{PipelineConfig, PipelineResult, register_views};
+use serde::Serialize;
+
+/// The bundled `small` IterNet model (trained on generated rooms; see README "Bundled model").
+pub const BUNDLED_MODEL: &[u8] = include_bytes!("../../../models/iternet-small.bpk");
+
+/// Errors of the reconstruction; each names the view or file it concerns.
+#[derive(Debug, thiserror::Error)]
+pub enum ReconError {
+    #[error(transparent)]
+    Net(#[from] iternet_net::NetError),
+    #[error(transparent)]
+    Core(#[from] iternet_core::CoreError),
+    #[error("registration: {0}")]
+    Register(#[from] iternet_register::RegisterError),
+    #[error("view {view}: {cause}")]
+    View { view: String, cause: String },
+    #[error("{0}")]
+    Input(String),
+    #[error("{path}: {cause}")]
+    Output { path: PathBuf, cause: String },
+}
+
+/// Which weights to use.
+#[derive(Debug, Clone, Default)]
+pub enum ModelChoice {
+    #[default]
+    Bundled,
+    /// A `.bpk` model file or a training run directory holding `model.bpk`.
+    File(PathBuf),
+}
+
+/// Settings of [`Reconstructor`].
+#[derive(Debug, Clone)]
+pub struct ReconstructConfig {
+    pub model: ModelChoice,
+    /// K, the seg → depth rounds of the alternating inference.
+    pub iterations: usize,
+    /// Registration method (the paper's joint 7D global + local method by default).
+    pub method: MethodSpec,
+    /// Also start each view from the FPFH + RANSAC global estimate (needed for sparse,
+    /// wide-baseline photos; DESIGN §6).
+    pub global_init: bool,
+    /// Views are back-projected at this width (height keeps the aspect ratio).
+    pub cloud_width: usize,
+    /// Voxel size (m) of each view's cloud.
+    pub voxel: f64,
+    /// Predicted depth beyond this (m) is dropped: indoor rooms, and the far tail of a
+    /// monocular estimate is its least reliable part.
+    pub max_depth: f32,
+    /// Relative depth jump that marks a flying pixel at an object boundary.
+    pub flying_pixel_jump: f32,
+}
+
+impl Default for ReconstructConfig {
+    fn default() -> Self {
+        ReconstructConfig {
+            model: ModelChoice::Bundled,
+            iterations: 3,
+            method: MethodSpec::Iternet,
+            global_init: true,
+            cloud_width: 256,
+            voxel: 0.02,
+            max_depth: 8.0,
+            flying_pixel_jump: 0.06,
+        }
+    }
+}
+
+/// One input photo with its intrinsics.
+#[derive(Debug, Clone)]
+pub struct ViewInput {
+    pub name: String,
+    pub rgb: RgbImage,
+    pub intrinsics: Intrinsics,
+    /// Where the intrinsics came from (for the report).
+    pub intrinsics_source: String,
+}
+
+impl ViewInput {
+    /// Reads a photo; intrinsics from `intrinsics` if given, else its EXIF 35 mm focal length,
+    /// else the default 60° horizontal field of view (DESIGN §1).
+    pub fn from_photo(path: &Path, intrinsics: Option<Intrinsics>) -> Result<Self, ReconError> {
+        let photo = read_photo(path)?;
+        let (w, h) = photo.rgb.size();
+        let (intrinsics, source) = match (intrinsics, photo.focal_35mm) {
+            (Some(k), _) => (k, "given".to_string()),
+            (None, Some(f)) => (
+                Intrinsics::from_focal_35mm(w, h, f),
+                format!("EXIF 35 mm focal length {f} mm"),
+            ),
+            (None, None) => (
+                Intrinsics::from_horizontal_fov(w, h, 60f64.to_radians()),
+                "default 60° horizontal FOV (no EXIF focal length)".to_string(),
+            ),
+        };
+        let name = path
+            .file_stem()
+            .map_or_else(|| "view".into(), |s| s.to_string_lossy().into_owned());
+        Ok(ViewInput {
+            name,
+            rgb: photo.rgb,
+            intrinsics,
+            intrinsics_source: source,
+        })
+    }
+}
+
+/// Progress of [`Reconstructor::run`].
+#[derive(Debug, Clone)]
+pub enum ReconEvent<'a> {
+    /// IterNet on view `index` of `count`.
+    Predict {
+        index: usize,
+        count: usize,
+        name: &'a str,
+    },
+    /// Back-projecting view `index`.
+    Cloud {
+        index: usize,
+        count: usize,
+        name: &'a str,
+    },
+    Register {
+        views: usize,
+    },
+}
+
+/// Seconds spent per stage.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct Timings {
+    pub model_load: f64,
+    pub predict_per_view: Vec<f64>,
+    pub cloud_per_view: Vec<f64>,
+    pub registration: f64,
+    pub total: f64,
+}
+
+/// Everything a reconstruction produced.
+#[derive(Debug, Clone)]
+pub struct ViewOutput {
+    pub input: ViewInput,
+    /// Depth and labels after iterations 0..=K, at the photo's size.
+    pub iterations: Vec<Iteration>,
+    /// The camera-frame cloud that entered registration.
+    pub cloud: PointCloud,
+}
+
+#[derive(Debug, Clone)]
+pub struct Reconstruction {
+    pub model: String,
+    pub views: Vec<ViewOutput>,
+    /// Registration result; the fused cloud is in the first view's camera frame.
+    pub registration: PipelineResult,
+    pub timings: Timings,
+    /// Notices for the user (single view, views left out, ...).
+    pub notices: Vec<String>,
+}
+
+/// The pipeline: a loaded model and its settings.
+pub struct Reconstructor {
+    model: IterNet,
+    model_name: String,
+    config: ReconstructConfig,
+    load_seconds: f64,
+}
+
+/// Loads a model file or a run directory's `model.bpk`.
+pub fn load_model(choice: &ModelChoice) -> Result<(IterNet, String), ReconError> {
+    let device = iternet_net::cpu_device();
+    Ok(match choice {
+        ModelChoice::Bundled => {
+            let m = IterNet::from_bytes(
+                BUNDLED_MODEL.to_vec(),
+                Path::new("<bundled model>"),
+                &device,
+            )?;
+            let name = format!("bundled {} model", m.config.preset.name());
+            (m, name)
+        }
+        ModelChoice::File(p) => {
+            let file = if p.is_dir() {
+                p.join("model.bpk")
+            } else {
+                p.clone()
+            };
+            let m = IterNet::load(&file, &device)?;
+            let name = format!("{} ({} preset)", file.display(), m.config.preset.name());
+            (m, name)
+        }
+    })
+}
+
+impl Reconstructor {
+    pub fn new(config: ReconstructConfig) -> Result<Self, ReconError> {
+        let t = Instant::now();
+        let (model, model_name) = load_model(&config.model)?;
+        Ok(Reconstructor {
+            model,
+            model_name,
+            config,
+            load_seconds: t.elapsed().as_secs_f64(),
+        })
+    }
+
+    /// A reconstructor around an already loaded model.
+    pub fn with_model(model: IterNet, model_name: String, config: ReconstructConfig) -> Self {
+        Reconstructor {
+            model,
+            model_name,
+            config,
+            load_seconds: 0.0,
+        }
+    }
+
+    pub fn model(&self) -> &IterNet {
+        &self.model
+    }
+
+    /// Rejects inputs the pipeline cannot use, before any work.
+    fn check_inputs(views: &[ViewInput]) -> Result<(), ReconError> {
+        if views.is_empty() {
+            return Err(ReconError::Input("no image given".into()));
+        }
+        for v in views {
+            let n = v.rgb.len() as f64;
+            let mean = v.rgb.data.iter().map(|p| p[1] as f64).sum::<f64>() / n;
+            let var = v
+                .rgb
+                .data
+                .iter()
+                .map(|p| (p[1] as f64 - mean).powi(2))
+                .sum::<f64>()
+                / n;
+            if var.sqrt() < 1.5 {
+                return Err(ReconError::View {
+                    view: v.name.clone(),
+                    cause: "the photo is blank (one flat colour): nothing to estimate depth from"
+                        .into(),
+                });
+            }
+            v.intrinsics.validate().map_err(|cause| ReconError::View {
+                view: v.name.clone(),
+                cause,
+            })?;
+        }
+        let px: Vec<f64> = views.iter().map(|v| v.rgb.len() as f64).collect();
+        let (lo, hi) = px
+            .iter()
+            .fold((f64::MAX, 0f64), |(a, b), &p| (a.min(p), b.max(p)));
+        if hi > 16.0 * lo {
+            let small = &views[px.iter().position(|&p| p == lo).unwrap_or(0)];
+            let large = &views[px.iter().position(|&p| p == hi).unwrap_or(0)];
+            return Err(ReconError::Input(format!(
+                "photos of very different sizes: {} is {}×{}, {} is {}×{} (more than 16× the pixels); \
+                 resize them or pass photos from one camera",
+                small.name,
+                small.rgb.width,
+                small.rgb.height,
+                large.name,
+                large.rgb.width,
+                large.rgb.height
+            )));
+        }
+        Ok(())
+    }
+
+    /// Runs IterNet on every view, back-projects, registers and fuses.
+    pub fn run(
+        &self,
+        views: &[ViewInput],
+        progress: &mut dyn FnMut(ReconEvent<'_>),
+    ) -> Result<Reconstruction, ReconError> {
+        let t_all = Instant::now();
+        Self::check_inputs(views)?;
+        let mut notices = Vec::new();
+        if views.len() == 1 {
+            notices.push("one photo: single-view reconstruction (no registration)".to_string());
+        }
+        let mut timings = Timings {
+            model_load: self.load_seconds,
+            ..Timings::default()
+        };
+        let mut outputs = Vec::with_capacity(views.len());
+        let options = InferenceOptions {
+            iterations: self.config.iterations.max(1),
+            ..Default::default()
+        };
+        for (i, v) in views.iter().enumerate() {
+            progress(ReconEvent::Predict {
+                index: i,
+                count: views.len(),
+                name: &v.name,
+            });
+            let t = Instant::now();
+            let iterations = self.model.infer(&v.rgb, &v.intrinsics, options)?;
+            timings.predict_per_view.push(t.elapsed().as_secs_f64());
+
+            progress(ReconEvent::Cloud {
+                index: i,
+                count: views.len(),
+                name: &v.name,
+            });
+            let t = Instant::now();
+            let cloud = self.view_cloud(v, iterations.last().expect("K ≥ 1"))?;
+            timings.cloud_per_view.push(t.elapsed().as_secs_f64());
+            outputs.push(ViewOutput {
+                input: v.clone(),
+                iterations,
+                cloud,
+            });
+        }
+        progress(ReconEvent::Register { views: views.len() });
+        let t = Instant::now();
+        let clouds: Vec<PointCloud> = outputs.iter().map(|o| o.cloud.clone()).collect();
+        let mut cfg: PipelineConfig = self.config.method.pipeline();
+        if self.config.global_init && cfg.global_init.is_none() {
+            cfg.global_init = Some(iternet_register::global::GlobalConfig::default());
+        }
+        let registration = register_views(&clouds, &cfg)?;
+        timings.registration = t.elapsed().as_secs_f64();
+        for (o, r) in outputs.iter().zip(&registration.views) {
+            if let Some(why) = &r.failure {
+                notices.push(format!(
+                    "view {} could not be registered and is left out: {why}",
+                    o.input.name
+                ));
+            }
+        }
+        timings.total = t_all.elapsed().as_secs_f64() + self.load_seconds;
+        Ok(Reconstruction {
+            model: self.model_name.clone(),
+            views: outputs,
+            registration,
+            timings,
+            notices,
+        })
+    }
+
+    /// The camera-frame cloud of one view from its final depth and labels.
+    fn view_cloud(&self, v: &ViewInput, it: &Iteration) -> Result<PointCloud, ReconError> {
+        let (w, h) = v.rgb.size();
+        let cw = self.config.cloud_width.min(w).max(8);
+        let ch = ((h as f64 * cw as f64 / w as f64).round() as usize).max(8);
+        let k = v.intrinsics.scaled_to(cw, ch);
+        let rgb = v.rgb.resized(cw, ch);
+        let max = self.config.max_depth;
+        let depth = it
+            .depth
+            .resize_nearest(cw, ch)
+            .map(|&d| if d > 0.05 && d < max { d } else { 0.0 });
+        let depth = remove_flying_pixels(&depth, self.config.flying_pixel_jump);
+        let labels = it.labels.as_ref().map(|l| l.resize_nearest(cw, ch));
+        let view_err = |cause: String| ReconError::View {
+            view: v.name.clone(),
+            cause,
+        };
+        let cloud = backproject(&depth, &k, Some(&rgb), labels.as_ref())
+            .map_err(|e| view_err(e.to_string()))?;
+        let cloud =
+            voxel_downsample(&cloud, self.config.voxel).map_err(|e| view_err(e.to_string()))?;
+        if cloud.len() < 200 {
+            return Err(view_err(format!(
+                "no usable depth: only {} points within {max} m (is it a photo of a room?)",
+                cloud.len()
+            )));
+        }
+        Ok(cloud)
+    }
+}
+
+impl Reconstruction {
+    /// Each view's pose `T_first_from_view` (`None` where it could not be registered).
+    pub fn poses(&self) -> Vec<Option<Pose>> {
+        self.registration.views.iter().map(|v| v.pose).collect()
+    }
+
+    /// The fused, labelled cloud (first camera frame, rotated so that +y is up is left to the
+    /// viewer; PLY keeps the camera frame of DESIGN §1).
+    pub fn fused(&self) -> &PointCloud {
+        &self.registration.fused
+    }
+
+    /// Writes every output into `dir`: `scene.ply`, optional `classes/CLASS.ply`, `poses.json`,
+    /// `views/NAME_*.png`, `summary.json` and `report.html`. Everything is written into a
+    /// temporary sibling directory first and renamed at the end, so `dir` is either complete or
+    /// absent. An existing `dir` is an error unless `force`.
+    pub fn write(&self, dir: &Path, force: bool) -> Result<serde_json::Value, ReconError> {
+        self.write_with(dir, force, &WriteOptions::default())
+    }
+
+    pub fn write_with(
+        &self,
+        dir: &Path,
+        force: bool,
+        opts: &WriteOptions,
+    ) -> Result<serde_json::Value, ReconError> {
+        report::write_outputs(self, dir, force, opts)
+    }
+}
+
+/// Extras of [`Reconstruction::write_with`].
+#[derive(Debug, Clone, Default)]
+pub struct WriteOptions {
+    /// Also write one PLY per class under `classes/`.
+    pub split_classes: bool,
+    /// Extra JSON merged into `summary.json` (e.g. the demo's evaluation).
+    pub extra_summary: Option<serde_json::Value>,
+    /// Title of the report.
+    pub title: Option<String>,
+    /// A note shown at the top of the report.
+    pub note: Option<String>,
+}
+
+fn write_json(path: &Path, value: &serde_json::Value) -> Result<(), ReconError> {
+    iternet_core::atomic::write_json_atomic(path, value).map_err(|e| ReconError::Output {
+        path: path.to_path_buf(),
+        cause: e.to_string(),
+    })
+}

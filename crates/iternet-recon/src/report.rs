@@ -1,0 +1,585 @@
+//! Outputs of a reconstruction: files on disk and the self-contained HTML report.
+//!
+//! The report inlines every picture as a base64 PNG and the 3D viewer — three.js r147 and its
+//! OrbitControls, vendored under `assets/` and embedded at build time — with the fused cloud as
+//! base64 arrays, so it opens offline from a single file. The viewer orbits and zooms, switches
+//! between photo colours and semantic colours, hides classes, and reports its state in
+//! `#viewer-status` (used by the headless-browser test).
+
+use std::path::{Path, PathBuf};
+
+use base64::Engine;
+use image::ImageEncoder;
+use iternet_core::camera::pose_to_rows;
+use iternet_core::io;
+use iternet_core::labels;
+use iternet_core::ply::{PlyFormat, write_ply};
+use iternet_core::{DepthMap, LabelMap, PointCloud, RgbImage};
+use iternet_net::Iteration;
+use serde_json::json;
+
+use crate::{ReconError, Reconstruction, WriteOptions};
+
+const THREE_JS: &str = include_str!("../assets/three-0.147.0.min.js");
+const ORBIT_CONTROLS_JS: &str = include_str!("../assets/OrbitControls-0.147.0.js");
+/// At most this many points go into the report's viewer (the PLY keeps all).
+const VIEWER_MAX_POINTS: usize = 200_000;
+
+/// PNG bytes of an image as a `data:` URI.
+pub fn data_uri(img: &RgbImage) -> String {
+    let bytes: Vec<u8> = img.data.iter().flatten().copied().collect();
+    let mut png = Vec::new();
+    image::codecs::png::PngEncoder::new(&mut png)
+        .write_image(
+            &bytes,
+            img.width as u32,
+            img.height as u32,
+            image::ExtendedColorType::Rgb8,
+        )
+        .expect("in-memory PNG encoding");
+    format!(
+        "data:image/png;base64,{}",
+        base64::engine::general_purpose::STANDARD.encode(png)
+    )
+}
+
+/// HTML-escapes text.
+pub fn esc(s: &str) -> String {
+    s.replace('&', "&amp;")
+        .replace('<', "&lt;")
+        .replace('>', "&gt;")
+        .replace('"', "&quot;")
+}
+
+/// 2nd and 98th percentile of the valid depths (the colour-map range).
+pub fn depth_range(depth: &DepthMap) -> (f32, f32) {
+    let mut v: Vec<f32> = depth
+        .data
+        .iter()
+        .copied()
+        .filter(|d| iternet_core::is_valid_depth(*d))
+        .collect();
+    if v.is_empty() {
+        return (0.5, 5.0);
+    }
+    v.sort_by(f32::total_cmp);
+    let at = |q: f64| v[((v.len() - 1) as f64 * q) as usize];
+    (at(0.02), at(0.98).max(at(0.02) + 1e-3))
+}
+
+/// Writes depth (16-bit mm + colour map) and labels (ids + colour) of every iteration as
+/// `{stem}_depth_k{k}.png`, `{stem}_depth_k{k}_color.png`, `{stem}_labels_k{k}.png` and
+/// `{stem}_labels_k{k}_color.png`; one colour range (that of the last iteration) for all.
+pub fn write_iterations(
+    dir: &Path,
+    stem: &str,
+    iterations: &[Iteration],
+) -> Result<Vec<PathBuf>, ReconError> {
+    let mut written = Vec::new();
+    let range = iterations.last().map(|it| depth_range(&it.depth));
+    for (k, it) in iterations.iter().enumerate() {
+        let p = dir.join(format!("{stem}_depth_k{k}.png"));
+        io::write_depth_png(&p, &it.depth)?;
+        written.push(p);
+        let p = dir.join(format!("{stem}_depth_k{k}_color.png"));
+        io::write_rgb_png(&p, &io::colorize_depth(&it.depth, range))?;
+        written.push(p);
+        if let Some(l) = &it.labels {
+            let p = dir.join(format!("{stem}_labels_k{k}.png"));
+            io::write_labels_png(&p, l)?;
+            written.push(p);
+            let p = dir.join(format!("{stem}_labels_k{k}_color.png"));
+            io::write_rgb_png(&p, &io::colorize_labels(l))?;
+            written.push(p);
+        }
+    }
+    Ok(written)
+}
+
+/// Change between consecutive iterations (a convergence measure that needs no ground truth):
+/// mean |Δdepth| in metres and the fraction of pixels whose label changed.
+pub fn iteration_changes(iterations: &[Iteration]) -> Vec<serde_json::Value> {
+    let mut out = Vec::new();
+    for k in 1..iterations.len() {
+        let (a, b) = (&iterations[k - 1], &iterations[k]);
+        let n = a.depth.len().max(1) as f64;
+        let dd: f64 = a
+            .depth
+            .data
+            .iter()
+            .zip(&b.depth.data)
+            .map(|(x, y)| (x - y).abs() as f64)
+            .sum::<f64>()
+            / n;
+        let changed = match (&a.labels, &b.labels) {
+            (Some(la), Some(lb)) => {
+                Some(la.data.iter().zip(&lb.data).filter(|(x, y)| x != y).count() as f64 / n)
+            }
+            _ => None,
+        };
+        out.push(json!({ "iteration": k, "mean_abs_depth_change_m": dd, "labels_changed_fraction": changed }));
+    }
+    out
+}
+
+fn class_histogram(cloud: &PointCloud) -> Vec<serde_json::Value> {
+    let hist = cloud.label_histogram();
+    (0..=40u8)
+        .filter(|&l| hist[l as usize] > 0)
+        .map(|l| json!({ "id": l, "name": labels::name(l), "points": hist[l as usize] }))
+        .collect()
+}
+
+fn io_err(path: &Path) -> impl Fn(std::io::Error) -> ReconError + '_ {
+    move |e| ReconError::Output {
+        path: path.to_path_buf(),
+        cause: e.to_string(),
+    }
+}
+
+/// Writes all outputs of `r` into `dir` via a temporary sibling directory (see
+/// [`Reconstruction::write`]). Returns the summary.
+pub fn write_outputs(
+    r: &Reconstruction,
+    dir: &Path,
+    force: bool,
+    opts: &WriteOptions,
+) -> Result<serde_json::Value, ReconError> {
+    if dir.exists() && !force {
+        return Err(ReconError::Output {
+            path: dir.to_path_buf(),
+            cause: "exists; pass --force to replace it or choose another --out".into(),
+        });
+    }
+    let name = dir
+        .file_name()
+        .map_or_else(|| "out".into(), |n| n.to_string_lossy().into_owned());
+    let tmp = dir.with_file_name(format!(".{name}.tmp-{}", std::process::id()));
+    if tmp.exists() {
+        std::fs::remove_dir_all(&tmp).map_err(io_err(&tmp))?;
+    }
+    std::fs::create_dir_all(tmp.join("views")).map_err(io_err(&tmp))?;
+    let result = write_into(r, &tmp, opts);
+    let summary = match result {
+        Ok(s) => s,
+        Err(e) => {
+            let _ = std::fs::remove_dir_all(&tmp);
+            return Err(e);
+        }
+    };
+    if dir.exists() {
+        std::fs::remove_dir_all(dir).map_err(io_err(dir))?;
+    }
+    std::fs::rename(&tmp, dir).map_err(io_err(dir))?;
+    Ok(summary)
+}
+
+fn write_into(
+    r: &Reconstruction,
+    out: &Path,
+    opts: &WriteOptions,
+) -> Result<serde_json::Value, ReconError> {
+    let fused = r.fused();
+    write_ply(&out.join("scene.ply"), fused, PlyFormat::BinaryLittleEndian)?;
+    if opts.split_classes {
+        std::fs::create_dir_all(out.join("classes")).map_err(io_err(out))?;
+        for l in 0..=40u8 {
+            let keep: Vec<usize> = (0..fused.len()).filter(|&i| fused.labels[i] == l).collect();
+            if !keep.is_empty() {
+                let part = fused.select(&keep);
+                write_ply(
+                    &out.join("classes").join(format!(
+                        "{:02}_{}.ply",
+                        l,
+                        labels::name(l).replace(' ', "_")
+                    )),
+                    &part,
+                    PlyFormat::BinaryLittleEndian,
+                )?;
+            }
+        }
+    }
+    let mut views = Vec::new();
+    let mut poses = Vec::new();
+    for (i, (v, reg)) in r.views.iter().zip(&r.registration.views).enumerate() {
+        let stem = format!("{i:02}_{}", v.input.name);
+        io::write_rgb_png(
+            &out.join("views").join(format!("{stem}_rgb.png")),
+            &v.input.rgb,
+        )?;
+        write_iterations(&out.join("views"), &stem, &v.iterations)?;
+        let k = &v.input.intrinsics;
+        poses.push(json!({ "view": v.input.name, "T_first_from_view": reg.pose.as_ref().map(pose_to_rows) }));
+        views.push(json!({
+            "name": v.input.name,
+            "width": v.input.rgb.width,
+            "height": v.input.rgb.height,
+            "intrinsics": { "fx": k.fx, "fy": k.fy, "cx": k.cx, "cy": k.cy, "source": v.input.intrinsics_source },
+            "cloud_points": v.cloud.len(),
+            "registered": reg.pose.is_some(),
+            "failure": reg.failure,
+            "fitness": reg.global.as_ref().map(|g| g.fitness),
+            "inlier_rmse_m": reg.global.as_ref().map(|g| g.inlier_rmse),
+            "local_labels": reg.local_labels.iter().map(|(l, _)| labels::name(*l)).collect::<Vec<_>>(),
+            "convergence": iteration_changes(&v.iterations),
+            "seconds": { "predict": r.timings.predict_per_view.get(i), "cloud": r.timings.cloud_per_view.get(i) },
+        }));
+    }
+    crate::write_json(&out.join("poses.json"), &json!(poses))?;
+    let n_views = r.views.len().max(1) as f64;
+    let mut summary = json!({
+        "model": r.model,
+        "views": views,
+        "points": fused.len(),
+        "classes": class_histogram(fused),
+        "notices": r.notices,
+        "timings_s": {
+            "model_load": r.timings.model_load,
+            "predict_per_view": r.timings.predict_per_view,
+            "cloud_per_view": r.timings.cloud_per_view,
+            "registration": r.timings.registration,
+            "total": r.timings.total,
+            "per_view_end_to_end": r.timings.total / n_views,
+        },
+    });
+    if let Some(extra) = &opts.extra_summary
+        && let (Some(s), Some(e)) = (summary.as_object_mut(), extra.as_object())
+    {
+        for (k, v) in e {
+            s.insert(k.clone(), v.clone());
+        }
+    }
+    crate::write_json(&out.join("summary.json"), &summary)?;
+    let html = render_html(r, &summary, opts);
+    iternet_core::atomic::write_bytes_atomic(&out.join("report.html"), html.as_bytes())?;
+    Ok(summary)
+}
+
+/// A label map in colour with the final depth's colour map, scaled for the report.
+fn thumb(img: &RgbImage, width: usize) -> RgbImage {
+    if img.width <= width {
+        return img.clone();
+    }
+    let h = (img.height * width / img.width).max(1);
+    img.resized(width, h)
+}
+
+fn label_thumb(l: &LabelMap, width: usize) -> RgbImage {
+    let small = if l.width > width {
+        l.resize_nearest(width, (l.height * width / l.width).max(1))
+    } else {
+        l.clone()
+    };
+    io::colorize_labels(&small)
+}
+
+fn legend(classes: &[serde_json::Value]) -> String {
+    let mut h = String::from("<div class=\"legend\">");
+    for c in classes {
+        let id = c["id"].as_u64().unwrap_or(0) as u8;
+        let [cr, cg, cb] = labels::color(id);
+        let light = 0.299 * cr as f64 + 0.587 * cg as f64 + 0.114 * cb as f64 > 140.0;
+        h.push_str(&format!(
+            "<span style=\"background:rgb({cr},{cg},{cb});color:{}\">{} ({})</span>",
+            if light { "#000" } else { "#fff" },
+            esc(c["name"].as_str().unwrap_or("")),
+            c["points"]
+        ));
+    }
+    h.push_str("</div>");
+    h
+}
+
+/// The viewer's data: positions in a y-up frame (x, −y, −z of the first camera), photo
+/// colours, label ids and the label colour table.
+fn viewer_data(cloud: &PointCloud) -> serde_json::Value {
+    let n = cloud.len();
+    let step = n.div_ceil(VIEWER_MAX_POINTS).max(1);
+    let mut pos = Vec::with_capacity(n / step * 12);
+    let mut rgb = Vec::with_capacity(n / step * 3);
+    let mut lab = Vec::with_capacity(n / step);
+    for i in (0..n).step_by(step) {
+        let p = cloud.points[i];
+        for c in [p.x, -p.y, -p.z] {
+            pos.extend_from_slice(&c.to_le_bytes());
+        }
+        rgb.extend_from_slice(&cloud.colors[i]);
+        lab.push(cloud.labels[i]);
+    }
+    let b64 = |v: &[u8]| base64::engine::general_purpose::STANDARD.encode(v);
+    let names: Vec<&str> = (0..=40u8).map(labels::name).collect();
+    let lut: Vec<[u8; 3]> = (0..=40u8).map(labels::color).collect();
+    json!({ "pos": b64(&pos), "rgb": b64(&rgb), "lab": b64(&lab), "lut": lut, "names": names })
+}
+
+const VIEWER_JS: &str = r#"
+(function () {
+  var status = document.getElementById('viewer-status');
+  var errors = [];
+  function report(msg) { errors.push(String(msg)); status.textContent = 'error: ' + errors.join('; '); }
+  window.addEventListener('error', function (e) { report(e.message); });
+  try {
+    var D = JSON.parse(document.getElementById('cloud-data').textContent);
+    function bytes(s) { var b = atob(s), a = new Uint8Array(b.length); for (var i = 0; i < b.length; i++) a[i] = b.charCodeAt(i); return a; }
+    var pos = new Float32Array(bytes(D.pos).buffer), rgb = bytes(D.rgb), lab = bytes(D.lab), n = lab.length;
+    var sem = new Uint8Array(n * 3);
+    for (var i = 0; i < n; i++) { var c = D.lut[lab[i]]; sem[3 * i] = c[0]; sem[3 * i + 1] = c[1]; sem[3 * i + 2] = c[2]; }
+    var geom = new THREE.BufferGeometry();
+    geom.setAttribute('position', new THREE.BufferAttribute(pos, 3));
+    var colPhoto = new THREE.BufferAttribute(rgb, 3, true), colSem = new THREE.BufferAttribute(sem, 3, true);
+    geom.setAttribute('color', colPhoto);
+    geom.computeBoundingSphere();
+    var bs = geom.boundingSphere, r = Math.max(bs.radius, 0.5);
+    var box = document.getElementById('viewer');
+    var W = box.clientWidth || 800, H = box.clientHeight || 540;
+    var renderer = new THREE.WebGLRenderer({ antialias: true, preserveDrawingBuffer: true });
+    renderer.setPixelRatio(window.devicePixelRatio || 1);
+    renderer.setSize(W, H);
+    renderer.setClearColor(0x20232a);
+    box.appendChild(renderer.domElement);
+    var scene = new THREE.Scene();
+    var mat = new THREE.PointsMaterial({ size: Math.max(0.012, r / 250), vertexColors: true });
+    scene.add(new THREE.Points(geom, mat));
+    var camera = new THREE.PerspectiveCamera(60, W / H, r / 500, r * 50);
+    // Start just behind the first photo's camera (the origin, looking down −z), a little above.
+    camera.position.set(0, 0.25 * r, 0.6 * r);
+    var controls = new THREE.OrbitControls(camera, renderer.domElement);
+    controls.target.copy(bs.center);
+    controls.update();
+    function render() { renderer.render(scene, camera); }
+    controls.addEventListener('change', render);
+    window.addEventListener('resize', function () { W = box.clientWidth; camera.aspect = W / H; camera.updateProjectionMatrix(); renderer.setSize(W, H); render(); });
+    var hidden = {};
+    function rebuildIndex() {
+      var idx = [];
+      for (var i = 0; i < n; i++) if (!hidden[lab[i]]) idx.push(i);
+      geom.setIndex(idx.length === n ? null : idx);
+      render();
+    }
+    var btn = document.getElementById('toggle-colour');
+    btn.addEventListener('click', function () {
+      var toSem = geom.getAttribute('color') === colPhoto;
+      geom.setAttribute('color', toSem ? colSem : colPhoto);
+      btn.textContent = toSem ? 'Show photo colours' : 'Show semantic colours';
+      render();
+    });
+    document.querySelectorAll('#class-toggles input').forEach(function (cb) {
+      cb.addEventListener('change', function () { hidden[+cb.dataset.label] = !cb.checked; rebuildIndex(); });
+    });
+    render();
+    var gl = renderer.getContext(), px = new Uint8Array(4 * W * H);
+    gl.readPixels(0, 0, W, H, gl.RGBA, gl.UNSIGNED_BYTE, px);
+    var lit = 0;
+    for (var j = 0; j < px.length; j += 4) if (Math.abs(px[j] - 0x20) + Math.abs(px[j + 1] - 0x23) + Math.abs(px[j + 2] - 0x2a) > 30) lit++;
+    if (errors.length === 0) status.textContent = 'ok points=' + n + ' lit_pixels=' + lit + ' of ' + (W * H);
+  } catch (e) { report(e && e.stack ? e.stack : e); }
+})();
+"#;
+
+fn render_html(r: &Reconstruction, summary: &serde_json::Value, opts: &WriteOptions) -> String {
+    let title = opts
+        .title
+        .clone()
+        .unwrap_or_else(|| format!("IterNet reconstruction ({} photos)", r.views.len()));
+    let mut h = String::new();
+    h.push_str(&format!(
+        "<!doctype html><html><head><meta charset=\"utf-8\"><title>{t}</title><style>\
+         body{{font-family:system-ui,sans-serif;margin:2em;color:#222;max-width:1400px}}img{{border:1px solid #ccc}}\
+         table{{border-collapse:collapse;margin:1em 0}}td,th{{border:1px solid #ccc;padding:4px 8px;text-align:right}}\
+         .row{{display:flex;gap:8px;align-items:flex-start;margin-bottom:8px;flex-wrap:wrap}}.row figure{{margin:0}}figcaption{{font-size:80%;color:#555}}\
+         .legend span{{display:inline-block;margin:2px 6px;padding:2px 6px;border-radius:3px}}\
+         .note{{background:#fff7e0;padding:8px;border-left:4px solid #e0a000}}#viewer{{width:100%;height:540px;background:#20232a}}\
+         #class-toggles label{{display:inline-block;margin:2px 8px 2px 0;font-size:90%}}#viewer-status{{font-size:80%;color:#555}}</style></head><body><h1>{t}</h1>",
+        t = esc(&title)
+    ));
+    h.push_str(&format!(
+        "<p>Model: {}. Points in the fused scene: {}.</p>",
+        esc(&r.model),
+        r.fused().len()
+    ));
+    if let Some(n) = &opts.note {
+        h.push_str(&format!("<p class=\"note\">{}</p>", esc(n)));
+    }
+    for n in &r.notices {
+        h.push_str(&format!("<p class=\"note\">{}</p>", esc(n)));
+    }
+
+    // 3D viewer first: it is what people come for.
+    let classes = summary["classes"].as_array().cloned().unwrap_or_default();
+    h.push_str("<h2>3D scene</h2><p>Drag to orbit, scroll to zoom, right-drag to pan. <button id=\"toggle-colour\">Show semantic colours</button></p><div id=\"class-toggles\">Classes: ");
+    for c in &classes {
+        let id = c["id"].as_u64().unwrap_or(0) as u8;
+        let [cr, cg, cb] = labels::color(id);
+        h.push_str(&format!(
+            "<label><input type=\"checkbox\" checked data-label=\"{id}\"><span style=\"background:rgb({cr},{cg},{cb});padding:0 6px;margin:0 3px\">&nbsp;</span>{}</label>",
+            esc(c["name"].as_str().unwrap_or(""))
+        ));
+    }
+    h.push_str("</div><div id=\"viewer\"></div><pre id=\"viewer-status\">viewer not started (JavaScript disabled?)</pre>");
+    h.push_str(&format!(
+        "<script type=\"application/json\" id=\"cloud-data\">{}</script>",
+        viewer_data(r.fused())
+    ));
+    h.push_str("<script>");
+    h.push_str(THREE_JS);
+    h.push_str("</script><script>");
+    h.push_str(ORBIT_CONTROLS_JS);
+    h.push_str("</script><script>");
+    h.push_str(VIEWER_JS);
+    h.push_str("</script>");
+
+    h.push_str("<h2>Photos, predicted depth and labels</h2>");
+    for v in &r.views {
+        let last = v.iterations.last().expect("at least one iteration");
+        let range = depth_range(&last.depth);
+        h.push_str(&format!(
+            "<div class=\"row\"><figure><img src=\"{}\"><figcaption>{} ({}×{}; intrinsics: {})</figcaption></figure>\
+             <figure><img src=\"{}\"><figcaption>depth {:.2}–{:.2} m</figcaption></figure>",
+            data_uri(&thumb(&v.input.rgb, 320)),
+            esc(&v.input.name),
+            v.input.rgb.width,
+            v.input.rgb.height,
+            esc(&v.input.intrinsics_source),
+            data_uri(&thumb(&io::colorize_depth(&last.depth, Some(range)), 320)),
+            range.0,
+            range.1
+        ));
+        if let Some(l) = &last.labels {
+            h.push_str(&format!(
+                "<figure><img src=\"{}\"><figcaption>labels</figcaption></figure>",
+                data_uri(&label_thumb(l, 320))
+            ));
+        }
+        h.push_str("</div>");
+    }
+    h.push_str("<p>Classes (points in the fused scene):</p>");
+    h.push_str(&legend(&classes));
+
+    h.push_str("<h2>Convergence of the alternating inference</h2><p>Each row is one photo; columns are iterations k = 0..K (k = 0: depth from RGB alone). The table gives the change from the previous iteration.</p>");
+    for v in &r.views {
+        let range = depth_range(&v.iterations.last().expect("iterations").depth);
+        h.push_str(&format!(
+            "<div class=\"row\"><b style=\"width:8em\">{}</b>",
+            esc(&v.input.name)
+        ));
+        for (k, it) in v.iterations.iter().enumerate() {
+            h.push_str(&format!(
+                "<figure><img src=\"{}\">{}<figcaption>k = {k}</figcaption></figure>",
+                data_uri(&thumb(&io::colorize_depth(&it.depth, Some(range)), 160)),
+                it.labels.as_ref().map_or(String::new(), |l| format!(
+                    "<br><img src=\"{}\">",
+                    data_uri(&label_thumb(l, 160))
+                ))
+            ));
+        }
+        h.push_str("</div>");
+    }
+    h.push_str("<table><tr><th>view</th><th>iteration</th><th>mean |Δdepth| (cm)</th><th>labels changed %</th></tr>");
+    for v in summary["views"].as_array().into_iter().flatten() {
+        for c in v["convergence"].as_array().into_iter().flatten() {
+            h.push_str(&format!(
+                "<tr><td>{}</td><td>{}</td><td>{:.2}</td><td>{}</td></tr>",
+                esc(v["name"].as_str().unwrap_or("")),
+                c["iteration"],
+                100.0 * c["mean_abs_depth_change_m"].as_f64().unwrap_or(0.0),
+                c["labels_changed_fraction"]
+                    .as_f64()
+                    .map_or("—".into(), |f| format!("{:.2}", 100.0 * f))
+            ));
+        }
+    }
+    h.push_str("</table>");
+    if let Some(rows) = summary["evaluation"]["per_iteration"].as_array() {
+        h.push_str("<p>Against the known ground truth (demo):</p><table><tr><th>iteration</th><th>depth rel</th><th>depth rms (m)</th><th>pixel acc %</th><th>mIoU %</th></tr>");
+        for row in rows {
+            h.push_str(&format!(
+                "<tr><td>{}</td><td>{:.4}</td><td>{:.4}</td><td>{}</td><td>{}</td></tr>",
+                row["iteration"],
+                row["depth"]["rel"].as_f64().unwrap_or(f64::NAN),
+                row["depth"]["rms"].as_f64().unwrap_or(f64::NAN),
+                row["seg"]["pixel_acc"]
+                    .as_f64()
+                    .map_or("—".into(), |f| format!("{f:.2}")),
+                row["seg"]["miou"]
+                    .as_f64()
+                    .map_or("—".into(), |f| format!("{f:.2}"))
+            ));
+        }
+        h.push_str("</table>");
+    }
+
+    h.push_str("<h2>Registration</h2><table><tr><th>view</th><th>registered</th><th>fitness</th><th>inlier RMSE (cm)</th><th>points</th><th>labels refined locally</th>");
+    let truth = summary["evaluation"]["pose_errors"].as_array();
+    if truth.is_some() {
+        h.push_str("<th>rotation error (°)</th><th>translation error (cm)</th>");
+    }
+    h.push_str("</tr>");
+    for (i, v) in summary["views"]
+        .as_array()
+        .into_iter()
+        .flatten()
+        .enumerate()
+    {
+        h.push_str(&format!(
+            "<tr><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td style=\"text-align:left\">{}</td>",
+            esc(v["name"].as_str().unwrap_or("")),
+            if v["registered"].as_bool() == Some(true) { if i == 0 { "reference" } else { "yes" } } else { "no" },
+            v["fitness"].as_f64().map_or("—".into(), |f| format!("{f:.3}")),
+            v["inlier_rmse_m"].as_f64().map_or("—".into(), |f| format!("{:.2}", 100.0 * f)),
+            v["cloud_points"],
+            v["local_labels"].as_array().map_or(String::new(), |a| a.iter().filter_map(|x| x.as_str()).collect::<Vec<_>>().join(", "))
+        ));
+        if let Some(t) = truth {
+            let e = &t.get(i).cloned().unwrap_or_default();
+            h.push_str(&format!(
+                "<td>{}</td><td>{}</td>",
+                e["rotation_deg"]
+                    .as_f64()
+                    .map_or("—".into(), |f| format!("{f:.2}")),
+                e["translation_m"]
+                    .as_f64()
+                    .map_or("—".into(), |f| format!("{:.2}", 100.0 * f))
+            ));
+        }
+        h.push_str("</tr>");
+    }
+    h.push_str("</table>");
+    if let Some(m) = summary["evaluation"]["reconstruction"].as_object() {
+        h.push_str(&format!(
+            "<h2>Reconstruction vs ground truth (τ = {:.2} m)</h2><table><tr><th>accuracy (cm)</th><th>completeness %</th><th>precision %</th><th>recall %</th><th>F-score %</th></tr>\
+             <tr><td>{:.2}</td><td>{:.2}</td><td>{:.2}</td><td>{:.2}</td><td>{:.2}</td></tr></table>",
+            m["threshold"].as_f64().unwrap_or(0.1),
+            100.0 * m["accuracy"].as_f64().unwrap_or(f64::NAN),
+            m["completeness"].as_f64().unwrap_or(f64::NAN),
+            m["precision"].as_f64().unwrap_or(f64::NAN),
+            m["recall"].as_f64().unwrap_or(f64::NAN),
+            m["fscore"].as_f64().unwrap_or(f64::NAN)
+        ));
+    }
+    let t = &summary["timings_s"];
+    h.push_str("<h2>Timings</h2><table><tr><th>stage</th><th>seconds</th></tr>");
+    let sum = |k: &str| {
+        t[k].as_array()
+            .map_or(0.0, |a| a.iter().filter_map(|x| x.as_f64()).sum::<f64>())
+    };
+    for (name, v) in [
+        ("model load", t["model_load"].as_f64().unwrap_or(0.0)),
+        ("IterNet (all views)", sum("predict_per_view")),
+        ("clouds (all views)", sum("cloud_per_view")),
+        (
+            "registration + fusion",
+            t["registration"].as_f64().unwrap_or(0.0),
+        ),
+        ("total", t["total"].as_f64().unwrap_or(0.0)),
+        (
+            "per view, end to end",
+            t["per_view_end_to_end"].as_f64().unwrap_or(0.0),
+        ),
+    ] {
+        h.push_str(&format!(
+            "<tr><td style=\"text-align:left\">{name}</td><td>{v:.2}</td></tr>"
+        ));
+    }
+    h.push_str("</table><p>Files: <code>scene.ply</code> (x y z, red green blue, NYU-40 label, view; first camera's frame: x right, y down, z forward; opens in MeshLab, CloudCompare, Open3D), <code>poses.json</code>, <code>summary.json</code>, <code>views/</code> (per-view depth in millimetres and label ids for every iteration).</p></body></html>\n");
+    h
+}
