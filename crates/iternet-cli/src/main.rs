@@ -10,7 +10,6 @@ use tracing_subscriber::EnvFilter;
 mod chart;
 mod commands;
 mod progress;
-mod report;
 
 /// IterNet in Rust: joint depth + semantics from sparse photos of a room, fused into one
 /// labelled 3D point cloud (Yang et al., IEEE TIP 2020).

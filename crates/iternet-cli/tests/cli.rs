@@ -371,55 +371,6 @@ fn synth_cli_rejects_bad_shards_and_settings() {
 }
 
 #[test]
-fn demo_reconstructs_a_room_and_refuses_to_overwrite() {
-    let dir = tempfile::tempdir().unwrap();
-    let out = dir.path().join("demo");
-    let args = [
-        "demo",
-        "--out",
-        s(&out),
-        "--width",
-        "96",
-        "--height",
-        "72",
-        "--spp",
-        "4",
-    ];
-    let o = iternet(&args);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    for f in [
-        "scene.ply",
-        "poses.json",
-        "summary.json",
-        "report.html",
-        "view_00.ply",
-        "dataset/dataset.json",
-    ] {
-        assert!(out.join(f).exists(), "missing {f}");
-    }
-    let summary: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(out.join("summary.json")).unwrap()).unwrap();
-    // Exact depth and labels: every view registers and the fused cloud lies on the true surfaces.
-    for v in summary["registration"].as_array().unwrap() {
-        assert_eq!(v["error"]["success"], true, "{v}");
-    }
-    assert!(summary["reconstruction"]["precision"].as_f64().unwrap() > 99.0);
-    assert!(summary["reconstruction"]["accuracy"].as_f64().unwrap() < 0.01);
-    let cloud = read_ply_requiring(&out.join("scene.ply"), true, true).unwrap();
-    assert!(cloud.views.is_some() && cloud.labels.contains(&1));
-    let html = std::fs::read_to_string(out.join("report.html")).unwrap();
-    assert!(
-        html.contains("data:image/png;base64,")
-            && !html.contains("http://")
-            && !html.contains("https://")
-    );
-    // A second run without --force refuses and leaves the outputs alone.
-    let o = iternet(&args);
-    assert_fails(&o, "exists; pass --force");
-    assert!(out.join("report.html").exists());
-}
-
-#[test]
 fn register_views_from_directories() {
     let dir = tempfile::tempdir().unwrap();
     let ds = dir.path().join("ds");

@@ -1,27 +1,27 @@
 //! `iternet demo`: the README's main command. Renders a small room with the built-in
-//! generator, turns each view into a labelled cloud, registers and fuses the views with the
-//! joint 7D global + per-label local method, evaluates against the known geometry and writes
-//! the 3D scene, a summary and an HTML report.
+//! generator (fixed seed), reconstructs it from the rendered photos alone with the bundled
+//! IterNet model (depth and labels predicted, poses estimated), evaluates every stage against
+//! the renderer's ground truth and writes the 3D scene, a summary and the HTML report.
 
-use super::register::{frame_cloud, write_outputs};
-use crate::report;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use iternet_core::dataset::Dataset;
-use iternet_core::io::{colorize_depth, colorize_labels};
+use iternet_core::labels::ClassSet;
 use iternet_core::ply::read_ply_requiring;
-use iternet_core::viz::{ColorBy, top_down};
+use iternet_eval::depth::{Crop, DepthEvaluator};
 use iternet_eval::recon;
-use iternet_register::fusion::register_views;
+use iternet_eval::seg::SegEvaluator;
+use iternet_geometry::rigid::pose_error;
+use iternet_recon::{ModelChoice, ReconstructConfig, Reconstructor, ViewInput, WriteOptions};
 use iternet_synth::generate::{Shard, SynthConfig, generate_dataset};
-use std::path::PathBuf;
-use std::time::Instant;
+use serde_json::json;
 
-/// Run the whole pipeline on an embedded default: render a room (fixed seed, 4 views),
-/// reconstruct it, evaluate it and write scene.ply, poses.json, summary.json and report.html.
-///
-/// Until the bundled IterNet model lands, each view's depth and labels are the renderer's
-/// exact buffers (the stage the networks will replace is named in the report).
+/// Render a room (fixed seed, 4 views), reconstruct it from the photos with the bundled model,
+/// evaluate against the known geometry, and write scene.ply, poses.json, summary.json,
+/// views/, report.html and the rendered dataset/.
 #[derive(Args, Debug)]
 pub struct DemoArgs {
     /// Output directory.
@@ -39,24 +39,46 @@ pub struct DemoArgs {
     height: usize,
     #[arg(long, default_value_t = 32)]
     spp: u32,
+    /// Number of views (3–5 in the paper).
+    #[arg(long, default_value_t = 4)]
+    views: usize,
+    /// Model file or training run directory (default: the bundled model).
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// K: iterations of the alternating inference.
+    #[arg(long, default_value_t = 3)]
+    iterations: usize,
 }
 
 pub fn run(args: DemoArgs) -> Result<()> {
-    if args.out.exists() {
-        if !args.force {
-            bail!(
-                "{} exists; pass --force to replace it or choose another --out",
-                args.out.display()
-            );
-        }
-        std::fs::remove_dir_all(&args.out)
-            .with_context(|| format!("removing {}", args.out.display()))?;
+    if args.out.exists() && !args.force {
+        bail!(
+            "{} exists; pass --force to replace it or choose another --out",
+            args.out.display()
+        );
     }
     let t_all = Instant::now();
-    let data = args.out.join("dataset");
+    let name = args
+        .out
+        .file_name()
+        .map_or_else(|| "demo".into(), |n| n.to_string_lossy().into_owned());
+    let data = args
+        .out
+        .with_file_name(format!(".{name}.dataset-{}", std::process::id()));
+    if data.exists() {
+        std::fs::remove_dir_all(&data).with_context(|| format!("removing {}", data.display()))?;
+    }
+    let result = run_in(&args, &data, t_all);
+    if result.is_err() {
+        let _ = std::fs::remove_dir_all(&data);
+    }
+    result
+}
+
+fn run_in(args: &DemoArgs, data: &Path, t_all: Instant) -> Result<()> {
     let config = SynthConfig {
         scenes: 1,
-        views: 4,
+        views: args.views,
         width: args.width,
         height: args.height,
         spp: args.spp,
@@ -65,103 +87,173 @@ pub fn run(args: DemoArgs) -> Result<()> {
         ..SynthConfig::default()
     };
     tracing::info!(
-        "[1/4] rendering a {}x{} room, 4 views at {} spp",
+        "[1/4] rendering a {}×{} room, {} views at {} spp",
         args.width,
         args.height,
+        args.views,
         args.spp
     );
     let t = Instant::now();
-    generate_dataset(&data, &config, Shard::ALL, &|e| {
+    generate_dataset(data, &config, Shard::ALL, &|e| {
         tracing::info!("      view {} rendered", e.view)
     })?;
     let t_render = t.elapsed().as_secs_f64();
 
-    tracing::info!("[2/4] per-view depth and labels → point clouds");
-    let t = Instant::now();
-    let ds = Dataset::open(&data)?;
+    let ds = Dataset::open(data)?;
     let frames = ds.frames(None)?;
     let scene_id = frames[0].scene.clone();
     let scene_info = ds.scene_info(&scene_id)?;
-    let mut clouds = Vec::new();
+    let mut views = Vec::new();
     let mut truth = Vec::new();
-    let mut names = Vec::new();
-    let mut view_images = Vec::new();
+    let mut gt = Vec::new();
     for f in &frames {
         let frame = ds.load(f)?;
-        clouds.push(frame_cloud(&frame, 0.02)?);
-        truth.push(frame.camera.world_from_camera);
-        names.push(f.view.clone());
-        let labels = frame
-            .labels
-            .as_ref()
-            .context("generated view without labels")?;
-        view_images.push(report::ViewImages {
-            name: format!("view {}", f.view),
+        // Only the photo and its intrinsics go in; depth, labels and poses are kept for scoring.
+        views.push(ViewInput {
+            name: format!("view{}", f.view),
             rgb: frame.rgb.clone(),
-            depth: colorize_depth(&frame.depth, None),
-            labels: colorize_labels(labels),
+            intrinsics: frame.camera.intrinsics.clone(),
+            intrinsics_source: "the generator's camera".into(),
         });
+        truth.push(frame.camera.world_from_camera);
+        gt.push(frame);
     }
-    let t_clouds = t.elapsed().as_secs_f64();
 
-    tracing::info!("[3/4] joint global (7D) + local (per-label) registration and fusion");
-    let t = Instant::now();
-    let result = register_views(
-        &clouds,
-        &iternet_register::evaluate::MethodSpec::Iternet.pipeline(),
-    )?;
-    let t_register = t.elapsed().as_secs_f64();
-    let summary = write_outputs(&args.out, &clouds, &names, &result, Some(&truth))?;
+    tracing::info!(
+        "[2/4] IterNet on each photo (K = {}), [3/4] joint registration and fusion",
+        args.iterations
+    );
+    let reconstructor = Reconstructor::new(ReconstructConfig {
+        model: args
+            .model
+            .clone()
+            .map_or(ModelChoice::Bundled, ModelChoice::File),
+        iterations: args.iterations,
+        ..ReconstructConfig::default()
+    })?;
+    let r = super::reconstruct::run_with_progress(&reconstructor, &views)?;
 
-    tracing::info!("[4/4] evaluating against the known geometry");
+    tracing::info!("[4/4] evaluating against the renderer's ground truth");
+    let k_max = r.views[0].iterations.len();
+    let mut per_iteration = Vec::new();
+    for k in 0..k_max {
+        let mut de = DepthEvaluator::new(Crop::None);
+        let mut se = SegEvaluator::new(ClassSet::Nyu40);
+        let mut has_seg = false;
+        for (v, frame) in r.views.iter().zip(&gt) {
+            let it = &v.iterations[k];
+            de.add(&it.depth, &frame.depth)?;
+            if let (Some(l), Some(g)) = (&it.labels, &frame.labels) {
+                se.add(l, g)?;
+                has_seg = true;
+            }
+        }
+        let seg = if has_seg { Some(se.finish()?) } else { None };
+        per_iteration.push(json!({
+            "iteration": k,
+            "depth": de.finish()?,
+            "seg": seg.map(|s| json!({"pixel_acc": s.pixel_acc, "mean_acc": s.mean_acc, "miou": s.miou, "fw_iou": s.fw_iou})),
+        }));
+    }
+    let pose_errors: Vec<serde_json::Value> = r
+        .poses()
+        .iter()
+        .zip(&truth)
+        .map(|(p, t)| match p {
+            Some(p) => {
+                let (rot, trans) = pose_error(p, &(truth[0].inverse() * t));
+                json!({"rotation_deg": rot, "translation_m": trans})
+            }
+            None => serde_json::Value::Null,
+        })
+        .collect();
     let gt_world = read_ply_requiring(&ds.scene_dir(&scene_id).join("gt_points.ply"), true, true)?;
     let gt_first = gt_world.transformed(&truth[0].inverse());
-    let metrics = recon::evaluate(&result.fused.points, &gt_first.points, 0.1)?;
-    let up_first = (truth[0].inverse().rotation * nalgebra::Vector3::z()).cast::<f32>();
-    let views_json = summary["views"].clone();
-    let hist = result.fused.label_histogram();
-    let classes: Vec<serde_json::Value> = (0..=40u8)
-        .filter(|&l| hist[l as usize] > 0)
-        .map(|l| serde_json::json!({"id": l, "name": iternet_core::labels::name(l), "points": hist[l as usize]}))
-        .collect();
-    let total = t_all.elapsed().as_secs_f64();
-    let summary_json = serde_json::json!({
-        "scene": {"id": scene_id, "room_type": scene_info.room_type, "views": frames.len(), "view_overlaps": scene_info.view_overlaps},
-        "depth_and_labels": "rendered ground truth (the bundled IterNet model replaces this stage once trained)",
-        "timings_s": {"render": t_render, "clouds": t_clouds, "registration": t_register, "total": total},
-        "points": result.fused.len(),
-        "registration": views_json,
+    let metrics = recon::evaluate(&r.fused().points, &gt_first.points, 0.1)?;
+    let evaluation = json!({
+        "per_iteration": per_iteration,
+        "pose_errors": pose_errors,
         "reconstruction": metrics,
-        "classes": classes,
     });
-    super::write_json(&args.out.join("summary.json"), &summary_json)?;
-    let html = report::render(&report::Report {
-        title: format!("IterNet demo — {} (scene {scene_id})", scene_info.room_type.replace('_', " ")),
-        note: "Depth and labels of each view are the renderer's exact buffers: the bundled IterNet model (issue #4) will predict them from the photos alone.".into(),
-        views: view_images,
-        top_rgb: top_down(&result.fused, up_first, 480, ColorBy::Rgb, 2.2),
-        top_labels: top_down(&result.fused, up_first, 480, ColorBy::Label, 2.2),
-        summary: summary_json.clone(),
+    let extra = json!({
+        "scene": {"id": scene_id, "room_type": scene_info.room_type, "views": frames.len(), "view_overlaps": scene_info.view_overlaps, "seed": args.seed},
+        "evaluation": evaluation,
+        "render_seconds": t_render,
     });
-    iternet_core::atomic::write_bytes_atomic(&args.out.join("report.html"), html.as_bytes())?;
+    let summary = r.write_with(
+        &args.out,
+        args.force,
+        &WriteOptions {
+            extra_summary: Some(extra),
+            title: Some(format!("IterNet demo — {} (generated scene {scene_id})", scene_info.room_type.replace('_', " "))),
+            note: Some(format!(
+                "A room rendered by the built-in path tracer (seed {}). Only the photos and their intrinsics went into the reconstruction: \
+                 depth and labels were predicted by {}, poses estimated by the joint global + local registration. \
+                 The generator's ground truth is used only for the scores below.",
+                args.seed, r.model
+            )),
+            ..WriteOptions::default()
+        },
+    )?;
+    let dataset_dest = args.out.join("dataset");
+    std::fs::rename(data, &dataset_dest)
+        .with_context(|| format!("moving the rendered room to {}", dataset_dest.display()))?;
 
-    println!("{}", metrics.table("fused scene vs gt_points"));
-    for v in summary_json["registration"].as_array().unwrap() {
-        if let Some(e) = v["error"].as_object() {
-            println!(
-                "view {}: registered with rotation error {:.3}°, translation error {:.2} cm",
-                v["view"].as_str().unwrap_or(""),
+    println!(
+        "\nPer-view depth and labels against the renderer's ground truth ({} views):",
+        r.views.len()
+    );
+    let header = [
+        "iteration",
+        "depth rel",
+        "depth rms (m)",
+        "δ<1.25",
+        "pixel acc %",
+        "mIoU %",
+    ];
+    let rows: Vec<Vec<String>> = summary["evaluation"]["per_iteration"]
+        .as_array()
+        .into_iter()
+        .flatten()
+        .map(|row| {
+            vec![
+                row["iteration"].to_string(),
+                format!("{:.4}", row["depth"]["rel"].as_f64().unwrap_or(f64::NAN)),
+                format!("{:.4}", row["depth"]["rms"].as_f64().unwrap_or(f64::NAN)),
+                format!("{:.4}", row["depth"]["delta1"].as_f64().unwrap_or(f64::NAN)),
+                row["seg"]["pixel_acc"]
+                    .as_f64()
+                    .map_or("–".into(), |f| format!("{f:.2}")),
+                row["seg"]["miou"]
+                    .as_f64()
+                    .map_or("–".into(), |f| format!("{f:.2}")),
+            ]
+        })
+        .collect();
+    println!("{}", iternet_eval::table::render(&header, &rows));
+    for (i, e) in pose_errors.iter().enumerate().skip(1) {
+        match e.as_object() {
+            Some(e) => println!(
+                "view {i}: pose error {:.2}°, {:.1} cm",
                 e["rotation_deg"].as_f64().unwrap_or(f64::NAN),
                 100.0 * e["translation_m"].as_f64().unwrap_or(f64::NAN)
-            );
+            ),
+            None => println!("view {i}: not registered"),
         }
     }
-    println!("\ndone in {total:.1} s. Outputs in {}:", args.out.display());
+    println!("{}", metrics.table("fused scene vs gt_points"));
+    let total = t_all.elapsed().as_secs_f64();
+    println!(
+        "done in {total:.1} s (render {t_render:.1} s, reconstruction {:.1} s). Outputs in {}:",
+        r.timings.total,
+        args.out.display()
+    );
     for f in [
+        "report.html",
         "scene.ply",
         "poses.json",
         "summary.json",
-        "report.html",
+        "views/",
         "dataset/",
     ] {
         println!("  {}", args.out.join(f).display());

@@ -1,0 +1,342 @@
+//! `iternet reconstruct`, `predict` and `demo` end to end with the bundled model: outputs,
+//! the report in headless Chromium, and bad input (message naming the file, non-zero exit,
+//! nothing written).
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn shared_data() -> PathBuf {
+    iternet_core::reference::shared_data_dir().unwrap()
+}
+
+fn iternet(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_iternet"))
+        .args(args)
+        .output()
+        .expect("run iternet")
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+fn assert_ok(o: &Output) {
+    assert!(
+        o.status.success(),
+        "failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+}
+
+fn assert_fails(out: &Output, needle: &str) {
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success(),
+        "expected failure, got success; stderr: {stderr}"
+    );
+    assert!(stderr.contains(needle), "stderr lacks '{needle}': {stderr}");
+}
+
+fn redwood(i: usize) -> String {
+    s(&shared_data().join(format!("rgbd-frames/redwood/color/{i:05}.jpg"))).to_string()
+}
+
+/// Opens `report` in headless Chromium; returns the viewer's status line, or `None` (with a
+/// message) where Chromium is not installed.
+fn chromium_viewer_status(report: &Path, screenshot: Option<&Path>) -> Option<String> {
+    let chromium = ["chromium", "chromium-browser", "google-chrome"]
+        .into_iter()
+        .find(|c| {
+            Command::new(c)
+                .arg("--version")
+                .output()
+                .is_ok_and(|o| o.status.success())
+        });
+    let Some(chromium) = chromium else {
+        eprintln!(
+            "SKIPPED the browser check: no Chromium found (install Debian's `chromium` to run it)"
+        );
+        return None;
+    };
+    let url = format!("file://{}", report.canonicalize().unwrap().display());
+    let mut args = vec![
+        "--headless=new".to_string(),
+        "--no-sandbox".into(),
+        "--disable-gpu".into(),
+        "--enable-unsafe-swiftshader".into(),
+        "--use-angle=swiftshader".into(),
+        "--window-size=1280,900".into(),
+        "--virtual-time-budget=10000".into(),
+    ];
+    if let Some(p) = screenshot {
+        let mut a = args.clone();
+        a.push(format!("--screenshot={}", p.display()));
+        a.push(url.clone());
+        Command::new(chromium).args(&a).output().unwrap();
+    }
+    args.push("--dump-dom".into());
+    args.push(url);
+    let o = Command::new(chromium).args(&args).output().unwrap();
+    let dom = String::from_utf8_lossy(&o.stdout);
+    let start = dom
+        .find("<pre id=\"viewer-status\">")
+        .expect("status element in the DOM")
+        + 24;
+    let end = start + dom[start..].find('<').unwrap();
+    Some(dom[start..end].to_string())
+}
+
+#[test]
+fn reconstruct_redwood_photos_and_view_the_report_in_chromium() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("room");
+    let o = iternet(&[
+        "reconstruct",
+        &redwood(0),
+        &redwood(2),
+        &redwood(4),
+        "--out",
+        s(&out),
+        "--split-classes",
+    ]);
+    assert_ok(&o);
+    for f in [
+        "scene.ply",
+        "poses.json",
+        "summary.json",
+        "report.html",
+        "views/00_00000_rgb.png",
+        "views/02_00004_labels_k3_color.png",
+    ] {
+        assert!(out.join(f).exists(), "missing {f}");
+    }
+    let summary: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("summary.json")).unwrap()).unwrap();
+    let views = summary["views"].as_array().unwrap();
+    assert_eq!(views.len(), 3);
+    assert_eq!(
+        views[0]["intrinsics"]["source"],
+        "default 60° horizontal field of view (no EXIF focal length)"
+    );
+    assert_eq!(views[0]["convergence"].as_array().unwrap().len(), 3);
+    assert!(
+        summary["timings_s"]["predict_per_view"]
+            .as_array()
+            .unwrap()
+            .len()
+            == 3
+    );
+    let cloud = iternet_core::ply::read_ply_requiring(&out.join("scene.ply"), true, true).unwrap();
+    assert_eq!(cloud.len() as u64, summary["points"].as_u64().unwrap());
+    assert!(cloud.views.is_some());
+    assert!(std::fs::read_dir(out.join("classes")).unwrap().count() >= 1);
+    // The plausible room shape: depths within a room and a scene a few metres across.
+    let (lo, hi) = cloud
+        .points
+        .iter()
+        .fold((f32::MAX, f32::MIN), |(a, b), p| (a.min(p.z), b.max(p.z)));
+    assert!(lo > 0.0 && hi < 8.0, "depth range {lo}..{hi}");
+    let html = std::fs::read_to_string(out.join("report.html")).unwrap();
+    assert!(
+        !html.contains("<script src=") && !html.contains("<link "),
+        "the report loads nothing from outside"
+    );
+    if let Some(status) = chromium_viewer_status(&out.join("report.html"), None) {
+        assert!(status.starts_with("ok points="), "viewer status: {status}");
+        let lit: usize = status
+            .split("lit_pixels=")
+            .nth(1)
+            .unwrap()
+            .split(' ')
+            .next()
+            .unwrap()
+            .parse()
+            .unwrap();
+        assert!(lit > 5000, "the 3D view is blank: {status}");
+    }
+}
+
+#[test]
+fn bad_inputs_fail_clearly_and_write_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out");
+    // Not an image.
+    let junk = dir.path().join("notes.jpg");
+    std::fs::write(&junk, b"this is not a photo").unwrap();
+    assert_fails(
+        &iternet(&["reconstruct", &redwood(0), s(&junk), "--out", s(&out)]),
+        "notes.jpg",
+    );
+    assert!(!out.exists());
+    // Missing file.
+    assert_fails(
+        &iternet(&["reconstruct", "/nonexistent/a.jpg", "--out", s(&out)]),
+        "/nonexistent/a.jpg",
+    );
+    // A blank photo has no usable depth.
+    let blank = dir.path().join("sky.png");
+    iternet_core::io::write_rgb_png(
+        &blank,
+        &iternet_core::ImageBuf::filled(64, 48, [120, 170, 230]),
+    )
+    .unwrap();
+    assert_fails(
+        &iternet(&["reconstruct", &redwood(0), s(&blank), "--out", s(&out)]),
+        "sky",
+    );
+    assert!(!out.exists());
+    // Very different sizes.
+    let tiny = dir.path().join("thumb.png");
+    let img = iternet_core::io::read_rgb(Path::new(&redwood(0)))
+        .unwrap()
+        .resized(40, 30);
+    iternet_core::io::write_rgb_png(&tiny, &img).unwrap();
+    assert_fails(
+        &iternet(&["reconstruct", &redwood(0), s(&tiny), "--out", s(&out)]),
+        "very different sizes",
+    );
+    // No image at all.
+    assert_fails(&iternet(&["reconstruct", "--out", s(&out)]), "IMAGES");
+    // A model of the wrong kind.
+    let model = dir.path().join("tiny.bpk");
+    let net = iternet_net::IterNet::new(
+        &iternet_net::Preset::Tiny.config(),
+        &iternet_net::cpu_device(),
+    );
+    net.save(&model).unwrap();
+    let fake = dir.path().join("fake.bpk");
+    std::fs::write(&fake, b"BURNPACK? no").unwrap();
+    assert_fails(
+        &iternet(&[
+            "reconstruct",
+            &redwood(0),
+            "--out",
+            s(&out),
+            "--model",
+            s(&fake),
+        ]),
+        "fake.bpk",
+    );
+    assert!(!out.exists());
+    // The tiny model is a valid model and works (any preset loads by its own metadata).
+    assert_ok(&iternet(&[
+        "predict",
+        &redwood(0),
+        "--out",
+        s(&dir.path().join("p")),
+        "--model",
+        s(&model),
+        "--iterations",
+        "1",
+    ]));
+    // One photo: single-view reconstruction with a notice; an existing --out is refused.
+    let o = iternet(&["reconstruct", &redwood(0), "--out", s(&out)]);
+    assert_ok(&o);
+    assert!(String::from_utf8_lossy(&o.stderr).contains("single-view"));
+    assert_fails(
+        &iternet(&["reconstruct", &redwood(0), "--out", s(&out)]),
+        "exists; pass --force",
+    );
+    assert_ok(&iternet(&[
+        "reconstruct",
+        &redwood(0),
+        "--out",
+        s(&out),
+        "--force",
+    ]));
+}
+
+#[test]
+fn predict_writes_every_iteration_for_real_photos_of_any_format() {
+    let dir = tempfile::tempdir().unwrap();
+    let single = shared_data().join("rgbd-frames/single");
+    let out = dir.path().join("pred");
+    let o = iternet(&[
+        "predict",
+        s(&single.join("NYU_color.ppm")),
+        s(&single.join("SUN_color.jpg")),
+        s(&single.join("TUM_color.png")),
+        "--out",
+        s(&out),
+        "--iterations",
+        "2",
+    ]);
+    assert_ok(&o);
+    for stem in ["NYU_color", "SUN_color", "TUM_color"] {
+        for k in 0..=2 {
+            let d = iternet_core::io::read_depth(
+                &out.join(format!("{stem}_depth_k{k}.png")),
+                iternet_core::io::DepthEncoding::Scaled {
+                    units_per_metre: 1000.0,
+                },
+            )
+            .unwrap();
+            let rgb = iternet_core::io::read_rgb(&single.join(format!(
+                "{stem}.{}",
+                match stem {
+                    "NYU_color" => "ppm",
+                    "SUN_color" => "jpg",
+                    _ => "png",
+                }
+            )))
+            .unwrap();
+            assert_eq!(d.size(), rgb.size(), "outputs at the input size");
+            assert!(d.valid_count() == d.len());
+            if k > 0 {
+                assert!(out.join(format!("{stem}_labels_k{k}.png")).exists());
+            }
+        }
+    }
+}
+
+#[test]
+fn demo_reconstructs_a_generated_room_from_its_photos_and_refuses_to_overwrite() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("demo");
+    let args = [
+        "demo",
+        "--out",
+        s(&out),
+        "--width",
+        "128",
+        "--height",
+        "96",
+        "--spp",
+        "8",
+        "--views",
+        "3",
+    ];
+    let o = iternet(&args);
+    assert_ok(&o);
+    for f in [
+        "scene.ply",
+        "poses.json",
+        "summary.json",
+        "report.html",
+        "views",
+        "dataset/dataset.json",
+    ] {
+        assert!(out.join(f).exists(), "missing {f}");
+    }
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        stdout.contains("depth rel") && stdout.contains("fused scene vs gt_points"),
+        "{stdout}"
+    );
+    let summary: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("summary.json")).unwrap()).unwrap();
+    let per_it = summary["evaluation"]["per_iteration"].as_array().unwrap();
+    assert_eq!(per_it.len(), 4, "iterations 0..=3");
+    // The bundled model predicts room-scale depth on a room it has never seen.
+    let rel = per_it[3]["depth"]["rel"].as_f64().unwrap();
+    assert!(rel < 0.35, "depth rel {rel}");
+    assert!(
+        summary["evaluation"]["reconstruction"]["accuracy"]
+            .as_f64()
+            .unwrap()
+            < 0.5
+    );
+    let o = iternet(&args);
+    assert_fails(&o, "exists; pass --force");
+    assert!(out.join("report.html").exists());
+}
