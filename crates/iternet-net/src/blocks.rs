@@ -111,12 +111,47 @@ pub fn unpool(x: Tensor<4>, indices: Tensor<4, Int>, size: [usize; 2]) -> Tensor
         .reshape([b, c, size[0], size[1]])
 }
 
-/// Bilinear resizing (align-corners) to `[height, width]`.
+/// `[1, n, m]` matrix of 1-D linear interpolation from `n` to `m` samples with aligned
+/// corners (output sample `i` sits at `i·(n−1)/(m−1)` of the input), for right-multiplication.
+fn interpolation_matrix(n: usize, m: usize, device: &Device) -> Tensor<3> {
+    let mut a = vec![0f32; n * m];
+    for i in 0..m {
+        let src = if m > 1 {
+            i as f32 * (n - 1) as f32 / (m - 1) as f32
+        } else {
+            0.0
+        };
+        let j0 = (src.floor() as usize).min(n - 1);
+        let j1 = (j0 + 1).min(n - 1);
+        let t = src - j0 as f32;
+        a[j0 * m + i] += 1.0 - t;
+        a[j1 * m + i] += t;
+    }
+    Tensor::from_data(burn::tensor::TensorData::new(a, [1, n, m]), device)
+}
+
+/// Bilinear resizing (align-corners, as `interpolate`'s default) to `[height, width]`,
+/// computed as two matrix products with fixed interpolation matrices: the same values as
+/// burn's `interpolate` ([`resize_bilinear_reference`]), several times faster to
+/// differentiate on the CPU (DESIGN §5 suggests fixed interpolation matrices).
 pub fn resize_bilinear(x: Tensor<4>, size: [usize; 2]) -> Tensor<4> {
-    let [_, _, h, w] = x.dims();
+    let [b, c, h, w] = x.dims();
     if [h, w] == size {
         return x;
     }
+    let device = x.device();
+    let [oh, ow] = size;
+    let rows = x
+        .reshape([b * c, h, w])
+        .matmul(interpolation_matrix(w, ow, &device)); // [N, h, W]
+    let cols = rows
+        .swap_dims(1, 2)
+        .matmul(interpolation_matrix(h, oh, &device)); // [N, W, H]
+    cols.swap_dims(1, 2).reshape([b, c, oh, ow])
+}
+
+/// Bilinear resizing with burn's `interpolate` (align-corners).
+pub fn resize_bilinear_reference(x: Tensor<4>, size: [usize; 2]) -> Tensor<4> {
     interpolate(
         x,
         InterpolateOptions::new(InterpolateMode::Bilinear).with_output_size(size),

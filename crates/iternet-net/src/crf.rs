@@ -12,7 +12,8 @@
 //! guidance image (θβ), normalised by the same spatial-kernel sum so that `B̄(1) ∈ [0, 1]` says
 //! how many similar neighbours a pixel has. The original uses a permutohedral lattice for `B̄`;
 //! here it is a dilated `k×k` window (dilation chosen so the window spans ±1.5 θα), which is
-//! exact on its taps and differentiable in `h` (the guidance weights are constants). The
+//! exact on its taps and differentiable in `h`; the guidance weights are constants, computed
+//! once per image on the CPU. The
 //! learnable weights `w_s`, `w_b` (initialised to 3 and 5) are shared across iterations and
 //! clamped at zero; with both at zero the block returns the observation unchanged.
 
@@ -21,6 +22,7 @@ use burn::tensor::activation::relu;
 use burn::tensor::module::{conv2d, unfold4d};
 use burn::tensor::ops::{ConvOptions, UnfoldOptions};
 use burn::tensor::{Device, Tensor, TensorData};
+use rayon::prelude::*;
 
 /// Pre-computed bilateral weights of one guidance image (no gradient flows through them).
 #[derive(Debug, Clone)]
@@ -59,64 +61,98 @@ impl CrfGuidance {
     /// Builds the bilateral weights of `guidance` (`[B, C, H, W]`; colour in 0..255 or a label-id
     /// map with C = 1). The result is detached from any autodiff graph.
     pub fn new(guidance: Tensor<4>, kind: GuidanceKind, win: CrfWindow) -> Self {
-        let guidance = guidance.detach();
         let device = guidance.device();
         let [b, c, h, w] = guidance.dims();
         let k = win.window | 1;
         let taps = k * k;
         let half = (k / 2) as i64;
-        let d = win.dilation;
-        let unfold = UnfoldOptions::new([1, 1], [half as usize * d, half as usize * d], [d, d]);
+        let d = win.dilation as i64;
+        let g: Vec<f32> = guidance
+            .detach()
+            .into_data()
+            .convert::<f32>()
+            .try_into_vec()
+            .expect("f32 guidance");
 
-        // Spatial part per tap, centre excluded, normalised to sum 1.
-        let mut spatial = Vec::with_capacity(taps);
-        for dy in -half..=half {
-            for dx in -half..=half {
-                let r2 = ((dx * dx + dy * dy) as f32) * (d * d) as f32;
-                let g = if dx == 0 && dy == 0 {
+        // Spatial part per tap (centre excluded), normalised to sum 1.
+        let offsets: Vec<(i64, i64)> = (-half..=half)
+            .flat_map(|dy| (-half..=half).map(move |dx| (dx, dy)))
+            .collect();
+        let mut spatial: Vec<f32> = offsets
+            .iter()
+            .map(|&(dx, dy)| {
+                if dx == 0 && dy == 0 {
                     0.0
                 } else {
+                    let r2 = ((dx * dx + dy * dy) * d * d) as f32;
                     (-r2 / (2.0 * win.theta_alpha * win.theta_alpha)).exp()
-                };
-                spatial.push(g);
-            }
-        }
+                }
+            })
+            .collect();
         let total: f32 = spatial.iter().sum();
         spatial
             .iter_mut()
-            .for_each(|g| *g /= total.max(f32::MIN_POSITIVE));
-        let spatial = Tensor::<3>::from_data(TensorData::new(spatial, [1, taps, 1]), &device);
+            .for_each(|s| *s /= total.max(f32::MIN_POSITIVE));
 
-        // Taps that fall outside the image get weight zero.
-        let inside = unfold4d(
-            Tensor::<4>::ones([1, 1, h, w], &device),
-            [k, k],
-            unfold.clone(),
-        );
-
-        let unfolded = unfold4d(guidance.clone(), [k, k], unfold).reshape([b, c, taps, h * w]);
-        let centre = guidance.reshape([b, c, 1, h * w]);
-        let range = match kind {
-            GuidanceKind::Colour { theta_beta } => {
-                let d2 = (unfolded - centre)
-                    .powi_scalar(2)
-                    .sum_dim(1)
-                    .reshape([b, taps, h * w]);
-                d2.mul_scalar(-1.0 / (2.0 * theta_beta * theta_beta)).exp()
+        // weights[b, tap, pixel] = spatial(tap) · range(pixel, pixel + offset) (0 outside).
+        let plane = h * w;
+        let mut weights = vec![0f32; b * taps * plane];
+        let off = (-1.0f32).exp();
+        weights
+            .par_chunks_mut(taps * plane)
+            .enumerate()
+            .for_each(|(bi, out)| {
+                let img = &g[bi * c * plane..(bi + 1) * c * plane];
+                for (t, &(dx, dy)) in offsets.iter().enumerate() {
+                    if spatial[t] == 0.0 {
+                        continue;
+                    }
+                    let row = &mut out[t * plane..(t + 1) * plane];
+                    for y in 0..h as i64 {
+                        let sy = y + dy * d;
+                        if sy < 0 || sy >= h as i64 {
+                            continue;
+                        }
+                        for x in 0..w as i64 {
+                            let sx = x + dx * d;
+                            if sx < 0 || sx >= w as i64 {
+                                continue;
+                            }
+                            let (i, j) =
+                                ((y * w as i64 + x) as usize, (sy * w as i64 + sx) as usize);
+                            let range = match kind {
+                                GuidanceKind::Colour { theta_beta } => {
+                                    let mut d2 = 0.0;
+                                    for ch in 0..c {
+                                        let e = img[ch * plane + i] - img[ch * plane + j];
+                                        d2 += e * e;
+                                    }
+                                    (-d2 / (2.0 * theta_beta * theta_beta)).exp()
+                                }
+                                GuidanceKind::Labels => {
+                                    if (img[i] - img[j]).abs() < 0.5 {
+                                        1.0
+                                    } else {
+                                        off
+                                    }
+                                }
+                            };
+                            row[i] = spatial[t] * range;
+                        }
+                    }
+                }
+            });
+        let mut norm = vec![0f32; b * plane];
+        for bi in 0..b {
+            for t in 0..taps {
+                let src = &weights[(bi * taps + t) * plane..(bi * taps + t + 1) * plane];
+                for (n, &v) in norm[bi * plane..(bi + 1) * plane].iter_mut().zip(src) {
+                    *n += v;
+                }
             }
-            GuidanceKind::Labels => {
-                let same =
-                    (unfolded - centre)
-                        .abs()
-                        .lower_elem(0.5)
-                        .float()
-                        .reshape([b, taps, h * w]);
-                let off = (-1.0f32).exp();
-                same.mul_scalar(1.0 - off).add_scalar(off)
-            }
-        };
-        let weights = range * spatial * inside;
-        let bilateral_norm = weights.clone().sum_dim(1).reshape([b, 1, h, w]);
+        }
+        let weights = Tensor::<3>::from_data(TensorData::new(weights, [b, taps, plane]), &device);
+        let bilateral_norm = Tensor::<4>::from_data(TensorData::new(norm, [b, 1, h, w]), &device);
         let spatial_norm = spatial_filter(
             Tensor::<4>::ones([1, 1, h, w], &device),
             win.theta_gamma,
@@ -127,7 +163,7 @@ impl CrfGuidance {
             bilateral_norm,
             spatial_norm,
             window: k,
-            dilation: d,
+            dilation: win.dilation,
             theta_gamma: win.theta_gamma,
             size: [h, w],
         }

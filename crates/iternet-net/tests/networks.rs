@@ -269,3 +269,28 @@ fn tiny_model_overfits_a_handful_of_images() {
         "loss {first} → {last}: less than a 10× drop"
     );
 }
+
+#[test]
+fn matrix_bilinear_resize_equals_burns_interpolate() {
+    let dev = device();
+    for (from, to) in [
+        ([12, 16], [96, 128]),
+        ([3, 4], [32, 32]),
+        ([7, 5], [7, 9]),
+        ([20, 30], [10, 13]),
+    ] {
+        let x = Tensor::<4>::random(
+            [2, 3, from[0], from[1]],
+            Distribution::Normal(0.0, 1.0),
+            &dev,
+        );
+        let a = values(iternet_net::blocks::resize_bilinear(x.clone(), to));
+        let b = values(iternet_net::blocks::resize_bilinear_reference(x, to));
+        let worst = a
+            .iter()
+            .zip(&b)
+            .map(|(p, q)| (p - q).abs())
+            .fold(0.0f32, f32::max);
+        assert!(worst < 1e-5, "{from:?} → {to:?}: max difference {worst}");
+    }
+}
