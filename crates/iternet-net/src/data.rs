@@ -100,7 +100,7 @@ pub fn augment(sample: &Sample, seed: u64) -> Sample {
     let brightness = 0.8 + 0.4 * rng.unit() as f32;
     let contrast = 0.8 + 0.4 * rng.unit() as f32;
     let saturation = 0.8 + 0.4 * rng.unit() as f32;
-    let mean = rgb.data.iter().map(|p| luma(p)).sum::<f32>() / rgb.len().max(1) as f32;
+    let mean = rgb.data.iter().map(luma).sum::<f32>() / rgb.len().max(1) as f32;
     for p in &mut rgb.data {
         let y = luma(p);
         for c in p.iter_mut() {
@@ -115,7 +115,7 @@ pub fn augment(sample: &Sample, seed: u64) -> Sample {
         depth,
         labels,
         hha,
-        intrinsics: sample.intrinsics.clone(),
+        intrinsics: sample.intrinsics,
     }
 }
 

@@ -6,6 +6,15 @@
 //! CCRF of Xu et al. 2017), and IterNet's semantic branch: the label map → 7×7 conv + ReLU →
 //! 1×1 conv → a depth observation that a fifth CRF, guided by the labels, fuses with the
 //! cascade's output. With no labels (the first IterNet iteration) the output is the cascade's.
+//!
+//! One deliberate choice where DESIGN §5 leaves room: the semantic branch predicts a
+//! label-dependent *correction* and CRF5's observation is `cascade + correction`. Labels alone
+//! cannot say how far away this image's wall is, so an absolute label-only depth (we trained
+//! one first: validation rel 0.24 against the cascade's 0.14) is an observation worse than the
+//! cascade that CRF5 can only blend in, and made the labelled output worse than the unlabelled
+//! one. As a residual, a zero correction reproduces the cascade and CRF5 becomes a
+//! label-guided refinement (edge-aware smoothing within each labelled region plus per-class
+//! offsets).
 
 use burn::module::Module;
 use burn::nn::conv::Conv2d;
@@ -32,7 +41,7 @@ pub struct DepthOutput {
     pub sides: Vec<Tensor<4>>,
     /// Output of the CRF cascade (CRF4).
     pub cascade: Tensor<4>,
-    /// The semantic branch's depth observation, when labels were given.
+    /// CRF5's observation (cascade + the semantic branch's correction), when labels were given.
     pub semantic: Option<Tensor<4>>,
     /// Final depth: CRF5's output with labels, else `cascade`.
     pub depth: Tensor<4>,
@@ -67,9 +76,9 @@ impl DepthNet {
         let w = config.depth_widths;
         let mut encoder = Vec::new();
         let mut c_in = 3;
-        for s in 0..5 {
-            encoder.push(ConvStage::new(c_in, w[s], config.depth_convs[s], 1, device));
-            c_in = w[s];
+        for (&width, &convs) in w.iter().zip(&config.depth_convs) {
+            encoder.push(ConvStage::new(c_in, width, convs, 1, device));
+            c_in = width;
         }
         // decoder[s] runs at scale 1/2^s after unpooling stage s and maps w[s] → w[s−1].
         let decoder = (0..5)
@@ -135,12 +144,12 @@ impl DepthNet {
     }
 
     /// The semantic branch alone: one-hot labels `[B, 41, H, W]` → a learned 8-d label
-    /// embedding (1×1 conv) → 7×7 conv + ReLU → 1×1 conv → depth observation.
-    pub fn semantic_map(&self, onehot: Tensor<4>) -> Tensor<4> {
+    /// embedding (1×1 conv) → 7×7 conv + ReLU → 1×1 conv → a depth correction (metres) that is
+    /// added to the cascade's estimate to form CRF5's observation.
+    pub fn semantic_correction(&self, onehot: Tensor<4>) -> Tensor<4> {
         let embedded = self.semantic_embed.forward(onehot);
         self.semantic_head
             .forward(relu(self.semantic_conv.forward(embedded)))
-            .add_scalar(DEPTH_OFFSET)
     }
 
     /// Full forward pass. `colour` is the guidance image `[B, 3, H, W]` on the 0..255 scale;
@@ -168,7 +177,7 @@ impl DepthNet {
         let (semantic, depth) = match labels {
             Some(labels) => {
                 let onehot = crate::tensors::one_hot(labels.clone());
-                let semantic = self.semantic_map(onehot);
+                let semantic = cascade.clone() + self.semantic_correction(onehot);
                 let [b, h, w] = labels.dims();
                 let ids = labels.float().reshape([b, 1, h, w]);
                 let label_guidance = CrfGuidance::new(ids, GuidanceKind::Labels, window);

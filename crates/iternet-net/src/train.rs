@@ -48,7 +48,7 @@ pub enum Network {
 pub enum Stage {
     /// DepthNet on RGB → depth: side outputs and CRF cascade, all supervised.
     DepthRgb,
-    /// The semantic branch on ground-truth labels → depth.
+    /// The semantic branch on ground-truth labels: its correction of the (fixed) RGB cascade.
     DepthSem,
     /// RGB + ground-truth labels → depth end to end (CRF5), at a 10× lower rate.
     DepthFt,
@@ -154,6 +154,10 @@ pub struct TrainOptions {
     pub val_split: String,
     /// Use only the first N training frames (over-fitting checks).
     pub max_train_frames: Option<usize>,
+    /// Start from these weights (a model file of the same preset) instead of a random
+    /// initialisation.
+    #[serde(default)]
+    pub init: Option<PathBuf>,
 }
 
 impl TrainOptions {
@@ -169,6 +173,7 @@ impl TrainOptions {
             train_split: "train".into(),
             val_split: "val".into(),
             max_train_frames: None,
+            init: None,
         }
     }
 
@@ -388,8 +393,10 @@ fn stage_loss(model: &IterNet, stage: Stage, batch: Batch) -> Tensor<1> {
             loss
         }
         Stage::DepthSem => {
-            let semantic = model.depth.semantic_map(tensors::one_hot(labels));
-            masked_l1(semantic, depth, mask)
+            // The branch learns its correction on top of the (fixed) RGB cascade.
+            let cascade = model.depth.forward(rgb, colour, None).cascade.detach();
+            let observation = cascade + model.depth.semantic_correction(tensors::one_hot(labels));
+            masked_l1(observation, depth, mask)
         }
         Stage::DepthFt => {
             // The cascade stays supervised so that the semantic-branch-off model (F-S) remains
@@ -418,7 +425,12 @@ pub fn validate(
                 let batch = make_batch(chunk, stage, None, device);
                 let pred = match stage {
                     Stage::DepthRgb => model.depth.forward(batch.rgb, batch.colour, None).depth,
-                    Stage::DepthSem => model.depth.semantic_map(tensors::one_hot(batch.labels)),
+                    Stage::DepthSem => {
+                        let out = model
+                            .depth
+                            .forward(batch.rgb, batch.colour, Some(batch.labels));
+                        out.semantic.expect("labels given")
+                    }
                     _ => {
                         model
                             .depth
@@ -508,10 +520,13 @@ pub fn train(
     let device = crate::cpu_device().autodiff();
     let mut model = match &state.checkpoint {
         Some(name) => IterNet::load(&run.join(name), &device)?,
-        None => {
-            device.seed(options.seed);
-            IterNet::new(&config, &device)
-        }
+        None => match &options.init {
+            Some(path) => IterNet::load_expecting(path, options.preset, &device)?,
+            None => {
+                device.seed(options.seed);
+                IterNet::new(&config, &device)
+            }
+        },
     };
 
     let mut loaded: Option<(Network, Vec<Sample>, Vec<Sample>)> = None;

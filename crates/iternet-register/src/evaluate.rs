@@ -140,6 +140,25 @@ impl DepthSource {
         }
     }
 
+    /// Predicted labels of view `f` where the source has them: `DIR/<scene>/<view>_labels.png`
+    /// next to a predicted depth (then the clouds carry predicted, not ground-truth, labels).
+    pub fn labels_of(
+        &self,
+        f: &FrameRef,
+        rgb: &iternet_core::RgbImage,
+    ) -> Result<Option<iternet_core::LabelMap>, CoreError> {
+        let DepthSource::Predicted(dir) = self else {
+            return Ok(None);
+        };
+        let path = dir.join(&f.scene).join(format!("{}_labels.png", f.view));
+        if !path.exists() {
+            return Ok(None);
+        }
+        let l = iternet_core::io::read_labels(&path)?;
+        iternet_core::io::check_same_size(&path, &l, "the view's colour image", rgb)?;
+        Ok(Some(l))
+    }
+
     /// The depth of view `f` (the `index`-th view of its scene) under this source.
     pub fn depth_of(
         &self,
@@ -189,8 +208,11 @@ pub fn load_scene(
     let mut clouds = Vec::new();
     let mut poses = Vec::new();
     for (i, f) in frames.iter().enumerate() {
-        let frame = ds.load(f)?;
+        let mut frame = ds.load(f)?;
         let d = depth.depth_of(&frame, f, i)?;
+        if let Some(labels) = depth.labels_of(f, &frame.rgb)? {
+            frame.labels = Some(labels);
+        }
         let cloud = view_cloud(&frame, &d, voxel)
             .map_err(|e| CoreError::invalid(&ds.scene_dir(&f.scene), e.to_string()))?;
         clouds.push(cloud);

@@ -112,7 +112,7 @@ fn run_in(args: &DemoArgs, data: &Path, t_all: Instant) -> Result<()> {
         views.push(ViewInput {
             name: format!("view{}", f.view),
             rgb: frame.rgb.clone(),
-            intrinsics: frame.camera.intrinsics.clone(),
+            intrinsics: frame.camera.intrinsics,
             intrinsics_source: "the generator's camera".into(),
         });
         truth.push(frame.camera.world_from_camera);

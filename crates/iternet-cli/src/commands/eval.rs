@@ -50,7 +50,8 @@ pub struct RegistrationArgs {
     methods: String,
     /// View depth: gt (exact), corrupt (smooth per-view scale and warp plus noise, the model of
     /// monocular predictions documented in iternet_register::corrupt) or pred:DIR (predicted
-    /// depth PNGs in millimetres at DIR/<scene>/<view>.png).
+    /// depth PNGs in millimetres at DIR/<scene>/<view>.png, and predicted labels at
+    /// DIR/<scene>/<view>_labels.png where present; `iternet predict --dataset` writes both).
     #[arg(long, default_value = "gt")]
     depth: String,
     /// Voxel size (m) for down-sampling each view.

@@ -20,8 +20,16 @@ Example:
 )]
 pub struct PredictArgs {
     /// Photos (JPEG/PNG/PPM, any size; EXIF orientation honoured).
-    #[arg(required = true)]
+    #[arg(required_unless_present = "dataset")]
     images: Vec<PathBuf>,
+    /// Instead of photos: every frame of a dataset split, with the dataset's intrinsics,
+    /// written as OUT/<scene>/<view>.png (final depth, mm) and OUT/<scene>/<view>_labels.png —
+    /// the layout `iternet eval registration --depth pred:OUT` reads.
+    #[arg(long, conflicts_with = "images")]
+    dataset: Option<PathBuf>,
+    /// Split of --dataset.
+    #[arg(long, default_value = "test")]
+    split: String,
     /// Output directory (created; existing files of the same names are replaced).
     #[arg(long)]
     out: PathBuf,
@@ -42,6 +50,9 @@ pub struct PredictArgs {
 pub fn run(args: PredictArgs) -> Result<()> {
     let (model, model_name) = netio::load_model(args.model.as_deref())?;
     tracing::info!("model: {model_name}");
+    if let Some(data) = &args.dataset {
+        return predict_dataset(&model, data, &args);
+    }
     // Read everything first: a bad file fails before any output is written.
     let photos = args
         .images
@@ -93,5 +104,47 @@ pub fn run(args: PredictArgs) -> Result<()> {
         &serde_json::json!({ "model": model_name, "images": summary }),
     )?;
     tracing::info!("wrote {} in {}", photos.len(), args.out.display());
+    Ok(())
+}
+
+fn predict_dataset(
+    model: &iternet_net::IterNet,
+    data: &std::path::Path,
+    args: &PredictArgs,
+) -> Result<()> {
+    let ds = iternet_core::dataset::Dataset::open(data)?;
+    let frames = ds.frames(Some(&args.split))?;
+    anyhow::ensure!(
+        !frames.is_empty(),
+        "{}: split `{}` has no frames",
+        data.display(),
+        args.split
+    );
+    let pb = progress::bar(frames.len() as u64, "predict");
+    for f in &frames {
+        let frame = ds.load(f)?;
+        let its = model.infer(
+            &frame.rgb,
+            &frame.camera.intrinsics,
+            InferenceOptions {
+                iterations: args.iterations,
+                ..Default::default()
+            },
+        )?;
+        let last = its.last().expect("iterations");
+        let dir = args.out.join(&f.scene);
+        std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+        iternet_core::io::write_depth_png(&dir.join(format!("{}.png", f.view)), &last.depth)?;
+        if let Some(l) = &last.labels {
+            iternet_core::io::write_labels_png(&dir.join(format!("{}_labels.png", f.view)), l)?;
+        }
+        pb.inc(1);
+    }
+    pb.finish_and_clear();
+    tracing::info!(
+        "wrote predictions of {} frames to {}",
+        frames.len(),
+        args.out.display()
+    );
     Ok(())
 }

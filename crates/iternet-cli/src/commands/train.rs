@@ -54,6 +54,10 @@ pub struct TrainArgs {
     /// Seed of initialisation, shuffling and augmentation.
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Start from the weights of this model file (same preset) instead of a random
+    /// initialisation, e.g. to run later stages on a model trained earlier.
+    #[arg(long)]
+    init: Option<PathBuf>,
     /// Continue the run in --out from its last checkpoint (options come from its state.json).
     #[arg(long)]
     resume: bool,
@@ -74,6 +78,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
         options.decay_every = d;
     }
     options.seed = args.seed;
+    options.init = args.init.clone();
     let cancel = AtomicBool::new(false);
     let mut bar: Option<indicatif::ProgressBar> = None;
     let mut observer = |event: TrainEvent<'_>| match event {
