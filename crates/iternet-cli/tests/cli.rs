@@ -5,32 +5,11 @@ use iternet_core::io::{write_depth_png, write_labels_png, write_rgb_png};
 use iternet_core::ply::{read_ply, read_ply_requiring};
 use iternet_core::{DepthMap, ImageBuf, LabelMap};
 use iternet_geometry::spatial::PointIndex;
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::path::PathBuf;
+use std::process::Command;
 
-fn shared_data() -> PathBuf {
-    iternet_core::reference::shared_data_dir().unwrap()
-}
-
-fn iternet(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_iternet"))
-        .args(args)
-        .output()
-        .expect("run iternet")
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().unwrap()
-}
-
-fn assert_fails(out: &Output, needle: &str) {
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(
-        !out.status.success(),
-        "expected failure, got success; stderr: {stderr}"
-    );
-    assert!(stderr.contains(needle), "stderr lacks '{needle}': {stderr}");
-}
+mod common;
+use common::{assert_fails, iternet, s, shared_data};
 
 #[test]
 fn redwood_frames_coincide_in_the_world_frame() {

@@ -2,23 +2,11 @@
 //! the report in headless Chromium, and bad input (message naming the file, non-zero exit,
 //! nothing written).
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Command, Output};
 
-fn shared_data() -> PathBuf {
-    iternet_core::reference::shared_data_dir().unwrap()
-}
-
-fn iternet(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_iternet"))
-        .args(args)
-        .output()
-        .expect("run iternet")
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().unwrap()
-}
+mod common;
+use common::{assert_fails, iternet, s, shared_data};
 
 fn assert_ok(o: &Output) {
     assert!(
@@ -26,15 +14,6 @@ fn assert_ok(o: &Output) {
         "failed: {}",
         String::from_utf8_lossy(&o.stderr)
     );
-}
-
-fn assert_fails(out: &Output, needle: &str) {
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(
-        !out.status.success(),
-        "expected failure, got success; stderr: {stderr}"
-    );
-    assert!(stderr.contains(needle), "stderr lacks '{needle}': {stderr}");
 }
 
 fn redwood(i: usize) -> String {

@@ -5,7 +5,6 @@
 
 use std::path::Path;
 
-use iternet_core::dataset::Dataset;
 use iternet_core::labels::ClassSet;
 use iternet_eval::depth::{Crop, DepthEvaluator, DepthMetrics};
 use iternet_eval::seg::{SegEvaluator, SegMetrics};
@@ -75,13 +74,7 @@ pub fn run_ablation(
         path: root.to_path_buf(),
         cause,
     };
-    let dataset = Dataset::open(root).map_err(|e| data_err(e.to_string()))?;
-    let frames = dataset
-        .frames(Some(split))
-        .map_err(|e| data_err(e.to_string()))?;
-    if frames.is_empty() {
-        return Err(data_err(format!("split `{split}` has no frames")));
-    }
+    let (dataset, frames) = crate::data::open_split(root, split)?;
     let iterations = iterations.max(1);
     let mut per_iteration: Vec<Accumulator> =
         (0..=iterations).map(|_| Accumulator::new()).collect();

@@ -25,6 +25,23 @@ pub struct Sample {
     pub intrinsics: Intrinsics,
 }
 
+/// Opens a dataset and lists the frames of `split`; an empty split is an error naming the
+/// dataset.
+pub fn open_split(root: &Path, split: &str) -> Result<(Dataset, Vec<FrameRef>), NetError> {
+    let data_err = |cause: String| NetError::Data {
+        path: root.to_path_buf(),
+        cause,
+    };
+    let dataset = Dataset::open(root).map_err(|e| data_err(e.to_string()))?;
+    let frames = dataset
+        .frames(Some(split))
+        .map_err(|e| data_err(e.to_string()))?;
+    if frames.is_empty() {
+        return Err(data_err(format!("split `{split}` has no frames")));
+    }
+    Ok((dataset, frames))
+}
+
 /// Loads every frame of `split` at `[height, width]`; `with_hha` also encodes HHA of the
 /// ground-truth depth. Frames without labels are an error (the networks are trained jointly).
 pub fn load_split(
@@ -37,13 +54,7 @@ pub fn load_split(
         path: root.to_path_buf(),
         cause,
     };
-    let dataset = Dataset::open(root).map_err(|e| data_err(e.to_string()))?;
-    let frames = dataset
-        .frames(Some(split))
-        .map_err(|e| data_err(e.to_string()))?;
-    if frames.is_empty() {
-        return Err(data_err(format!("split `{split}` has no frames")));
-    }
+    let (dataset, frames) = open_split(root, split)?;
     let [h, w] = size;
     frames
         .par_iter()

@@ -27,7 +27,7 @@ pub struct PredictArgs {
     /// the layout `iternet eval registration --depth pred:OUT` reads.
     #[arg(long, conflicts_with = "images")]
     dataset: Option<PathBuf>,
-    /// Split of --dataset.
+    /// Split of --dataset (`all` for every scene).
     #[arg(long, default_value = "test")]
     split: String,
     /// Output directory (created; existing files of the same names are replaced).
@@ -113,7 +113,7 @@ fn predict_dataset(
     args: &PredictArgs,
 ) -> Result<()> {
     let ds = iternet_core::dataset::Dataset::open(data)?;
-    let frames = ds.frames(Some(&args.split))?;
+    let frames = ds.frames((args.split != "all").then_some(args.split.as_str()))?;
     anyhow::ensure!(
         !frames.is_empty(),
         "{}: split `{}` has no frames",
