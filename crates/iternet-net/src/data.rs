@@ -21,6 +21,9 @@ pub struct Sample {
     pub labels: LabelMap,
     /// HHA of the ground-truth depth (present when the loader was asked for it).
     pub hha: Option<RgbImage>,
+    /// HHA of the depth the current DepthNet predicts for this frame (seg-ft trains on a mix,
+    /// so that SegNet also works with the HHA it gets at test time).
+    pub hha_predicted: Option<RgbImage>,
     /// Intrinsics at this size.
     pub intrinsics: Intrinsics,
 }
@@ -76,6 +79,7 @@ pub fn load_split(
                 depth,
                 labels: labels.resize_nearest(w, h),
                 hha,
+                hha_predicted: None,
                 intrinsics,
             })
         })
@@ -102,11 +106,16 @@ pub fn augment(sample: &Sample, seed: u64) -> Sample {
         .map(|&d| if is_valid_depth(d) { d / s } else { 0.0 });
     let mut labels = sample.labels.crop_resize_nearest(window, w, h);
     let mut hha = sample.hha.as_ref().map(|x| x.crop_resize(window, w, h));
+    let mut hha_predicted = sample
+        .hha_predicted
+        .as_ref()
+        .map(|x| x.crop_resize(window, w, h));
     if flip {
         rgb = rgb.flipped_horizontal();
         depth = depth.flipped_horizontal();
         labels = labels.flipped_horizontal();
         hha = hha.map(|x| x.flipped_horizontal());
+        hha_predicted = hha_predicted.map(|x| x.flipped_horizontal());
     }
     let brightness = 0.8 + 0.4 * rng.unit() as f32;
     let contrast = 0.8 + 0.4 * rng.unit() as f32;
@@ -126,6 +135,7 @@ pub fn augment(sample: &Sample, seed: u64) -> Sample {
         depth,
         labels,
         hha,
+        hha_predicted,
         intrinsics: sample.intrinsics,
     }
 }

@@ -113,9 +113,23 @@ impl SegNet {
     /// Class scores `[B, 41, H, W]` (channel 0 = void) for normalised `rgb` and `hha`
     /// (`[B, 3, H, W]` each; an all-zero HHA is the "no depth" input of the F-D ablation).
     pub fn forward(&self, rgb: Tensor<4>, hha: Tensor<4>) -> Tensor<4> {
-        let [_, _, h, w] = rgb.dims();
-        let rgb_f = self.rgb_features(rgb);
+        self.forward_branches(Some(rgb), hha)
+    }
+
+    /// As [`SegNet::forward`]; with `rgb = None` the RGB branch is switched off (its features
+    /// are zeros), which is how the depth branch is trained on its own (stage seg-hha, as
+    /// LSTM-CF trains each modality's branch before the fusion).
+    pub fn forward_branches(&self, rgb: Option<Tensor<4>>, hha: Tensor<4>) -> Tensor<4> {
+        let [b, _, h, w] = hha.dims();
         let hha_f = self.hha_features(hha);
+        let rgb_f = match rgb {
+            Some(rgb) => self.rgb_features(rgb),
+            None => {
+                let [_, _, fh, fw] = hha_f.dims();
+                let f = self.rgb_project.weight.dims()[0];
+                Tensor::zeros([b, f, fh, fw], &hha_f.device())
+            }
+        };
         let context = vec![
             rgb_f.clone(),
             hha_f.clone(),

@@ -54,9 +54,11 @@ pub enum Stage {
     DepthFt,
     /// SegNet's RGB branch (HHA input zero) → labels.
     SegRgb,
-    /// SegNet with HHA of the ground-truth depth → labels (HHA dropped for 20 % of samples).
+    /// SegNet's depth branch alone (RGB branch off) on HHA of the ground-truth depth → labels.
     SegHha,
-    /// Both SegNet branches end to end at a 10× lower rate.
+    /// Both SegNet branches end to end at a 10× lower rate; half the samples get the HHA of
+    /// the current DepthNet's prediction instead of the ground truth's (what SegNet sees at
+    /// test time), and 20 % get no HHA (so the F-D ablation is in distribution).
     SegFt,
 }
 
@@ -324,24 +326,29 @@ fn make_batch(
     let [b, _, h, w] = depth.dims();
     let hha = match stage {
         Stage::SegHha | Stage::SegFt => {
+            let mut rng = dropout_seed.map(iternet_geometry::SplitMix64::new);
+            let mut keep = Vec::with_capacity(b);
             let imgs: Vec<_> = samples
                 .iter()
-                .map(|s| s.hha.as_ref().expect("HHA loaded"))
+                .map(|s| {
+                    let gt = s.hha.as_ref().expect("HHA loaded");
+                    match (stage, rng.as_mut()) {
+                        (Stage::SegFt, Some(rng)) => {
+                            keep.push(if rng.unit() < 0.2 { 0.0 } else { 1.0 });
+                            match &s.hha_predicted {
+                                Some(pred) if rng.unit() < 0.5 => pred,
+                                _ => gt,
+                            }
+                        }
+                        _ => {
+                            keep.push(1.0);
+                            gt
+                        }
+                    }
+                })
                 .collect();
-            let hha = tensors::hha_input(&imgs, device);
-            match dropout_seed {
-                Some(seed) => {
-                    let mut rng = iternet_geometry::SplitMix64::new(seed);
-                    let keep: Vec<f32> = (0..b)
-                        .map(|_| if rng.unit() < 0.2 { 0.0 } else { 1.0 })
-                        .collect();
-                    hha * Tensor::<4>::from_data(
-                        burn::tensor::TensorData::new(keep, [b, 1, 1, 1]),
-                        device,
-                    )
-                }
-                None => hha,
-            }
+            tensors::hha_input(&imgs, device)
+                * Tensor::<4>::from_data(burn::tensor::TensorData::new(keep, [b, 1, 1, 1]), device)
         }
         _ => Tensor::zeros([b, 3, h, w], device),
     };
@@ -404,9 +411,8 @@ fn stage_loss(model: &IterNet, stage: Stage, batch: Batch) -> Tensor<1> {
             let out = model.depth.forward(rgb, colour, Some(labels));
             masked_l1(out.depth, depth.clone(), mask.clone()) + masked_l1(out.cascade, depth, mask)
         }
-        Stage::SegRgb | Stage::SegHha | Stage::SegFt => {
-            seg_loss(model.seg.forward(rgb, hha), labels)
-        }
+        Stage::SegHha => seg_loss(model.seg.forward_branches(None, hha), labels),
+        Stage::SegRgb | Stage::SegFt => seg_loss(model.seg.forward(rgb, hha), labels),
     }
 }
 
@@ -451,7 +457,8 @@ pub fn validate(
             let mut eval = SegEvaluator::new(ClassSet::Nyu40);
             for chunk in samples.chunks(8) {
                 let batch = make_batch(chunk, stage, None, device);
-                let scores = model.seg.forward(batch.rgb, batch.hha);
+                let rgb = (stage != Stage::SegHha).then_some(batch.rgb);
+                let scores = model.seg.forward_branches(rgb, batch.hha);
                 for (p, s) in tensors::to_label_maps(scores).iter().zip(chunk) {
                     eval.add(p, &s.labels)
                         .map_err(|e| NetError::Input(e.to_string()))?;
@@ -463,6 +470,35 @@ pub fn validate(
         }
     }
     Ok(out)
+}
+
+/// Fills `hha_predicted` of every sample with the HHA of what `model`'s DepthNet (semantic
+/// branch off, as in the first IterNet iteration) predicts for it.
+fn add_predicted_hha(model: &IterNet, samples: &mut [Sample]) -> Result<(), NetError> {
+    let device = crate::cpu_device();
+    let [dh, dw] = model.config.depth_size;
+    for chunk in samples.chunks_mut(8) {
+        let rgb: Vec<_> = chunk.iter().map(|s| s.rgb.resized(dw, dh)).collect();
+        let refs: Vec<_> = rgb.iter().collect();
+        let out = model.depth.forward(
+            tensors::normalise_rgb(&refs, &device),
+            tensors::colour_guidance(&refs, &device),
+            None,
+        );
+        let depths = tensors::to_depth_maps(out.depth);
+        let hhas: Vec<_> = chunk
+            .par_iter()
+            .zip(depths.par_iter())
+            .map(|(s, d)| {
+                let (w, h) = s.rgb.size();
+                crate::model::hha_of(&d.resize_nearest(w, h), &s.intrinsics)
+            })
+            .collect::<Result<_, _>>()?;
+        for (s, hha) in chunk.iter_mut().zip(hhas) {
+            s.hha_predicted = Some(hha);
+        }
+    }
+    Ok(())
 }
 
 /// Starts (`resume = false`, `run` must not hold a run) or resumes a training run and trains
@@ -550,6 +586,12 @@ pub fn train(
                 frames: val.len(),
             });
             loaded = Some((stage.network(), train, val));
+        }
+        if stage == Stage::SegFt
+            && let Some((_, train, _)) = loaded.as_mut()
+            && train.iter().any(|s| s.hha_predicted.is_none())
+        {
+            add_predicted_hha(&model.valid(), train)?;
         }
         let (_, train_set, val_set) = loaded.as_ref().expect("loaded above");
         let mut optim = sgd(stage);

@@ -24,7 +24,7 @@ fn tiny_dataset(dir: &Path) {
 
 fn options() -> TrainOptions {
     let mut o = TrainOptions::new(Preset::Tiny);
-    o.stages = vec![Stage::DepthRgb, Stage::SegHha];
+    o.stages = vec![Stage::DepthRgb, Stage::SegFt];
     o.epochs = Some(2);
     o.batch = 2;
     o.seed = 9;
@@ -80,7 +80,8 @@ fn a_killed_run_resumes_from_its_last_checkpoint_with_the_same_history() {
     .unwrap();
     assert_eq!(reference.history.len(), 4);
 
-    // "Kill" the second run in the middle of its third epoch (the first of seg-hha).
+    // "Kill" the second run in the middle of its third epoch (the first of seg-ft, which also
+    // trains on HHA of predicted depth).
     let run = tmp.path().join("killed");
     let cancel = AtomicBool::new(false);
     let mut batches_seen = 0;
@@ -92,7 +93,7 @@ fn a_killed_run_resumes_from_its_last_checkpoint_with_the_same_history() {
         &cancel,
         &mut |e| {
             if let TrainEvent::Batch {
-                stage: Stage::SegHha,
+                stage: Stage::SegFt,
                 ..
             } = e
             {

@@ -7,14 +7,17 @@
 
 use std::path::PathBuf;
 
-use iternet_core::io::{colorize_depth, colorize_labels, write_rgb_png};
 use iternet_core::RgbImage;
+use iternet_core::io::{colorize_depth, colorize_labels, write_rgb_png};
 use iternet_recon::report::depth_range;
 use iternet_recon::{ReconstructConfig, Reconstructor, ViewInput};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut args = std::env::args().skip(1);
-    let out = PathBuf::from(args.next().ok_or("usage: reconstruct_photos OUT_DIR PHOTO...")?);
+    let out = PathBuf::from(
+        args.next()
+            .ok_or("usage: reconstruct_photos OUT_DIR PHOTO...")?,
+    );
     let photos: Vec<PathBuf> = args.map(PathBuf::from).collect();
     if photos.is_empty() {
         return Err("usage: reconstruct_photos OUT_DIR PHOTO...".into());
@@ -30,7 +33,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let reconstruction = reconstructor.run(&views, &mut |event| eprintln!("{event:?}"))?;
     // 3. scene.ply, poses.json, views/, summary.json, report.html (atomically).
     let summary = reconstruction.write(&out, true)?;
-    println!("{} points; timings {}", summary["points"], summary["timings_s"]);
+    println!(
+        "{} points; timings {}",
+        summary["points"], summary["timings_s"]
+    );
 
     // A contact sheet of what the networks saw and predicted.
     let w = 213;
@@ -41,7 +47,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             let last = v.iterations.last().expect("iterations");
             let h = v.input.rgb.height * w / v.input.rgb.width;
             let depth = colorize_depth(&last.depth, Some(depth_range(&last.depth)));
-            let labels = colorize_labels(&last.labels.as_ref().expect("labels").resize_nearest(w, h));
+            let labels =
+                colorize_labels(&last.labels.as_ref().expect("labels").resize_nearest(w, h));
             [v.input.rgb.resized(w, h), depth.resized(w, h), labels]
         })
         .collect();
@@ -72,4 +79,3 @@ fn contact_sheet(rows: &[[RgbImage; 3]], w: usize) -> RgbImage {
     }
     sheet
 }
-
