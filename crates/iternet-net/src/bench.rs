@@ -41,8 +41,7 @@ fn median(mut v: Vec<f64>) -> f64 {
 pub fn bench_preset(preset: Preset, batch: usize, iters: usize) -> NetBench {
     let config = preset.config();
     let device = crate::cpu_device().autodiff();
-    device.seed(1);
-    let mut model = IterNet::new(&config, &device);
+    let mut model = IterNet::new_seeded(&config, &device, 1);
     let parameters = model.parameter_count();
     let [h, w] = config.depth_size;
     let rgb = Tensor::<4>::random([batch, 3, h, w], Distribution::Normal(0.0, 1.0), &device);

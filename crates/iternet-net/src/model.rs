@@ -67,6 +67,25 @@ impl IterNet {
         }
     }
 
+    /// A model initialised from `seed` alone. burn initialises parameters lazily from the
+    /// device's process-wide generator at their first use; this seeds it and draws every
+    /// parameter at once under a lock, so that concurrent initialisations (parallel tests,
+    /// several runs in one process) cannot interleave their draws.
+    pub fn new_seeded(config: &NetConfig, device: &Device, seed: u64) -> Self {
+        static INIT: std::sync::Mutex<()> = std::sync::Mutex::new(());
+        let _guard = INIT.lock().unwrap_or_else(|e| e.into_inner());
+        device.seed(seed);
+        let model = IterNet::new(config, device);
+        struct Draw;
+        impl burn::module::ModuleVisitor for Draw {
+            fn visit_float<const D: usize>(&mut self, param: &burn::module::Param<Tensor<D>>) {
+                let _ = param.val();
+            }
+        }
+        model.visit(&mut Draw);
+        model
+    }
+
     /// Number of scalar parameters.
     pub fn parameter_count(&self) -> usize {
         self.num_params()

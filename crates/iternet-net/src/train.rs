@@ -558,10 +558,7 @@ pub fn train(
         Some(name) => IterNet::load(&run.join(name), &device)?,
         None => match &options.init {
             Some(path) => IterNet::load_expecting(path, options.preset, &device)?,
-            None => {
-                device.seed(options.seed);
-                IterNet::new(&config, &device)
-            }
+            None => IterNet::new_seeded(&config, &device, options.seed),
         },
     };
 

@@ -187,9 +187,8 @@ impl ModuleVisitor for GradCheck<'_> {
 #[test]
 fn gradients_reach_every_parameter() {
     let dev = device().autodiff();
-    dev.seed(5);
     let config = Preset::Tiny.config();
-    let model = IterNet::new(&config, &dev);
+    let model = IterNet::new_seeded(&config, &dev, 5);
     let [h, w] = config.depth_size;
     let rgb = Tensor::<4>::random([2, 3, h, w], Distribution::Normal(0.0, 1.0), &dev);
     let colour = Tensor::<4>::random([2, 3, h, w], Distribution::Uniform(0.0, 255.0), &dev);
@@ -223,9 +222,8 @@ fn gradients_reach_every_parameter() {
 #[test]
 fn tiny_model_overfits_a_handful_of_images() {
     let dev = device().autodiff();
-    dev.seed(11);
     let config = Preset::Tiny.config();
-    let mut model = IterNet::new(&config, &dev);
+    let mut model = IterNet::new_seeded(&config, &dev, 11);
     let [h, w] = config.depth_size;
     // Four smooth "rooms": depth varies with position and the colour follows the depth.
     let mut rgb = Vec::new();
