@@ -152,6 +152,25 @@ impl DepthNet {
             .forward(relu(self.semantic_conv.forward(embedded)))
     }
 
+    /// The semantic branch and CRF5 on a cascade output (`[B, 1, H, W]`) and label ids
+    /// (`[B, H, W]`): returns CRF5's observation and its output. The cascade does not depend on
+    /// the labels, so the alternating inference computes it once and calls this per iteration.
+    pub fn refine_with_labels(
+        &self,
+        cascade: Tensor<4>,
+        labels: Tensor<3, Int>,
+    ) -> (Tensor<4>, Tensor<4>) {
+        let onehot = crate::tensors::one_hot(labels.clone());
+        let semantic = cascade.clone() + self.semantic_correction(onehot);
+        let [b, h, w] = labels.dims();
+        let ids = labels.float().reshape([b, 1, h, w]);
+        let label_guidance = CrfGuidance::new(ids, GuidanceKind::Labels, self.crf_window());
+        let depth = self
+            .semantic_crf
+            .forward(cascade, semantic.clone(), &label_guidance);
+        (semantic, depth)
+    }
+
     /// Full forward pass. `colour` is the guidance image `[B, 3, H, W]` on the 0..255 scale;
     /// `labels` (ids `[B, H, W]`) switch the semantic branch on.
     pub fn forward(
@@ -176,14 +195,7 @@ impl DepthNet {
         let cascade = p;
         let (semantic, depth) = match labels {
             Some(labels) => {
-                let onehot = crate::tensors::one_hot(labels.clone());
-                let semantic = cascade.clone() + self.semantic_correction(onehot);
-                let [b, h, w] = labels.dims();
-                let ids = labels.float().reshape([b, 1, h, w]);
-                let label_guidance = CrfGuidance::new(ids, GuidanceKind::Labels, window);
-                let depth =
-                    self.semantic_crf
-                        .forward(cascade.clone(), semantic.clone(), &label_guidance);
+                let (semantic, depth) = self.refine_with_labels(cascade.clone(), labels);
                 (Some(semantic), depth)
             }
             None => (None, cascade.clone()),

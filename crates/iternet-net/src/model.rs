@@ -186,14 +186,14 @@ impl IterNet {
         Ok(model)
     }
 
-    /// Depth from `rgb` resized to the preset, at `out` size (bilinear), as `[1, 1, H, W]`.
-    fn depth_pass(&self, rgb: &RgbImage, labels: Option<&LabelMap>, device: &Device) -> Tensor<4> {
+    /// DepthNet's cascade output (semantic branch off) for `rgb` resized to the preset, as
+    /// `[1, 1, h, w]` at the preset size.
+    fn depth_pass(&self, rgb: &RgbImage, device: &Device) -> Tensor<4> {
         let [h, w] = self.config.depth_size;
         let small = rgb.resized(w, h);
         let input = tensors::normalise_rgb(&[&small], device);
         let colour = tensors::colour_guidance(&[&small], device);
-        let labels = labels.map(|l| tensors::label_ids(&[&l.resize_nearest(w, h)], device));
-        self.depth.forward(input, colour, labels).depth
+        self.depth.forward(input, colour, None).depth
     }
 
     /// Labels at the preset's seg size from `rgb` and (optionally) the depth map used for HHA.
@@ -245,7 +245,9 @@ impl IterNet {
         let to_input = |t: Tensor<4>| tensors::to_depth_maps(resize_bilinear(t, [h, w])).remove(0);
         let to_preset = |t: Tensor<4>| tensors::to_depth_maps(t).remove(0);
         let k_depth = intrinsics.scaled_to(dw, dh);
-        let mut depth_t = self.depth_pass(rgb, None, &device);
+        // The cascade does not depend on the labels: compute it once, refine it per iteration.
+        let cascade = self.depth_pass(rgb, &device);
+        let mut depth_t = cascade.clone();
         let mut out = vec![Iteration {
             depth: to_input(depth_t.clone()),
             labels: None,
@@ -259,7 +261,8 @@ impl IterNet {
                 &device,
             )?;
             if options.semantic_branch {
-                depth_t = self.depth_pass(rgb, Some(&labels_seg), &device);
+                let ids = tensors::label_ids(&[&labels_seg.resize_nearest(dw, dh)], &device);
+                depth_t = self.depth.refine_with_labels(cascade.clone(), ids).1;
             }
             out.push(Iteration {
                 depth: to_input(depth_t.clone()),
