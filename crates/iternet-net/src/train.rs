@@ -128,7 +128,7 @@ impl Stage {
                 Stage::DepthFt => 4,
                 Stage::SegRgb => 10,
                 Stage::SegHha => 6,
-                Stage::SegFt => 3,
+                Stage::SegFt => 10,
             },
             Preset::Paper => match self {
                 Stage::DepthRgb | Stage::SegRgb => 100,
