@@ -226,6 +226,38 @@ fn bad_inputs_fail_clearly_and_write_nothing() {
 }
 
 #[test]
+fn predict_reads_grayscale_16_bit_photos_and_writes_outputs_at_their_size() {
+    let dir = tempfile::tempdir().unwrap();
+    let gray = dir.path().join("gray16.png");
+    let img = image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_fn(150, 101, |x, y| {
+        image::Luma([((x * 400 + y * 250) % 65535) as u16])
+    });
+    img.save(&gray).unwrap();
+    let out = dir.path().join("pred");
+    assert_ok(&iternet(&[
+        "predict",
+        s(&gray),
+        "--out",
+        s(&out),
+        "--iterations",
+        "1",
+        "--fov",
+        "70",
+    ]));
+    let d = iternet_core::io::read_depth(
+        &out.join("gray16_depth_k1.png"),
+        iternet_core::io::DepthEncoding::Scaled {
+            units_per_metre: 1000.0,
+        },
+    )
+    .unwrap();
+    assert_eq!(d.size(), (150, 101));
+    let summary: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("predictions.json")).unwrap()).unwrap();
+    assert_eq!(summary["images"][0]["intrinsics_source"], "fov-flag");
+}
+
+#[test]
 fn predict_writes_every_iteration_for_real_photos_of_any_format() {
     let dir = tempfile::tempdir().unwrap();
     let single = shared_data().join("rgbd-frames/single");
