@@ -192,3 +192,57 @@ fn an_empty_split_is_an_error_naming_the_dataset() {
     .to_string();
     assert!(err.contains("data"), "{err}");
 }
+
+#[test]
+fn init_starts_from_given_weights_and_refuses_another_preset() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("data");
+    tiny_dataset(&data);
+    let never = AtomicBool::new(false);
+    let mut o = options();
+    o.stages = vec![Stage::DepthRgb];
+    o.epochs = Some(1);
+    let first = train(
+        &tmp.path().join("a"),
+        Some(o.clone()),
+        TrainData { dataset: &data },
+        false,
+        &never,
+        &mut |_| {},
+    )
+    .unwrap();
+    // Continuing from run a's weights is not the same as starting from the seed again.
+    let mut from_a = o.clone();
+    from_a.init = Some(tmp.path().join("a").join("model.bpk"));
+    let second = train(
+        &tmp.path().join("b"),
+        Some(from_a),
+        TrainData { dataset: &data },
+        false,
+        &never,
+        &mut |_| {},
+    )
+    .unwrap();
+    assert_ne!(first.history[0].train_loss, second.history[0].train_loss);
+    // A `small` model cannot seed a `tiny` run.
+    let small = tmp.path().join("small.bpk");
+    IterNet::new(&Preset::Small.config(), &iternet_net::cpu_device())
+        .save(&small)
+        .unwrap();
+    let mut wrong = o;
+    wrong.init = Some(small);
+    let err = train(
+        &tmp.path().join("c"),
+        Some(wrong),
+        TrainData { dataset: &data },
+        false,
+        &never,
+        &mut |_| {},
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(
+        err.contains("small.bpk") && err.contains("expected `tiny`"),
+        "{err}"
+    );
+}
