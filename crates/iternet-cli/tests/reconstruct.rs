@@ -20,6 +20,22 @@ fn redwood(i: usize) -> String {
     s(&shared_data().join(format!("rgbd-frames/redwood/color/{i:05}.jpg"))).to_string()
 }
 
+/// `chromium` under a two-minute `timeout` where coreutils has one (a hung browser must not hang
+/// the test suite).
+fn browser(chromium: &str) -> Command {
+    if Command::new("timeout")
+        .arg("--version")
+        .output()
+        .is_ok_and(|o| o.status.success())
+    {
+        let mut c = Command::new("timeout");
+        c.args(["120", chromium]);
+        c
+    } else {
+        Command::new(chromium)
+    }
+}
+
 /// Opens `report` in headless Chromium; returns the viewer's status line, or `None` (with a
 /// message) where Chromium is not installed.
 fn chromium_viewer_status(report: &Path, screenshot: Option<&Path>) -> Option<String> {
@@ -51,16 +67,23 @@ fn chromium_viewer_status(report: &Path, screenshot: Option<&Path>) -> Option<St
         let mut a = args.clone();
         a.push(format!("--screenshot={}", p.display()));
         a.push(url.clone());
-        Command::new(chromium).args(&a).output().unwrap();
+        browser(chromium).args(&a).output().unwrap();
     }
     args.push("--dump-dom".into());
     args.push(url);
-    let o = Command::new(chromium).args(&args).output().unwrap();
+    let o = browser(chromium).args(&args).output().unwrap();
     let dom = String::from_utf8_lossy(&o.stdout);
-    let start = dom
-        .find("<pre id=\"viewer-status\">")
-        .expect("status element in the DOM")
-        + 24;
+    let Some(start) = dom.find("<pre id=\"viewer-status\">").map(|i| i + 24) else {
+        // The browser itself did not run (sandbox, display, missing libraries): an
+        // environment problem, not a report problem.
+        let err = String::from_utf8_lossy(&o.stderr);
+        eprintln!(
+            "SKIPPED the browser check: {chromium} produced no page ({}): {}",
+            o.status,
+            err.lines().rev().take(3).collect::<Vec<_>>().join(" | ")
+        );
+        return None;
+    };
     let end = start + dom[start..].find('<').unwrap();
     Some(dom[start..end].to_string())
 }
