@@ -157,15 +157,3 @@ pub fn resize_bilinear_reference(x: Tensor<4>, size: [usize; 2]) -> Tensor<4> {
         InterpolateOptions::new(InterpolateMode::Bilinear).with_output_size(size),
     )
 }
-
-/// Nearest-neighbour resizing to `[height, width]`.
-pub fn resize_nearest(x: Tensor<4>, size: [usize; 2]) -> Tensor<4> {
-    let [_, _, h, w] = x.dims();
-    if [h, w] == size {
-        return x;
-    }
-    interpolate(
-        x,
-        InterpolateOptions::new(InterpolateMode::Nearest).with_output_size(size),
-    )
-}

@@ -36,7 +36,6 @@ pub struct CrfGuidance {
     window: usize,
     dilation: usize,
     theta_gamma: f32,
-    size: [usize; 2],
 }
 
 /// How the range term of the bilateral kernel compares two guidance pixels.
@@ -165,7 +164,6 @@ impl CrfGuidance {
             window: k,
             dilation: win.dilation,
             theta_gamma: win.theta_gamma,
-            size: [h, w],
         }
     }
 
@@ -178,10 +176,6 @@ impl CrfGuidance {
         (taps * self.weights.clone())
             .sum_dim(1)
             .reshape([b, 1, h, w])
-    }
-
-    pub fn size(&self) -> [usize; 2] {
-        self.size
     }
 }
 

@@ -196,30 +196,24 @@ impl IterNet {
         self.depth.forward(input, colour, None).depth
     }
 
-    /// Labels at the preset's seg size from `rgb` and (optionally) the depth map used for HHA.
+    /// Labels at the preset's seg size from the normalised seg-size RGB input and
+    /// (optionally) the depth map HHA is computed from (`None`: zero HHA, the F-D input).
     fn seg_pass(
         &self,
-        rgb: &RgbImage,
+        rgb_input: Tensor<4>,
         depth: Option<&DepthMap>,
         k: &Intrinsics,
         device: &Device,
     ) -> Result<LabelMap, NetError> {
         let [h, w] = self.config.seg_size;
-        let small = rgb.resized(w, h);
-        let input = tensors::normalise_rgb(&[&small], device);
-        let hha_img = match depth {
-            Some(d) => {
-                let d = d.resize_nearest(w, h);
-                hha_of(&d, &k.scaled_to(w, h))?
-            }
-            None => RgbImage::filled(w, h, [128, 128, 128]),
+        let hha = match depth {
+            Some(d) => tensors::hha_input(
+                &[&hha_of(&d.resize_nearest(w, h), &k.scaled_to(w, h))?],
+                device,
+            ),
+            None => Tensor::zeros([1, 3, h, w], device),
         };
-        let hha = if depth.is_some() {
-            tensors::hha_input(&[&hha_img], device)
-        } else {
-            Tensor::zeros([1, 3, h, w], device)
-        };
-        let scores = self.seg.forward(input, hha);
+        let scores = self.seg.forward(rgb_input, hha);
         Ok(tensors::to_label_maps(scores).remove(0))
     }
 
@@ -252,14 +246,13 @@ impl IterNet {
             depth: to_input(depth_t.clone()),
             labels: None,
         }];
+        // The seg network's RGB input is the same in every iteration.
+        let [sh, sw] = self.config.seg_size;
+        let seg_rgb = tensors::normalise_rgb(&[&rgb.resized(sw, sh)], &device);
         for _ in 0..options.iterations {
-            let depth_small = to_preset(depth_t.clone());
-            let labels_seg = self.seg_pass(
-                rgb,
-                options.depth_for_seg.then_some(&depth_small),
-                &k_depth,
-                &device,
-            )?;
+            let depth_small = options.depth_for_seg.then(|| to_preset(depth_t.clone()));
+            let labels_seg =
+                self.seg_pass(seg_rgb.clone(), depth_small.as_ref(), &k_depth, &device)?;
             if options.semantic_branch {
                 let ids = tensors::label_ids(&[&labels_seg.resize_nearest(dw, dh)], &device);
                 depth_t = self.depth.refine_with_labels(cascade.clone(), ids).1;
