@@ -24,7 +24,7 @@ pub mod report;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use iternet_core::io::read_photo;
+use iternet_core::io::{Photo, read_photo};
 use iternet_core::{Intrinsics, PointCloud, Pose, RgbImage};
 use iternet_geometry::backproject::{backproject, remove_flying_pixels};
 use iternet_geometry::voxel::voxel_downsample;
@@ -114,28 +114,79 @@ impl ViewInput {
     /// else the default 60° horizontal field of view (DESIGN §1).
     pub fn from_photo(path: &Path, intrinsics: Option<Intrinsics>) -> Result<Self, ReconError> {
         let photo = read_photo(path)?;
-        let (w, h) = photo.rgb.size();
-        let (intrinsics, source) = match (intrinsics, photo.focal_35mm) {
-            (Some(k), _) => (k, "given".to_string()),
-            (None, Some(f)) => (
-                Intrinsics::from_focal_35mm(w, h, f),
-                format!("EXIF 35 mm focal length {f} mm"),
-            ),
-            (None, None) => (
-                Intrinsics::from_horizontal_fov(w, h, 60f64.to_radians()),
-                "default 60° horizontal FOV (no EXIF focal length)".to_string(),
-            ),
-        };
-        let name = path
-            .file_stem()
-            .map_or_else(|| "view".into(), |s| s.to_string_lossy().into_owned());
+        let (intrinsics, source) = choose_intrinsics(&photo, intrinsics, None)?;
         Ok(ViewInput {
-            name,
+            name: photo_name(path),
             rgb: photo.rgb,
             intrinsics,
-            intrinsics_source: source,
+            intrinsics_source: source.describe().to_string(),
         })
     }
+}
+
+/// A view name from a photo's file stem.
+pub fn photo_name(path: &Path) -> String {
+    path.file_stem()
+        .map_or_else(|| "view".into(), |s| s.to_string_lossy().into_owned())
+}
+
+/// Where a photo's intrinsics came from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum IntrinsicsSource {
+    /// Given explicitly (`--intrinsics`).
+    Flag,
+    /// From a given horizontal field of view (`--fov`).
+    FovFlag,
+    Exif,
+    DefaultFov,
+}
+
+impl IntrinsicsSource {
+    pub fn describe(self) -> &'static str {
+        match self {
+            IntrinsicsSource::Flag => "--intrinsics",
+            IntrinsicsSource::FovFlag => "--fov",
+            IntrinsicsSource::Exif => "EXIF 35 mm focal length",
+            IntrinsicsSource::DefaultFov => {
+                "default 60° horizontal field of view (no EXIF focal length)"
+            }
+        }
+    }
+}
+
+/// DESIGN §1: `given` intrinsics, else a horizontal field of view `fov_deg`, else the photo's
+/// EXIF 35 mm focal length, else 60°.
+pub fn choose_intrinsics(
+    photo: &Photo,
+    given: Option<Intrinsics>,
+    fov_deg: Option<f64>,
+) -> Result<(Intrinsics, IntrinsicsSource), ReconError> {
+    let (w, h) = photo.rgb.size();
+    if let Some(k) = given {
+        return Ok((k, IntrinsicsSource::Flag));
+    }
+    if let Some(f) = fov_deg {
+        if !(f > 1.0 && f < 179.0) {
+            return Err(ReconError::Input(format!(
+                "--fov {f}: must be between 1 and 179 degrees"
+            )));
+        }
+        return Ok((
+            Intrinsics::from_horizontal_fov(w, h, f.to_radians()),
+            IntrinsicsSource::FovFlag,
+        ));
+    }
+    if let Some(f35) = photo.focal_35mm {
+        return Ok((
+            Intrinsics::from_focal_35mm(w, h, f35),
+            IntrinsicsSource::Exif,
+        ));
+    }
+    Ok((
+        Intrinsics::from_horizontal_fov(w, h, 60f64.to_radians()),
+        IntrinsicsSource::DefaultFov,
+    ))
 }
 
 /// Progress of [`Reconstructor::run`].

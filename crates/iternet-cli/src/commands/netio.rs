@@ -19,59 +19,20 @@ pub fn load_model(path: Option<&Path>) -> Result<(IterNet, String)> {
     })
 }
 
-/// Where a photo's intrinsics came from.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum IntrinsicsSource {
-    Flag,
-    FovFlag,
-    Exif,
-    DefaultFov,
-}
+pub use iternet_recon::IntrinsicsSource;
 
-impl IntrinsicsSource {
-    pub fn describe(self) -> &'static str {
-        match self {
-            IntrinsicsSource::Flag => "--intrinsics",
-            IntrinsicsSource::FovFlag => "--fov",
-            IntrinsicsSource::Exif => "EXIF 35 mm focal length",
-            IntrinsicsSource::DefaultFov => {
-                "default 60° horizontal field of view (no EXIF focal length)"
-            }
-        }
-    }
-}
-
-/// DESIGN §1: `--intrinsics`, else `--fov`, else the EXIF 35 mm focal length, else 60°.
+/// `--intrinsics fx,fy,cx,cy` (parsed at the photo's size), else `--fov`, else EXIF, else 60°
+/// (`iternet_recon::choose_intrinsics`).
 pub fn choose_intrinsics(
     photo: &Photo,
     intrinsics: Option<&str>,
     fov_deg: Option<f64>,
 ) -> Result<(Intrinsics, IntrinsicsSource)> {
     let (w, h) = photo.rgb.size();
-    if let Some(text) = intrinsics {
-        return Ok((super::parse_intrinsics(text, w, h)?, IntrinsicsSource::Flag));
-    }
-    if let Some(f) = fov_deg {
-        anyhow::ensure!(
-            f > 1.0 && f < 179.0,
-            "--fov {f}: must be between 1 and 179 degrees"
-        );
-        return Ok((
-            Intrinsics::from_horizontal_fov(w, h, f.to_radians()),
-            IntrinsicsSource::FovFlag,
-        ));
-    }
-    if let Some(f35) = photo.focal_35mm {
-        return Ok((
-            Intrinsics::from_focal_35mm(w, h, f35),
-            IntrinsicsSource::Exif,
-        ));
-    }
-    Ok((
-        Intrinsics::from_horizontal_fov(w, h, 60f64.to_radians()),
-        IntrinsicsSource::DefaultFov,
-    ))
+    let given = intrinsics
+        .map(|text| super::parse_intrinsics(text, w, h))
+        .transpose()?;
+    Ok(iternet_recon::choose_intrinsics(photo, given, fov_deg)?)
 }
 
 /// Reads a photo, naming the file on failure.

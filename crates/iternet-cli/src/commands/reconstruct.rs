@@ -88,9 +88,7 @@ pub fn run(args: ReconstructArgs) -> Result<()> {
         let photo = netio::read_photo(path)?;
         let (k, source) = netio::choose_intrinsics(&photo, args.intrinsics.as_deref(), args.fov)
             .with_context(|| format!("intrinsics of {}", path.display()))?;
-        let name = path
-            .file_stem()
-            .map_or_else(|| "view".into(), |s| s.to_string_lossy().into_owned());
+        let name = iternet_recon::photo_name(path);
         tracing::info!(
             "{}: {}×{}, intrinsics from {}",
             path.display(),
