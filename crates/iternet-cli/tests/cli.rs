@@ -449,3 +449,23 @@ fn register_views_from_directories() {
     ]);
     assert_fails(&o, "no camera.json and no --intrinsics");
 }
+
+#[test]
+fn out_of_range_flags_are_refused_not_clamped() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = s(dir.path());
+    let out = dir.path().join("run");
+    assert_fails(
+        &iternet(&["train", "--data", d, "--out", s(&out), "--batch", "1"]),
+        "2..=4096",
+    );
+    assert!(!out.exists());
+    assert_fails(
+        &iternet(&["eval", "ablation", "--data", d, "--iterations", "0"]),
+        "1..=20",
+    );
+    assert_fails(
+        &iternet(&["bench", "net", "--batch", "1", "--presets", "tiny"]),
+        "2..=4096",
+    );
+}

@@ -239,6 +239,12 @@ fn bad_inputs_fail_clearly_and_write_nothing() {
         &iternet(&["reconstruct", &redwood(0), "--out", s(&out)]),
         "exists; pass --force",
     );
+    assert!(out.join(".iternet-output").is_file(), "output not marked");
+    // A killed run's temporary beside --out goes on the rerun; a live process's stays.
+    let stale = dir.path().join(".out.tmp-4194305");
+    std::fs::create_dir_all(stale.join("views")).unwrap();
+    let live = dir.path().join(".out.tmp-1");
+    std::fs::create_dir(&live).unwrap();
     assert_ok(&iternet(&[
         "reconstruct",
         &redwood(0),
@@ -246,6 +252,35 @@ fn bad_inputs_fail_clearly_and_write_nothing() {
         s(&out),
         "--force",
     ]));
+    assert!(!stale.exists(), "stale temporary directory left behind");
+    assert!(live.exists(), "a live process's temporary was removed");
+    // --force replaces only a directory this tool wrote: a user's folder is refused by name,
+    // before any work, and nothing in it is deleted.
+    let thesis = dir.path().join("thesis");
+    std::fs::create_dir(&thesis).unwrap();
+    std::fs::write(thesis.join("chapter1.tex"), b"my thesis").unwrap();
+    let o = iternet(&["reconstruct", &redwood(0), "--out", s(&thesis), "--force"]);
+    assert_fails(&o, s(&thesis));
+    assert_fails(&o, "not an output directory written by iternet");
+    assert_eq!(
+        std::fs::read(thesis.join("chapter1.tex")).unwrap(),
+        b"my thesis"
+    );
+    assert_eq!(std::fs::read_dir(&thesis).unwrap().count(), 1);
+    // K is honoured or refused with the allowed range, never clamped.
+    let k0 = dir.path().join("k0");
+    assert_fails(
+        &iternet(&[
+            "reconstruct",
+            &redwood(0),
+            "--out",
+            s(&k0),
+            "--iterations",
+            "0",
+        ]),
+        "1..=20",
+    );
+    assert!(!k0.exists());
 }
 
 #[test]
@@ -326,6 +361,25 @@ fn predict_writes_every_iteration_for_real_photos_of_any_format() {
 #[test]
 fn demo_reconstructs_a_generated_room_from_its_photos_and_refuses_to_overwrite() {
     let dir = tempfile::tempdir().unwrap();
+    // --force never replaces a directory this tool did not write.
+    let mine = dir.path().join("mine");
+    std::fs::create_dir(&mine).unwrap();
+    std::fs::write(mine.join("notes.txt"), b"keep me").unwrap();
+    let o = iternet(&["demo", "--out", s(&mine), "--force"]);
+    assert_fails(&o, s(&mine));
+    assert_fails(&o, "not an output directory written by iternet");
+    assert_eq!(std::fs::read(mine.join("notes.txt")).unwrap(), b"keep me");
+    assert_eq!(std::fs::read_dir(&mine).unwrap().count(), 1);
+    assert_fails(
+        &iternet(&[
+            "demo",
+            "--out",
+            s(&dir.path().join("k0")),
+            "--iterations",
+            "0",
+        ]),
+        "1..=20",
+    );
     let out = dir.path().join("demo");
     let args = [
         "demo",
@@ -373,4 +427,5 @@ fn demo_reconstructs_a_generated_room_from_its_photos_and_refuses_to_overwrite()
     let o = iternet(&args);
     assert_fails(&o, "exists; pass --force");
     assert!(out.join("report.html").exists());
+    assert!(out.join(".iternet-output").is_file(), "output not marked");
 }

@@ -143,6 +143,37 @@ pub fn id_of(name: &str) -> Option<u8> {
     NAMES.iter().position(|n| *n == wanted).map(|i| i as u8)
 }
 
+/// The id of an exact class name of [`NAMES`] in a constant context: `const CHAIR: u8 =
+/// id_const("chair");` does not compile for a name that is not a NYU-40 class, so code that
+/// names classes cannot misspell them. At run time use [`id_of`], which returns `None`.
+///
+/// ```
+/// const CHAIR: u8 = iternet_core::labels::id_const("chair");
+/// assert_eq!(CHAIR, 5);
+/// ```
+///
+/// ```compile_fail
+/// const CHAIR: u8 = iternet_core::labels::id_const("chiar");
+/// ```
+pub const fn id_const(name: &str) -> u8 {
+    let name = name.as_bytes();
+    let mut i = 0;
+    while i < NAMES.len() {
+        let n = NAMES[i].as_bytes();
+        if n.len() == name.len() {
+            let mut k = 0;
+            while k < n.len() && n[k] == name[k] {
+                k += 1;
+            }
+            if k == n.len() {
+                return i as u8;
+            }
+        }
+        i += 1;
+    }
+    panic!("not a NYU-40 class name")
+}
+
 /// Classes whose surfaces are planar in indoor scenes; the plane-constraint filter of the
 /// registration (DESIGN §4) fits planes to these.
 pub const PLANAR: [u8; 10] = [1, 2, 8, 9, 11, 13, 19, 20, 22, 30];

@@ -14,7 +14,9 @@
 //!   `trajectory.log` format ([`camera`]);
 //! - point clouds and PLY I/O ([`cloud`], [`ply`]);
 //! - the `iternet-rgbd` dataset layout and the plain `rgb/ depth/ label/` layout ([`dataset`]);
-//! - atomic output files ([`atomic`]): every writer writes a temporary file and renames it.
+//! - atomic output files ([`atomic`]): every writer writes a temporary file and renames it;
+//!   stale temporaries of killed runs are recognised by their owner's process id;
+//! - whole output directories ([`outdir`]): assembled aside, marked, replaced only if marked.
 //!
 //! It deliberately knows nothing of geometry algorithms, networks or metrics.
 //!
@@ -36,6 +38,7 @@ pub mod error;
 pub mod image_buf;
 pub mod io;
 pub mod labels;
+pub mod outdir;
 pub mod ply;
 pub mod reference;
 pub mod viz;

@@ -5,7 +5,9 @@
 //! - [`seg`]: one confusion matrix over a whole set → pixel accuracy, mean accuracy, mean IoU,
 //!   frequency-weighted IoU and per-class figures, for NYU-40 or the 13-class grouping;
 //! - [`recon`]: accuracy / completeness / precision / recall / F-score of a reconstructed cloud
-//!   against a ground-truth cloud at a distance threshold τ.
+//!   against a ground-truth cloud at a distance threshold τ;
+//! - [`registration`]: rotation / translation error of estimated poses, the success rule
+//!   (< 5°, < 0.1 m) and statistics in which every view counts.
 //!
 //! Every result serialises to JSON with the keys the CLI documents and renders as a text table.
 //! This crate computes numbers only: it reads no files and knows nothing of networks.
@@ -24,6 +26,7 @@
 
 pub mod depth;
 pub mod recon;
+pub mod registration;
 pub mod seg;
 pub mod table;
 

@@ -75,7 +75,13 @@ pub fn run_ablation(
         cause,
     };
     let (dataset, frames) = crate::data::open_split(root, split)?;
-    let iterations = iterations.max(1);
+    if iterations == 0 {
+        return Err(NetError::Input(
+            "the ablation needs K ≥ 1 iterations (F-S and F-D differ from F only after \
+             iteration 0)"
+                .into(),
+        ));
+    }
     let mut per_iteration: Vec<Accumulator> =
         (0..=iterations).map(|_| Accumulator::new()).collect();
     let mut no_sem = Accumulator::new();

@@ -504,6 +504,9 @@ fn add_predicted_hha(model: &IterNet, samples: &mut [Sample]) -> Result<(), NetE
 /// Starts (`resume = false`, `run` must not hold a run) or resumes a training run and trains
 /// until every stage is done or `cancel` is set (then returns [`NetError::Interrupted`] with
 /// every finished epoch saved).
+/// The smallest batch [`train`] accepts (batch normalisation needs two samples).
+pub const MIN_BATCH: usize = 2;
+
 pub fn train(
     run: &Path,
     options: Option<TrainOptions>,
@@ -516,6 +519,14 @@ pub fn train(
         path: path.to_path_buf(),
         cause: e.to_string(),
     };
+    if let Some(o) = &options
+        && o.batch < MIN_BATCH
+    {
+        return Err(NetError::Input(format!(
+            "batch size {}: must be at least {MIN_BATCH} (batch normalisation needs two samples)",
+            o.batch
+        )));
+    }
     let state_path = run.join("state.json");
     let mut state = if state_path.exists() {
         if !resume {
@@ -602,7 +613,14 @@ pub fn train(
             })?;
         }
         let epochs = options.epochs_of(stage);
-        let batch = options.batch.max(2).min(train_set.len().max(2));
+        let batch = options.batch.min(train_set.len().max(MIN_BATCH));
+        if batch < options.batch {
+            tracing::warn!(
+                "{} training frames: batches of {batch} instead of {}",
+                train_set.len(),
+                options.batch
+            );
+        }
         let batches = train_set.len() / batch;
         if batches == 0 {
             return Err(NetError::Data {

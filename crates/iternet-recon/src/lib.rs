@@ -29,7 +29,7 @@ use iternet_core::{Intrinsics, PointCloud, Pose, RgbImage};
 use iternet_geometry::backproject::{backproject, remove_flying_pixels};
 use iternet_geometry::voxel::voxel_downsample;
 use iternet_net::{InferenceOptions, IterNet, Iteration};
-use iternet_register::evaluate::MethodSpec;
+use iternet_register::MethodSpec;
 use iternet_register::fusion::{PipelineConfig, PipelineResult, register_views};
 use serde::Serialize;
 
@@ -275,7 +275,10 @@ pub fn load_model(choice: &ModelChoice) -> Result<(IterNet, String), ReconError>
 }
 
 impl Reconstructor {
+    /// Loads the model of `config`; a configuration the pipeline cannot honour (K = 0) is an
+    /// error.
     pub fn new(config: ReconstructConfig) -> Result<Self, ReconError> {
+        Self::check_config(&config)?;
         let t = Instant::now();
         let (model, model_name) = load_model(&config.model)?;
         Ok(Reconstructor {
@@ -287,13 +290,31 @@ impl Reconstructor {
     }
 
     /// A reconstructor around an already loaded model.
-    pub fn with_model(model: IterNet, model_name: String, config: ReconstructConfig) -> Self {
-        Reconstructor {
+    pub fn with_model(
+        model: IterNet,
+        model_name: String,
+        config: ReconstructConfig,
+    ) -> Result<Self, ReconError> {
+        Self::check_config(&config)?;
+        Ok(Reconstructor {
             model,
             model_name,
             config,
             load_seconds: 0.0,
+        })
+    }
+
+    /// K ≥ 1: the point cloud takes its labels from the last iteration, and iteration 0 has
+    /// none.
+    fn check_config(config: &ReconstructConfig) -> Result<(), ReconError> {
+        if config.iterations == 0 {
+            return Err(ReconError::Input(
+                "iterations (K) must be at least 1: labels come from the first segmentation \
+                 round"
+                    .into(),
+            ));
         }
+        Ok(())
     }
 
     pub fn model(&self) -> &IterNet {
@@ -366,7 +387,7 @@ impl Reconstructor {
         };
         let mut outputs = Vec::with_capacity(views.len());
         let options = InferenceOptions {
-            iterations: self.config.iterations.max(1),
+            iterations: self.config.iterations,
             ..Default::default()
         };
         for (i, v) in views.iter().enumerate() {
@@ -467,7 +488,9 @@ impl Reconstruction {
     /// Writes every output into `dir`: `scene.ply`, optional `classes/CLASS.ply`, `poses.json`,
     /// `views/NAME_*.png`, `summary.json` and `report.html`. Everything is written into a
     /// temporary sibling directory first and renamed at the end, so `dir` is either complete or
-    /// absent. An existing `dir` is an error unless `force`.
+    /// absent. An existing `dir` is an error unless `force`, and even then it is replaced only
+    /// if it is an output directory of this tool (or empty; see [`iternet_core::outdir`]):
+    /// anything else is refused and nothing is deleted.
     pub fn write(&self, dir: &Path, force: bool) -> Result<serde_json::Value, ReconError> {
         self.write_with(dir, force, &WriteOptions::default())
     }
@@ -493,6 +516,8 @@ pub struct WriteOptions {
     pub title: Option<String>,
     /// A note shown at the top of the report.
     pub note: Option<String>,
+    /// The command recorded in the output directory's marker (default `reconstruct`).
+    pub command: Option<String>,
 }
 
 fn write_json(path: &Path, value: &serde_json::Value) -> Result<(), ReconError> {

@@ -13,6 +13,7 @@ use image::ImageEncoder;
 use iternet_core::camera::pose_to_rows;
 use iternet_core::io;
 use iternet_core::labels;
+use iternet_core::outdir;
 use iternet_core::ply::{PlyFormat, write_ply};
 use iternet_core::{DepthMap, LabelMap, PointCloud, RgbImage};
 use iternet_net::Iteration;
@@ -145,21 +146,14 @@ pub fn write_outputs(
     force: bool,
     opts: &WriteOptions,
 ) -> Result<serde_json::Value, ReconError> {
-    if dir.exists() && !force {
-        return Err(ReconError::Output {
-            path: dir.to_path_buf(),
-            cause: "exists; pass --force to replace it or choose another --out".into(),
-        });
+    outdir::check_replaceable(dir, force)?;
+    for stale in outdir::remove_stale(dir)? {
+        tracing::info!("removed {} left by a killed run", stale.display());
     }
-    let name = dir
-        .file_name()
-        .map_or_else(|| "out".into(), |n| n.to_string_lossy().into_owned());
-    let tmp = dir.with_file_name(format!(".{name}.tmp-{}", std::process::id()));
-    if tmp.exists() {
-        std::fs::remove_dir_all(&tmp).map_err(io_err(&tmp))?;
-    }
-    std::fs::create_dir_all(tmp.join("views")).map_err(io_err(&tmp))?;
-    let result = write_into(r, &tmp, opts);
+    let tmp = outdir::create_temp(dir, opts.command.as_deref().unwrap_or("reconstruct"))?;
+    let result = std::fs::create_dir_all(tmp.join("views"))
+        .map_err(io_err(&tmp))
+        .and_then(|()| write_into(r, &tmp, opts));
     let summary = match result {
         Ok(s) => s,
         Err(e) => {
@@ -167,10 +161,7 @@ pub fn write_outputs(
             return Err(e);
         }
     };
-    if dir.exists() {
-        std::fs::remove_dir_all(dir).map_err(io_err(dir))?;
-    }
-    std::fs::rename(&tmp, dir).map_err(io_err(dir))?;
+    outdir::commit(&tmp, dir, force)?;
     Ok(summary)
 }
 

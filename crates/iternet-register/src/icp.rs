@@ -94,6 +94,8 @@ pub struct RegistrationResult {
 /// A target prepared once for repeated queries.
 pub struct Target<'a> {
     cloud: &'a PointCloud,
+    /// The method it was prepared for.
+    method: Method,
     index: PointIndex,
     labels: Option<LabelIndex>,
     normals: Option<Vec<Vector3<f32>>>,
@@ -122,9 +124,27 @@ impl<'a> Target<'a> {
         };
         Target {
             cloud,
+            method,
             index: PointIndex::new(&cloud.points),
             labels,
             normals,
+        }
+    }
+}
+
+impl Target<'_> {
+    /// The method this target was prepared for.
+    pub fn method(&self) -> Method {
+        self.method
+    }
+
+    /// Whether the target holds what `method` needs: the per-label index for 7D, normals for
+    /// point-to-plane (the other methods need only the spatial index every target has).
+    pub fn supports(&self, method: Method) -> bool {
+        match method {
+            Method::SevenD => self.labels.is_some(),
+            Method::PointToPlane => self.normals.is_some(),
+            Method::ColorOnly | Method::PointToPoint => true,
         }
     }
 }
@@ -194,6 +214,12 @@ pub fn register_prepared(
     cfg: &IcpConfig,
     method: Method,
 ) -> Result<RegistrationResult, RegisterError> {
+    if !t.supports(method) {
+        return Err(RegisterError::TargetMethod {
+            prepared: t.method,
+            requested: method,
+        });
+    }
     if source.len() < cfg.min_correspondences || t.cloud.len() < cfg.min_correspondences {
         return Err(RegisterError::Degenerate(format!(
             "{} source and {} target points (need ≥ {})",
@@ -335,10 +361,10 @@ fn point_to_plane_step(
     pose: &Pose,
     pairs: &[(usize, usize)],
 ) -> Result<Pose, RegisterError> {
-    let normals = t
-        .normals
-        .as_ref()
-        .expect("point-to-plane target has normals");
+    let normals = t.normals.as_ref().ok_or(RegisterError::TargetMethod {
+        prepared: t.method,
+        requested: Method::PointToPlane,
+    })?;
     let (mut ata, mut atb) = (Matrix6::<f64>::zeros(), Vector6::<f64>::zeros());
     for &(i, j) in pairs {
         let p = (pose * source.points[i].cast::<f64>()).coords;
@@ -364,6 +390,26 @@ fn point_to_plane_step(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_target_prepared_for_another_method_is_an_error_not_a_panic() {
+        let target = corner(20);
+        let source = target.transformed(&Pose::translation(0.01, 0.0, 0.0));
+        let cfg = IcpConfig::default();
+        let t = Target::new(&target, Method::PointToPoint);
+        for m in [Method::PointToPlane, Method::SevenD] {
+            let err = register_prepared(&source, &t, &Pose::identity(), &cfg, m).unwrap_err();
+            assert!(
+                matches!(err, RegisterError::TargetMethod { prepared: Method::PointToPoint, requested } if requested == m),
+                "{err}"
+            );
+        }
+        // Methods that need only the spatial index work on any target.
+        let t = Target::new(&target, Method::SevenD);
+        assert!(
+            register_prepared(&source, &t, &Pose::identity(), &cfg, Method::PointToPoint).is_ok()
+        );
+    }
 
     /// A box-shaped room corner with floor (label 2) and two walls (label 1), textured.
     pub(crate) fn corner(n: usize) -> PointCloud {

@@ -11,8 +11,14 @@
 //!   of DESIGN §4.
 //! - [`fusion`]: the local stage (per-label refinement from the global pose, with guards for
 //!   small or degenerate subsets) and fusion by averaging overlapping same-label points.
+//! - [`method`]: the named methods of the comparison ([`MethodSpec`]: the paper's method and
+//!   its baselines) as pipeline settings.
+//! - [`corrupt`]: the monocular-depth corruption model used by registration experiments.
 //!
-//! The crate knows nothing of networks or files.
+//! The crate knows nothing of networks or files: it works on in-memory [`PointCloud`]s
+//! (datasets, ground truth and the experiment harness live in `iternet-experiments`).
+//!
+//! [`PointCloud`]: iternet_core::PointCloud
 //!
 //! ```
 //! use iternet_core::{PointCloud, Pose};
@@ -33,12 +39,14 @@
 //! ```
 
 pub mod corrupt;
-pub mod evaluate;
 pub mod features;
 pub mod filter;
 pub mod fusion;
 pub mod global;
 pub mod icp;
+pub mod method;
+
+pub use method::MethodSpec;
 
 /// Errors of registration.
 #[derive(Debug, thiserror::Error)]
@@ -46,4 +54,16 @@ pub enum RegisterError {
     /// Too few points or correspondences, or a degenerate configuration.
     #[error("cannot register: {0}")]
     Degenerate(String),
+    /// A [`icp::Target`] prepared for one method was used with a method that needs more (the
+    /// per-label index of 7D, the normals of point-to-plane).
+    #[error(
+        "the target was prepared for {} ICP and lacks what {} ICP needs; prepare it with \
+         Target::new(cloud, method) for that method",
+        prepared.name(),
+        requested.name()
+    )]
+    TargetMethod {
+        prepared: icp::Method,
+        requested: icp::Method,
+    },
 }

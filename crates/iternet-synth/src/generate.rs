@@ -13,7 +13,7 @@ use crate::denoise::{DenoiseSettings, auto_exposure, denoise, tonemap};
 use crate::gt::sample_surfaces;
 use crate::layout::{RoomType, generate as generate_layout};
 use crate::render::{RenderScene, RenderSettings};
-use iternet_core::atomic::{read_json, write_json_atomic};
+use iternet_core::atomic::{read_json, remove_stale_temporaries, write_json_atomic};
 use iternet_core::camera::Camera;
 use iternet_core::dataset::{DatasetInfo, Frame, SceneInfo, write_info};
 use iternet_core::io::{write_gray_png, write_rgb_png, write_u16_png};
@@ -192,6 +192,8 @@ pub fn prepare(out: &Path, config: &SynthConfig) -> Result<(), SynthError> {
                 existing.generator
             )));
         }
+        // A dataset of ours: temporaries of killed runs (dead process ids) can go.
+        remove_stale_temporaries(out, None)?;
         return Ok(());
     }
     if out.exists()
@@ -230,6 +232,9 @@ pub fn generate_scene(
     on_view: &(dyn Fn(ViewEvent) + Sync),
 ) -> Result<(), SynthError> {
     let dir = out.join("scenes").join(scene_id(k));
+    // A killed run leaves `.NAME.<pid>.tmp` files behind; those of dead processes go (a live
+    // shard's are kept).
+    remove_stale_temporaries(&dir, None)?;
     let (seed, room) = scene_seed(config.seed, k);
     let layout = generate_layout(seed, room);
     let scene = RenderScene::new(&layout.geometry);
@@ -284,6 +289,7 @@ pub fn generate_scene(
     }
     for (v, pose) in views.poses.iter().enumerate() {
         let view_dir = dir.join("views").join(format!("{v:02}"));
+        remove_stale_temporaries(&view_dir, None)?;
         if view_dir.join("camera.json").exists() {
             on_view(ViewEvent {
                 scene: k,

@@ -13,6 +13,57 @@ use iternet_core::labels;
 use iternet_geometry::SplitMix64;
 use std::f32::consts::{FRAC_PI_2, PI};
 
+/// The NYU-40 id of a class name, checked at compile time: a misspelt name does not build.
+macro_rules! class {
+    ($name:literal) => {{
+        const ID: u8 = labels::id_const($name);
+        ID
+    }};
+}
+
+/// Optional extras of a room ([`place_extras`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Extra {
+    Picture,
+    Mirror,
+    Shelves,
+    FloorMat,
+    Bag,
+    Box,
+    /// A free-standing prop (vase, plant pot) on the floor.
+    OtherPropFloor,
+    Chair,
+    OtherFurniture,
+    /// A floor lamp (also a light).
+    LampFloor,
+}
+
+/// Small objects placed on supporting surfaces ([`add_small`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Small {
+    Lamp,
+    Paper,
+    Books,
+    Box,
+    Television,
+    Towel,
+    OtherProp,
+}
+
+impl Small {
+    fn class_id(self) -> u8 {
+        match self {
+            Small::Lamp => class!("lamp"),
+            Small::Paper => class!("paper"),
+            Small::Books => class!("books"),
+            Small::Box => class!("box"),
+            Small::Television => class!("television"),
+            Small::Towel => class!("towel"),
+            Small::OtherProp => class!("otherprop"),
+        }
+    }
+}
+
 /// Room types of the generator.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum RoomType {
@@ -780,10 +831,8 @@ fn build_shell(b: &mut Builder, polygon: &[[f32; 2]], room: RoomType) {
     } else {
         vec![[0.0, 0.0, w, d]]
     };
-    let floor_id =
-        b.g.add_instance(labels::id_of("floor").unwrap(), P3::origin(), 0.0);
-    let ceil_id =
-        b.g.add_instance(labels::id_of("ceiling").unwrap(), P3::origin(), 0.0);
+    let floor_id = b.g.add_instance(class!("floor"), P3::origin(), 0.0);
+    let ceil_id = b.g.add_instance(class!("ceiling"), P3::origin(), 0.0);
     let (fm, cm) = (b.palette.floor, b.palette.ceiling);
     for r in &rects {
         let (sx, sy) = (r[2] - r[0], r[3] - r[1]);
@@ -806,7 +855,11 @@ fn build_shell(b: &mut Builder, polygon: &[[f32; 2]], room: RoomType) {
         let z = if class == "floor" { 0.0 } else { h as f64 };
         b.objects.push(SceneObject {
             id,
-            class: labels::id_of(class).unwrap(),
+            class: if class == "floor" {
+                class!("floor")
+            } else {
+                class!("ceiling")
+            },
             class_name: class.into(),
             obb: OrientedBox {
                 center: [w as f64 / 2.0, d as f64 / 2.0, z],
@@ -843,7 +896,7 @@ fn build_shell(b: &mut Builder, polygon: &[[f32; 2]], room: RoomType) {
         let y = wall.a[1] + wall.dir[1] * sm + wall.inward[1] * 0.022;
         let yaw = wall.inward[1].atan2(wall.inward[0]) - FRAC_PI_2;
         // Local −y is the room side for parts: flip so the handle faces the room.
-        b.add_object(labels::id_of("door").unwrap(), &parts, x, y, 0.0, yaw + PI);
+        b.add_object(class!("door"), &parts, x, y, 0.0, yaw + PI);
         // Keep the swing area clear.
         let fx = wall.a[0] + wall.dir[0] * sm + wall.inward[0] * 0.5;
         let fy = wall.a[1] + wall.dir[1] * sm + wall.inward[1] * 0.5;
@@ -878,7 +931,7 @@ fn build_shell(b: &mut Builder, polygon: &[[f32; 2]], room: RoomType) {
     for wi in 0..n_walls {
         let wall = b.walls[wi].clone();
         let wall_id = b.g.add_instance(
-            labels::id_of("wall").unwrap(),
+            class!("wall"),
             P3::new(wall.a[0], wall.a[1], 0.0),
             wall.dir[1].atan2(wall.dir[0]),
         );
@@ -940,7 +993,7 @@ fn build_shell(b: &mut Builder, polygon: &[[f32; 2]], room: RoomType) {
             let depth = 0.12;
             let out = V3::new(-wall.inward[0] * depth, -wall.inward[1] * depth, 0.0);
             let win_id = b.g.add_instance(
-                labels::id_of("window").unwrap(),
+                class!("window"),
                 origin(s0, z0),
                 wall.dir[1].atan2(wall.dir[0]),
             );
@@ -1024,7 +1077,7 @@ fn build_shell(b: &mut Builder, polygon: &[[f32; 2]], room: RoomType) {
                     let x = wall.a[0] + wall.dir[0] * s + wall.inward[0] * 0.1;
                     let y = wall.a[1] + wall.dir[1] * s + wall.inward[1] * 0.1;
                     let yaw = wall.inward[1].atan2(wall.inward[0]) - FRAC_PI_2;
-                    b.add_object(labels::id_of("curtain").unwrap(), &parts, x, y, bottom, yaw);
+                    b.add_object(class!("curtain"), &parts, x, y, bottom, yaw);
                     if bottom < 0.1 {
                         let fp = footprint(x, y, cw, 0.1, yaw);
                         b.mark(fp, 2, top);
@@ -1047,14 +1100,7 @@ fn build_shell(b: &mut Builder, polygon: &[[f32; 2]], room: RoomType) {
                     drop / 2.0,
                     paint,
                 )];
-                b.add_object(
-                    labels::id_of("blinds").unwrap(),
-                    &parts,
-                    x,
-                    y,
-                    z1 - drop,
-                    yaw,
-                );
+                b.add_object(class!("blinds"), &parts, x, y, z1 - drop, yaw);
             }
             // A radiator (other structure) under some windows.
             if b.chance(0.3) && z0 > 0.6 {
@@ -1067,14 +1113,7 @@ fn build_shell(b: &mut Builder, polygon: &[[f32; 2]], room: RoomType) {
                 let yaw = wall.inward[1].atan2(wall.inward[0]) - FRAC_PI_2;
                 if b.spot_at(x, y, rw, 0.1, 0.6, yaw, 1) {
                     let parts = vec![part(0.0, 0.0, 0.35, rw / 2.0, 0.04, 0.25, metal)];
-                    b.add_object(
-                        labels::id_of("otherstructure").unwrap(),
-                        &parts,
-                        x,
-                        y,
-                        0.0,
-                        yaw,
-                    );
+                    b.add_object(class!("otherstructure"), &parts, x, y, 0.0, yaw);
                 }
             }
         }
@@ -1096,14 +1135,7 @@ fn build_shell(b: &mut Builder, polygon: &[[f32; 2]], room: RoomType) {
         let panel = b.palette.panel;
         let parts = vec![part(0.0, 0.0, -0.015, lw / 2.0, ld / 2.0, 0.015, panel)];
         let id = b.g.instances.len() as u32 + 1;
-        b.add_object(
-            labels::id_of("lamp").unwrap(),
-            &parts,
-            px,
-            py,
-            h - 0.001,
-            0.0,
-        );
+        b.add_object(class!("lamp"), &parts, px, py, h - 0.001, 0.0);
         b.lights
             .push(serde_json::json!({"type": "ceiling_panel", "instance": id, "size": [lw, ld]}));
     }
@@ -1119,28 +1151,27 @@ fn add_books(b: &mut Builder, surface: usize, n: usize) {
         if let Some((x, y, z, yaw)) = b.place_on_surface(surface, bw, bd) {
             let m = b.pick(&b.palette.book.clone());
             let parts = vec![part(0.0, 0.0, bh / 2.0, bw / 2.0, bd / 2.0, bh / 2.0, m)];
-            b.add_object(labels::id_of("books").unwrap(), &parts, x, y, z, yaw);
+            b.add_object(class!("books"), &parts, x, y, z, yaw);
         }
     }
 }
 
-fn add_small(b: &mut Builder, surface: usize, class: &str) {
+fn add_small(b: &mut Builder, surface: usize, class: Small) {
     let (w, d, h, m) = match class {
-        "lamp" => (0.25, 0.25, 0.45, b.palette.lamp_shade),
-        "paper" => (0.21, 0.3, 0.004, b.palette.paper),
-        "books" => (0.17, 0.24, 0.05, b.palette.book[0]),
-        "box" => (0.3, 0.25, 0.2, b.palette.cardboard),
-        "television" => (0.6, 0.18, 0.4, b.palette.screen),
-        "clothes" => (0.4, 0.3, 0.08, b.palette.fabric2),
-        "towel" => (0.3, 0.2, 0.06, b.palette.fabric),
-        _ => (0.12, 0.12, 0.25, b.palette.white_gloss),
+        Small::Lamp => (0.25, 0.25, 0.45, b.palette.lamp_shade),
+        Small::Paper => (0.21, 0.3, 0.004, b.palette.paper),
+        Small::Books => (0.17, 0.24, 0.05, b.palette.book[0]),
+        Small::Box => (0.3, 0.25, 0.2, b.palette.cardboard),
+        Small::Television => (0.6, 0.18, 0.4, b.palette.screen),
+        Small::Towel => (0.3, 0.2, 0.06, b.palette.fabric),
+        Small::OtherProp => (0.12, 0.12, 0.25, b.palette.white_gloss),
     };
     let Some((x, y, z, yaw)) = b.place_on_surface(surface, w, d) else {
         return;
     };
-    let class_id = labels::id_of(class).unwrap_or(40);
+    let class_id = class.class_id();
     match class {
-        "lamp" => {
+        Small::Lamp => {
             let id = b.g.add_instance(class_id, P3::new(x, y, z), yaw);
             let metal = b.palette.metal;
             b.g.prism(P3::new(x, y, z), 0.07, 0.02, 10, false, metal, id);
@@ -1159,7 +1190,7 @@ fn add_small(b: &mut Builder, surface: usize, class: &str) {
             b.lights
                 .push(serde_json::json!({"type": "lamp", "instance": id}));
         }
-        "television" => {
+        Small::Television => {
             let parts = vec![
                 part(0.0, 0.0, 0.01, 0.12, 0.08, 0.01, b.palette.metal),
                 part(0.0, 0.0, 0.08, 0.02, 0.02, 0.07, b.palette.metal),
@@ -1167,7 +1198,7 @@ fn add_small(b: &mut Builder, surface: usize, class: &str) {
             ];
             b.add_object(class_id, &parts, x, y, z, yaw);
         }
-        "otherprop" => {
+        Small::OtherProp => {
             let id = b.g.add_instance(class_id, P3::new(x, y, z), yaw);
             let r = b.range(0.04, 0.08);
             b.g.prism(P3::new(x, y, z), r, h, 10, false, m, id);
@@ -1191,7 +1222,6 @@ fn add_small(b: &mut Builder, surface: usize, class: &str) {
 
 /// Chooses and places the furniture of a room type.
 fn furnish(b: &mut Builder, room: RoomType) {
-    let id = |n: &str| labels::id_of(n).unwrap();
     let (wood, dark, paint, fabric, fabric2) = (
         b.palette.wood,
         b.palette.dark_wood,
@@ -1235,7 +1265,7 @@ fn furnish(b: &mut Builder, room: RoomType) {
                         fabric,
                     ),
                 ];
-                b.add_object(id("bed"), &parts, x, y, 0.0, yaw);
+                b.add_object(class!("bed"), &parts, x, y, 0.0, yaw);
                 // Pillows near the headboard.
                 let (s, c) = yaw.sin_cos();
                 let n_p = if double { 2 } else { 1 };
@@ -1256,7 +1286,7 @@ fn furnish(b: &mut Builder, room: RoomType) {
                         fabric2,
                     )];
                     b.add_object(
-                        id("pillow"),
+                        class!("pillow"),
                         &parts,
                         x + c * lx - s * ly,
                         y + s * lx + c * ly,
@@ -1268,7 +1298,7 @@ fn furnish(b: &mut Builder, room: RoomType) {
                     let (lx, ly) = (b.range(-0.2, 0.2) * bw, bl * 0.25);
                     let parts = vec![part(0.0, 0.0, 0.04, 0.25, 0.2, 0.04, fabric2)];
                     b.add_object(
-                        id("clothes"),
+                        class!("clothes"),
                         &parts,
                         x + c * lx - s * ly,
                         y + s * lx + c * ly,
@@ -1283,21 +1313,21 @@ fn furnish(b: &mut Builder, room: RoomType) {
                     let (nx, ny) = (x + c * lx - s * ly, y + s * lx + c * ly);
                     if b.spot_at(nx, ny, 0.45, 0.4, 0.55, yaw, 1) {
                         let parts = vec![part(0.0, 0.0, 0.275, 0.22, 0.2, 0.275, dark)];
-                        let fp = b.add_object(id("night stand"), &parts, nx, ny, 0.0, yaw);
+                        let fp = b.add_object(class!("night stand"), &parts, nx, ny, 0.0, yaw);
                         b.add_surface(fp, 0.55, yaw);
                         let si = b.surfaces.len() - 1;
                         if b.chance(0.8) {
-                            add_small(b, si, "lamp");
+                            add_small(b, si, Small::Lamp);
                         }
                         if b.chance(0.4) {
-                            add_small(b, si, "books");
+                            add_small(b, si, Small::Books);
                         }
                     }
                 }
             }
             place_cabinet(
                 b,
-                "cabinet",
+                class!("cabinet"),
                 (0.9, 1.6),
                 0.6,
                 (1.8, 2.1),
@@ -1306,7 +1336,7 @@ fn furnish(b: &mut Builder, room: RoomType) {
             );
             place_cabinet(
                 b,
-                "dresser",
+                class!("dresser"),
                 (0.9, 1.4),
                 0.5,
                 (0.75, 1.0),
@@ -1316,13 +1346,13 @@ fn furnish(b: &mut Builder, room: RoomType) {
             place_extras(
                 b,
                 &[
-                    "picture",
-                    "picture",
-                    "floor mat",
-                    "bag",
-                    "box",
-                    "mirror",
-                    "chair",
+                    Extra::Picture,
+                    Extra::Picture,
+                    Extra::FloorMat,
+                    Extra::Bag,
+                    Extra::Box,
+                    Extra::Mirror,
+                    Extra::Chair,
                 ],
             );
         }
@@ -1335,14 +1365,14 @@ fn furnish(b: &mut Builder, room: RoomType) {
                     part(-sw / 2.0 + 0.08, 0.05, 0.32, 0.08, 0.4, 0.32, fabric),
                     part(sw / 2.0 - 0.08, 0.05, 0.32, 0.08, 0.4, 0.32, fabric),
                 ];
-                b.add_object(id("sofa"), &parts, x, y, 0.0, yaw);
+                b.add_object(class!("sofa"), &parts, x, y, 0.0, yaw);
                 let (s, c) = yaw.sin_cos();
                 for k in 0..b.rng.below(3) + 1 {
                     let lx = (k as f32 - 1.0) * sw * 0.3;
                     let ly = -0.18;
                     let parts = vec![part(0.0, 0.0, 0.18, 0.2, 0.07, 0.18, fabric2)];
                     b.add_object(
-                        id("pillow"),
+                        class!("pillow"),
                         &parts,
                         x + c * lx - s * ly,
                         y + s * lx + c * ly,
@@ -1356,7 +1386,7 @@ fn furnish(b: &mut Builder, room: RoomType) {
                 let (tw, td) = (b.range(0.9, 1.2), b.range(0.5, 0.7));
                 if b.spot_at(tx, ty, tw, td, 0.45, yaw, 1) {
                     let fp = b.add_object(
-                        id("table"),
+                        class!("table"),
                         &table_parts(tw, td, 0.42, 0.04, 0.04, wood),
                         tx,
                         ty,
@@ -1369,7 +1399,7 @@ fn furnish(b: &mut Builder, room: RoomType) {
             }
             if let Some((x, y, yaw)) = b.spot_against_wall(1.4, 0.45, 0.5, 0.5, false) {
                 let fp = b.add_object(
-                    id("cabinet"),
+                    class!("cabinet"),
                     &[part(0.0, 0.0, 0.25, 0.7, 0.22, 0.25, dark)],
                     x,
                     y,
@@ -1378,20 +1408,20 @@ fn furnish(b: &mut Builder, room: RoomType) {
                 );
                 b.add_surface(fp, 0.5, yaw);
                 let si = b.surfaces.len() - 1;
-                add_small(b, si, "television");
-                add_small(b, si, "otherprop");
+                add_small(b, si, Small::Television);
+                add_small(b, si, Small::OtherProp);
             }
             place_bookshelf(b, &mut supports);
             place_extras(
                 b,
                 &[
-                    "chair",
-                    "picture",
-                    "picture",
-                    "floor mat",
-                    "otherfurniture",
-                    "lamp_floor",
-                    "shelves",
+                    Extra::Chair,
+                    Extra::Picture,
+                    Extra::Picture,
+                    Extra::FloorMat,
+                    Extra::OtherFurniture,
+                    Extra::LampFloor,
+                    Extra::Shelves,
                 ],
             );
         }
@@ -1401,7 +1431,7 @@ fn furnish(b: &mut Builder, room: RoomType) {
                 let cw = b.range(1.8, 3.0);
                 if let Some((x, y, yaw)) = b.spot_against_wall(cw, 0.62, 0.92, 0.9, true) {
                     let parts = vec![part(0.0, 0.0, 0.43, cw / 2.0, 0.29, 0.43, paint)];
-                    b.add_object(id("cabinet"), &parts, x, y, 0.0, yaw);
+                    b.add_object(class!("cabinet"), &parts, x, y, 0.0, yaw);
                     let top = vec![part(
                         0.0,
                         0.01,
@@ -1411,33 +1441,40 @@ fn furnish(b: &mut Builder, room: RoomType) {
                         0.02,
                         b.palette.glass_frame,
                     )];
-                    let fp = b.add_object(id("counter"), &top, x, y, 0.86, yaw);
+                    let fp = b.add_object(class!("counter"), &top, x, y, 0.86, yaw);
                     b.add_surface(fp, 0.9, yaw);
                     let si = b.surfaces.len() - 1;
                     let (s, c) = yaw.sin_cos();
                     let lx = b.range(-0.3, 0.3) * cw;
                     let sink = vec![part(0.0, 0.0, 0.0, 0.3, 0.22, 0.012, metal)];
-                    b.add_object(id("sink"), &sink, x + c * lx, y + s * lx, 0.9, yaw);
-                    add_small(b, si, "box");
-                    add_small(b, si, "otherprop");
-                    add_small(b, si, "towel");
+                    b.add_object(class!("sink"), &sink, x + c * lx, y + s * lx, 0.9, yaw);
+                    add_small(b, si, Small::Box);
+                    add_small(b, si, Small::OtherProp);
+                    add_small(b, si, Small::Towel);
                     // Wall cabinets.
                     let (s2, c2) = (s, c);
                     let ly = -0.29 + 0.18;
                     let parts = vec![part(0.0, 0.0, 0.35, cw / 2.0 - 0.05, 0.17, 0.35, paint)];
-                    b.add_object(id("cabinet"), &parts, x - s2 * ly, y + c2 * ly, 1.45, yaw);
+                    b.add_object(
+                        class!("cabinet"),
+                        &parts,
+                        x - s2 * ly,
+                        y + c2 * ly,
+                        1.45,
+                        yaw,
+                    );
                 }
                 if let Some((x, y, yaw)) = b.spot_against_wall(0.75, 0.72, 1.8, 0.8, true) {
                     let parts = vec![
                         part(0.0, 0.0, 0.9, 0.37, 0.35, 0.9, metal),
                         part(0.3, 0.37, 1.1, 0.015, 0.02, 0.25, white),
                     ];
-                    b.add_object(id("refrigerator"), &parts, x, y, 0.0, yaw);
+                    b.add_object(class!("refrigerator"), &parts, x, y, 0.0, yaw);
                 }
             } else {
                 place_cabinet(
                     b,
-                    "cabinet",
+                    class!("cabinet"),
                     (1.0, 1.6),
                     0.45,
                     (0.8, 1.9),
@@ -1453,7 +1490,7 @@ fn furnish(b: &mut Builder, room: RoomType) {
             };
             if let Some((x, y, yaw)) = b.spot_in_middle(tw, td, 0.75, 0.65) {
                 let fp = b.add_object(
-                    id("table"),
+                    class!("table"),
                     &table_parts(tw, td, 0.75, 0.04, 0.05, wood),
                     x,
                     y,
@@ -1476,7 +1513,7 @@ fn furnish(b: &mut Builder, room: RoomType) {
                         let chair_yaw = if side < 0.0 { yaw } else { yaw + PI };
                         if b.spot_at(cx, cy, 0.45, 0.45, 0.9, chair_yaw, 1) {
                             b.add_object(
-                                id("chair"),
+                                class!("chair"),
                                 &chair_parts(wood, fabric),
                                 cx,
                                 cy,
@@ -1489,7 +1526,13 @@ fn furnish(b: &mut Builder, room: RoomType) {
             }
             place_extras(
                 b,
-                &["picture", "shelves", "lamp_floor", "box", "otherprop_floor"],
+                &[
+                    Extra::Picture,
+                    Extra::Shelves,
+                    Extra::LampFloor,
+                    Extra::Box,
+                    Extra::OtherPropFloor,
+                ],
             );
         }
         RoomType::Office | RoomType::Study => {
@@ -1503,7 +1546,7 @@ fn furnish(b: &mut Builder, room: RoomType) {
                 if let Some((x, y, yaw)) = b.spot_against_wall(dw, 0.65, 0.75, 0.8, false) {
                     let top = if b.chance(0.5) { wood } else { white };
                     let fp = b.add_object(
-                        id("desk"),
+                        class!("desk"),
                         &table_parts(dw, 0.65, 0.75, 0.03, 0.04, top),
                         x,
                         y,
@@ -1512,19 +1555,19 @@ fn furnish(b: &mut Builder, room: RoomType) {
                     );
                     b.add_surface(fp, 0.75, yaw);
                     let si = b.surfaces.len() - 1;
-                    add_small(b, si, "television");
-                    add_small(b, si, "paper");
-                    add_small(b, si, "paper");
+                    add_small(b, si, Small::Television);
+                    add_small(b, si, Small::Paper);
+                    add_small(b, si, Small::Paper);
                     if b.chance(0.6) {
-                        add_small(b, si, "lamp");
+                        add_small(b, si, Small::Lamp);
                     }
-                    add_small(b, si, "books");
+                    add_small(b, si, Small::Books);
                     let (s, c) = yaw.sin_cos();
                     let ly = 0.55;
                     let (cx, cy) = (x - s * ly, y + c * ly);
                     if b.spot_at(cx, cy, 0.5, 0.5, 0.95, yaw + PI, 1) {
                         b.add_object(
-                            id("chair"),
+                            class!("chair"),
                             &chair_parts(metal, screen),
                             cx,
                             cy,
@@ -1541,11 +1584,11 @@ fn furnish(b: &mut Builder, room: RoomType) {
             if room == RoomType::Office {
                 if let Some((wi, s)) = b.spot_on_wall(1.5, 1.0, 1.0) {
                     let parts = vec![part(0.0, 0.0, 0.5, 0.75, 0.01, 0.5, white)];
-                    b.mount(id("whiteboard"), wi, s, 1.0, 1.5, 1.0, 0.02, parts);
+                    b.mount(class!("whiteboard"), wi, s, 1.0, 1.5, 1.0, 0.02, parts);
                 }
                 place_cabinet(
                     b,
-                    "cabinet",
+                    class!("cabinet"),
                     (0.5, 0.9),
                     0.5,
                     (0.7, 1.3),
@@ -1556,13 +1599,13 @@ fn furnish(b: &mut Builder, room: RoomType) {
             place_extras(
                 b,
                 &[
-                    "picture",
-                    "box",
-                    "box",
-                    "bag",
-                    "otherfurniture",
-                    "shelves",
-                    "floor mat",
+                    Extra::Picture,
+                    Extra::Box,
+                    Extra::Box,
+                    Extra::Bag,
+                    Extra::OtherFurniture,
+                    Extra::Shelves,
+                    Extra::FloorMat,
                 ],
             );
         }
@@ -1573,13 +1616,13 @@ fn furnish(b: &mut Builder, room: RoomType) {
                     part(0.0, 0.0, 0.42, 0.2, 0.3, 0.03, white),
                     part(0.0, -0.27, 0.6, 0.2, 0.08, 0.2, white),
                 ];
-                b.add_object(id("toilet"), &parts, x, y, 0.0, yaw);
+                b.add_object(class!("toilet"), &parts, x, y, 0.0, yaw);
             }
             if let Some((x, y, yaw)) = b.spot_against_wall(0.8, 0.5, 0.85, 0.6, false) {
                 let parts = vec![part(0.0, 0.0, 0.4, 0.4, 0.24, 0.4, paint)];
-                b.add_object(id("cabinet"), &parts, x, y, 0.0, yaw);
+                b.add_object(class!("cabinet"), &parts, x, y, 0.0, yaw);
                 let parts = vec![part(0.0, 0.0, 0.04, 0.28, 0.2, 0.04, white)];
-                b.add_object(id("sink"), &parts, x, y, 0.8, yaw);
+                b.add_object(class!("sink"), &parts, x, y, 0.8, yaw);
                 // Mirror above.
                 let wall_idx = nearest_wall(b, x, y);
                 if let Some(wi) = wall_idx {
@@ -1588,7 +1631,7 @@ fn furnish(b: &mut Builder, room: RoomType) {
                     if z0 + 0.7 < b.height - 0.05 {
                         b.walls[wi].mounted.push([s - 0.3, s + 0.3, z0, z0 + 0.7]);
                         let parts = vec![part(0.0, 0.0, 0.35, 0.3, 0.01, 0.35, b.palette.metal)];
-                        b.mount(id("mirror"), wi, s, z0, 0.6, 0.7, 0.02, parts);
+                        b.mount(class!("mirror"), wi, s, z0, 0.6, 0.7, 0.02, parts);
                     }
                 }
             }
@@ -1600,7 +1643,7 @@ fn furnish(b: &mut Builder, room: RoomType) {
                     part(-0.77, 0.0, 0.29, 0.03, 0.37, 0.26, white),
                     part(0.77, 0.0, 0.29, 0.03, 0.37, 0.26, white),
                 ];
-                b.add_object(id("bathtub"), &parts, x, y, 0.0, yaw);
+                b.add_object(class!("bathtub"), &parts, x, y, 0.0, yaw);
                 if b.chance(0.7) {
                     let (s, c) = yaw.sin_cos();
                     let ly = 0.36;
@@ -1615,7 +1658,7 @@ fn furnish(b: &mut Builder, room: RoomType) {
                         fabric2,
                     )];
                     b.add_object(
-                        id("shower curtain"),
+                        class!("shower curtain"),
                         &parts,
                         x - s * ly - c * 0.2,
                         y + c * ly - s * 0.2,
@@ -1626,14 +1669,14 @@ fn furnish(b: &mut Builder, room: RoomType) {
             }
             if let Some((wi, s)) = b.spot_on_wall(0.45, 0.6, 1.0) {
                 let parts = vec![part(0.0, 0.0, 0.3, 0.22, 0.02, 0.3, fabric)];
-                b.mount(id("towel"), wi, s, 1.0, 0.45, 0.6, 0.04, parts);
+                b.mount(class!("towel"), wi, s, 1.0, 0.45, 0.6, 0.04, parts);
             }
-            place_extras(b, &["floor mat", "otherprop_floor", "shelves"]);
+            place_extras(b, &[Extra::FloorMat, Extra::OtherPropFloor, Extra::Shelves]);
         }
     }
     // Something on the supporting surfaces collected above.
     for si in supports {
-        for class in ["otherprop", "books", "box", "paper"] {
+        for class in [Small::OtherProp, Small::Books, Small::Box, Small::Paper] {
             if b.chance(0.35) {
                 add_small(b, si, class);
             }
@@ -1670,7 +1713,7 @@ fn project_on_wall(w: &Wall, x: f32, y: f32) -> f32 {
 
 fn place_cabinet(
     b: &mut Builder,
-    class: &str,
+    class: u8,
     width: (f32, f32),
     depth: f32,
     height: (f32, f32),
@@ -1685,7 +1728,7 @@ fn place_cabinet(
             part(0.0, 0.0, h / 2.0, w / 2.0, depth / 2.0, h / 2.0, m),
             part(0.0, depth / 2.0 + 0.01, h * 0.6, 0.08, 0.01, 0.01, handle),
         ];
-        let fp = b.add_object(labels::id_of(class).unwrap(), &parts, x, y, 0.0, yaw);
+        let fp = b.add_object(class, &parts, x, y, 0.0, yaw);
         if h < 1.3 {
             b.add_surface(fp, h, yaw);
             supports.push(b.surfaces.len() - 1);
@@ -1717,7 +1760,7 @@ fn place_bookshelf(b: &mut Builder, _supports: &mut [usize]) {
             let z = k as f32 * (h - 0.02) / shelves as f32 + 0.01;
             parts.push(part(0.0, 0.0, z, w / 2.0 - 0.02, depth / 2.0, 0.01, m));
         }
-        b.add_object(labels::id_of("bookshelf").unwrap(), &parts, x, y, 0.0, yaw);
+        b.add_object(class!("bookshelf"), &parts, x, y, 0.0, yaw);
         let (s, c) = yaw.sin_cos();
         for k in 0..shelves {
             let z = k as f32 * (h - 0.02) / shelves as f32 + 0.02;
@@ -1728,21 +1771,20 @@ fn place_bookshelf(b: &mut Builder, _supports: &mut [usize]) {
             let n = 3 + b.rng.below(10);
             add_books(b, si, n);
             if b.chance(0.3) {
-                add_small(b, si, "box");
+                add_small(b, si, Small::Box);
             }
         }
     }
 }
 
 /// Optional extras of a room: wall art, rugs, bags, boxes, chairs, lamps, shelves.
-fn place_extras(b: &mut Builder, kinds: &[&str]) {
-    let id = |n: &str| labels::id_of(n).unwrap();
+fn place_extras(b: &mut Builder, kinds: &[Extra]) {
     for &kind in kinds {
         if !b.chance(0.75) {
             continue;
         }
         match kind {
-            "picture" => {
+            Extra::Picture => {
                 let (w, h) = (b.range(0.35, 1.0), b.range(0.3, 0.8));
                 let z0 = b.range(1.2, 1.6);
                 if let Some((wi, s)) = b.spot_on_wall(w, h, z0) {
@@ -1760,19 +1802,19 @@ fn place_extras(b: &mut Builder, kinds: &[&str]) {
                             art,
                         ),
                     ];
-                    b.mount(id("picture"), wi, s, z0, w, h, 0.03, parts);
+                    b.mount(class!("picture"), wi, s, z0, w, h, 0.03, parts);
                 }
             }
-            "mirror" => {
+            Extra::Mirror => {
                 let (w, h) = (b.range(0.4, 0.7), b.range(0.6, 1.2));
                 let z0 = b.range(0.9, 1.2);
                 if let Some((wi, s)) = b.spot_on_wall(w, h, z0) {
                     let m = b.palette.metal;
                     let parts = vec![part(0.0, 0.0, h / 2.0, w / 2.0, 0.01, h / 2.0, m)];
-                    b.mount(id("mirror"), wi, s, z0, w, h, 0.02, parts);
+                    b.mount(class!("mirror"), wi, s, z0, w, h, 0.02, parts);
                 }
             }
-            "shelves" => {
+            Extra::Shelves => {
                 let w = b.range(0.6, 1.2);
                 let z0 = b.range(1.2, 1.6);
                 if let Some((wi, s)) = b.spot_on_wall(w, 0.6, z0) {
@@ -1781,7 +1823,7 @@ fn place_extras(b: &mut Builder, kinds: &[&str]) {
                         part(0.0, 0.0, 0.01, w / 2.0, 0.11, 0.01, m),
                         part(0.0, 0.0, 0.35, w / 2.0, 0.11, 0.01, m),
                     ];
-                    b.mount(id("shelves"), wi, s, z0, w, 0.6, 0.22, parts);
+                    b.mount(class!("shelves"), wi, s, z0, w, 0.6, 0.22, parts);
                     let wall = b.walls[wi].clone();
                     let yaw = wall.inward[1].atan2(wall.inward[0]) - FRAC_PI_2;
                     let cx = wall.a[0] + wall.dir[0] * s + wall.inward[0] * 0.112;
@@ -1793,12 +1835,12 @@ fn place_extras(b: &mut Builder, kinds: &[&str]) {
                         let n = b.rng.below(6);
                         add_books(b, si, n);
                         if b.chance(0.5) {
-                            add_small(b, si, "otherprop");
+                            add_small(b, si, Small::OtherProp);
                         }
                     }
                 }
             }
-            "floor mat" => {
+            Extra::FloorMat => {
                 let (w, d) = (b.range(1.0, 2.0), b.range(0.7, 1.4));
                 let (mw, mh) = (b.gw as f32 * GRID, b.gh as f32 * GRID);
                 for _ in 0..30 {
@@ -1808,21 +1850,21 @@ fn place_extras(b: &mut Builder, kinds: &[&str]) {
                     if b.free(fp, 1) {
                         let m = b.palette.fabric2;
                         let parts = vec![part(0.0, 0.0, 0.005, w / 2.0, d / 2.0, 0.005, m)];
-                        b.add_object(id("floor mat"), &parts, x, y, 0.0, 0.0);
+                        b.add_object(class!("floor mat"), &parts, x, y, 0.0, 0.0);
                         break;
                     }
                 }
             }
-            "bag" | "box" | "otherprop_floor" => {
+            Extra::Bag | Extra::Box | Extra::OtherPropFloor => {
                 let (w, d, h) = match kind {
-                    "bag" => (b.range(0.3, 0.45), b.range(0.15, 0.25), b.range(0.3, 0.45)),
-                    "box" => (b.range(0.3, 0.6), b.range(0.3, 0.5), b.range(0.2, 0.45)),
+                    Extra::Bag => (b.range(0.3, 0.45), b.range(0.15, 0.25), b.range(0.3, 0.45)),
+                    Extra::Box => (b.range(0.3, 0.6), b.range(0.3, 0.5), b.range(0.2, 0.45)),
                     _ => (0.25, 0.25, b.range(0.3, 0.8)),
                 };
                 let corner = b.chance(0.5);
                 if let Some((x, y, yaw)) = b.spot_against_wall(w, d, h, 0.0, corner) {
                     match kind {
-                        "otherprop_floor" => {
+                        Extra::OtherPropFloor => {
                             let iid = b.g.add_instance(40, P3::new(x, y, 0.0), 0.0);
                             let m = b.palette.white_gloss;
                             b.g.prism(P3::new(x, y, 0.0), 0.12, h, 10, false, m, iid);
@@ -1838,41 +1880,52 @@ fn place_extras(b: &mut Builder, kinds: &[&str]) {
                             });
                         }
                         _ => {
-                            let m = if kind == "bag" {
+                            let m = if kind == Extra::Bag {
                                 b.palette.fabric
                             } else {
                                 b.palette.cardboard
                             };
                             let parts = vec![part(0.0, 0.0, h / 2.0, w / 2.0, d / 2.0, h / 2.0, m)];
-                            b.add_object(id(kind), &parts, x, y, 0.0, yaw);
+                            b.add_object(
+                                if kind == Extra::Bag {
+                                    class!("bag")
+                                } else {
+                                    class!("box")
+                                },
+                                &parts,
+                                x,
+                                y,
+                                0.0,
+                                yaw,
+                            );
                         }
                     }
                 }
             }
-            "chair" => {
+            Extra::Chair => {
                 if let Some((x, y, yaw)) = b.spot_against_wall(0.5, 0.5, 0.9, 0.4, true) {
                     let (w, f) = (b.palette.wood, b.palette.fabric);
-                    b.add_object(id("chair"), &chair_parts(w, f), x, y, 0.0, yaw);
+                    b.add_object(class!("chair"), &chair_parts(w, f), x, y, 0.0, yaw);
                 }
             }
-            "otherfurniture" => {
+            Extra::OtherFurniture => {
                 let (w, d, h) = (b.range(0.4, 0.6), b.range(0.4, 0.6), b.range(0.4, 0.5));
                 if let Some((x, y, yaw)) = b.spot_in_middle(w, d, h, 0.4) {
                     let m = b.palette.fabric2;
                     let parts = vec![part(0.0, 0.0, h / 2.0, w / 2.0, d / 2.0, h / 2.0, m)];
-                    b.add_object(id("otherfurniture"), &parts, x, y, 0.0, yaw);
+                    b.add_object(class!("otherfurniture"), &parts, x, y, 0.0, yaw);
                 }
             }
-            "lamp_floor" => {
+            Extra::LampFloor => {
                 if let Some((x, y, _)) = b.spot_against_wall(0.4, 0.4, 1.6, 0.0, true) {
-                    let iid = b.g.add_instance(id("lamp"), P3::new(x, y, 0.0), 0.0);
+                    let iid = b.g.add_instance(class!("lamp"), P3::new(x, y, 0.0), 0.0);
                     let (metal, shade) = (b.palette.metal, b.palette.lamp_shade);
                     b.g.prism(P3::new(x, y, 0.0), 0.15, 0.03, 10, false, metal, iid);
                     b.g.prism(P3::new(x, y, 0.03), 0.015, 1.25, 6, false, metal, iid);
                     b.g.prism(P3::new(x, y, 1.28), 0.18, 0.3, 12, false, shade, iid);
                     b.objects.push(SceneObject {
                         id: iid,
-                        class: id("lamp"),
+                        class: class!("lamp"),
                         class_name: "lamp".into(),
                         obb: OrientedBox {
                             center: [x as f64, y as f64, 0.79],
@@ -1884,7 +1937,6 @@ fn place_extras(b: &mut Builder, kinds: &[&str]) {
                         .push(serde_json::json!({"type": "lamp", "instance": iid}));
                 }
             }
-            _ => {}
         }
     }
 }

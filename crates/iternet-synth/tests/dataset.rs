@@ -139,6 +139,19 @@ fn generated_dataset_is_exact_consistent_and_reproducible() {
     let view = b.join("scenes/000001/views/02");
     std::fs::remove_file(view.join("camera.json")).unwrap();
     std::fs::remove_file(view.join("rgb.png")).unwrap();
+    // What a `kill -9` leaves: temporaries of a process that is gone (a pid above the kernel's
+    // maximum), and one of a live process (pid 1) that a rerun must not touch.
+    let dead = 4_194_305u32;
+    let stale = [
+        b.join(format!("scenes/000001/.gt_points.ply.{dead}.tmp")),
+        view.join(format!(".rgb.png.{dead}.tmp")),
+        b.join(format!(".dataset.json.{dead}.tmp")),
+    ];
+    for p in &stale {
+        std::fs::write(p, b"partial").unwrap();
+    }
+    let live = b.join("scenes/000000/views/00/.rgb.png.1.tmp");
+    std::fs::write(&live, b"being written").unwrap();
     let rendered = AtomicUsize::new(0);
     generate_dataset(&b, &config(), Shard::ALL, &|e| {
         if !e.skipped {
@@ -151,6 +164,11 @@ fn generated_dataset_is_exact_consistent_and_reproducible() {
         1,
         "a rerun must render only the missing view"
     );
+    for p in &stale {
+        assert!(!p.exists(), "stale temporary {} left behind", p.display());
+    }
+    assert!(live.exists(), "a live process's temporary was removed");
+    std::fs::remove_file(&live).unwrap();
     let (fa, fb) = (all_files(&a), all_files(&b));
     assert_eq!(fa.keys().collect::<Vec<_>>(), fb.keys().collect::<Vec<_>>());
     for (name, bytes) in &fa {

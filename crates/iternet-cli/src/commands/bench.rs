@@ -34,10 +34,11 @@ pub struct NetBenchArgs {
     /// Presets to measure (comma-separated: tiny, small, paper).
     #[arg(long, default_value = "tiny,small")]
     presets: String,
-    #[arg(long, default_value_t = 8)]
+    /// Batch size of the timed training steps (at least 2 for batch normalisation).
+    #[arg(long, default_value_t = 8, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(2..=4096))]
     batch: usize,
     /// Timed repetitions per measurement (median reported).
-    #[arg(long, default_value_t = 5)]
+    #[arg(long, default_value_t = 5, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..=1000))]
     iters: usize,
     /// Threads (default: all cores).
     #[arg(long)]
@@ -284,7 +285,7 @@ fn net(a: NetBenchArgs) -> Result<()> {
     let mut results = Vec::new();
     for p in presets {
         tracing::info!("measuring preset {}", p.name());
-        let r = iternet_net::bench::bench_preset(p, a.batch.max(2), a.iters.max(1));
+        let r = iternet_net::bench::bench_preset(p, a.batch, a.iters);
         println!(
             "{:>6}: {:>9} params | train img/s: depth {:.2}, seg {:.2} (batch {}) | forward ms/img: depth {:.1}, seg {:.1} | IterNet K=3 on 320x240: {:.0} ms",
             p.name(),

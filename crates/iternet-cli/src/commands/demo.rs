@@ -6,7 +6,7 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result};
 use clap::Args;
 use iternet_core::dataset::Dataset;
 use iternet_core::labels::ClassSet;
@@ -27,7 +27,8 @@ pub struct DemoArgs {
     /// Output directory.
     #[arg(long, default_value = "iternet-demo")]
     out: PathBuf,
-    /// Replace an existing output directory.
+    /// Replace an existing output directory written by iternet (one with a .iternet-output
+    /// marker); any other directory is refused and left untouched.
     #[arg(long)]
     force: bool,
     /// Scene seed.
@@ -45,17 +46,16 @@ pub struct DemoArgs {
     /// Model file or training run directory (default: the bundled model).
     #[arg(long)]
     model: Option<PathBuf>,
-    /// K: iterations of the alternating inference.
-    #[arg(long, default_value_t = 3)]
+    /// K: iterations of the alternating inference (1–20).
+    #[arg(long, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..=20), default_value_t = 3)]
     iterations: usize,
 }
 
 pub fn run(args: DemoArgs) -> Result<()> {
-    if args.out.exists() && !args.force {
-        bail!(
-            "{} exists; pass --force to replace it or choose another --out",
-            args.out.display()
-        );
+    // Refused before any work unless --out is absent, or --force and an output of this tool.
+    iternet_core::outdir::check_replaceable(&args.out, args.force)?;
+    for stale in iternet_core::outdir::remove_stale(&args.out)? {
+        tracing::info!("removed {} left by a killed run", stale.display());
     }
     let t_all = Instant::now();
     let name = args
@@ -64,7 +64,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
         .map_or_else(|| "demo".into(), |n| n.to_string_lossy().into_owned());
     let data = args
         .out
-        .with_file_name(format!(".{name}.dataset-{}", std::process::id()));
+        .with_file_name(format!(".{name}-dataset.tmp-{}", std::process::id()));
     if data.exists() {
         std::fs::remove_dir_all(&data).with_context(|| format!("removing {}", data.display()))?;
     }
@@ -192,6 +192,7 @@ fn run_in(args: &DemoArgs, data: &Path, t_all: Instant) -> Result<()> {
                  The generator's ground truth is used only for the scores below.",
                 args.seed, r.model
             )),
+            command: Some("demo".into()),
             ..WriteOptions::default()
         },
     )?;

@@ -24,8 +24,9 @@ pub enum EvalCommand {
     /// against a ground-truth cloud (both in the same frame).
     Recon(ReconArgs),
     /// Registration of every scene's views by each method: success rate (< 5°, < 0.1 m),
-    /// median pose errors and reconstruction accuracy / completeness / F-score of the fused
-    /// cloud against gt_points.ply (the paper's Table VI).
+    /// median pose errors over every view (unregistered views count as 180° / ∞) and
+    /// reconstruction accuracy / completeness / F-score of the fused cloud against
+    /// gt_points.ply over the scenes every method fused (the paper's Table VI).
     Registration(RegistrationArgs),
     /// The paper's ablation (Table VIII, Fig. 14) on a dataset split: full model F, F-S
     /// (DepthNet's semantic branch off), F-D (SegNet without depth: HHA zeroed), and the
@@ -49,11 +50,17 @@ pub struct RegistrationArgs {
     )]
     methods: String,
     /// View depth: gt (exact), corrupt (smooth per-view scale and warp plus noise, the model of
-    /// monocular predictions documented in iternet_register::corrupt) or pred:DIR (predicted
-    /// depth PNGs in millimetres at DIR/<scene>/<view>.png, and predicted labels at
-    /// DIR/<scene>/<view>_labels.png where present; `iternet predict --dataset` writes both).
+    /// monocular predictions documented in iternet_register::corrupt, seeded per scene and
+    /// view) or pred:DIR (predicted depth PNGs in millimetres at DIR/<scene>/<view>.png;
+    /// `iternet predict --dataset` writes them with the label maps).
     #[arg(long, default_value = "gt")]
     depth: String,
+    /// View labels: by default they come from where the depth comes from (the dataset's for gt
+    /// and corrupt, DIR/<scene>/<view>_labels.png for pred:DIR, each of which must exist);
+    /// gt for the dataset's labels, pred for the maps beside --depth pred:DIR, pred:DIR for
+    /// another directory.
+    #[arg(long)]
+    labels: Option<String>,
     /// Voxel size (m) for down-sampling each view.
     #[arg(long, default_value_t = 0.02)]
     voxel: f64,
@@ -246,7 +253,10 @@ fn recon_cmd(args: ReconArgs) -> Result<()> {
 }
 
 fn registration(args: RegistrationArgs) -> Result<()> {
-    use iternet_register::evaluate::{DepthSource, MethodSpec, evaluate};
+    use iternet_eval::registration::fmt_opt;
+    use iternet_experiments::registration::{RegistrationExperiment, evaluate};
+    use iternet_experiments::{DepthSource, LabelSource};
+    use iternet_register::MethodSpec;
     let ds = iternet_core::dataset::Dataset::open(&args.dataset)?;
     let scenes = ds.scenes(if args.split == "all" {
         None
@@ -265,39 +275,42 @@ fn registration(args: RegistrationArgs) -> Result<()> {
         .split(',')
         .map(|m| MethodSpec::parse(m.trim()).with_context(|| format!("unknown method '{m}'")))
         .collect::<Result<_>>()?;
-    let depth = DepthSource::parse(&args.depth).map_err(anyhow::Error::msg)?;
+    let depth = DepthSource::parse(&args.depth)?;
+    let labels = LabelSource::resolve(&depth, args.labels.as_deref())?;
     let pb = progress::bar(scenes.len() as u64, "scenes");
-    let global = (args.init == "global").then(iternet_register::global::GlobalConfig::default);
-    let results = evaluate(
-        &ds,
-        &scenes,
-        &methods,
-        &depth,
-        args.voxel,
-        global.as_ref(),
-        &|_| pb.inc(1),
-    )?;
+    let exp = RegistrationExperiment {
+        methods,
+        depth,
+        labels,
+        voxel: args.voxel,
+        global_init: (args.init == "global").then(iternet_register::global::GlobalConfig::default),
+    };
+    let report = evaluate(&ds, &scenes, &exp, &|_| pb.inc(1))?;
     pb.finish_and_clear();
-    let rows: Vec<Vec<String>> = results
+    let rows: Vec<Vec<String>> = report
+        .methods
         .iter()
         .map(|r| {
+            let g = &r.registration;
             vec![
                 r.method.clone(),
-                format!("{}/{}", r.successes, r.views),
-                format!("{:.1}", r.success_rate),
-                format!("{:.3}", r.median_rotation_deg),
-                format!("{:.2}", 100.0 * r.median_translation_m),
-                format!("{:.2}", 100.0 * r.accuracy),
-                format!("{:.2}", r.completeness),
-                format!("{:.2}", r.fscore),
+                format!("{}/{}", g.successes, g.views),
+                fmt_opt(g.success_rate, 1),
+                fmt_opt(g.median_rotation_deg, 3),
+                fmt_opt(g.median_translation_m.map(|t| 100.0 * t), 2),
+                fmt_opt(r.accuracy.map(|a| 100.0 * a), 2),
+                fmt_opt(r.completeness, 2),
+                fmt_opt(r.fscore, 2),
                 format!("{:.1}", r.seconds),
             ]
         })
         .collect();
     println!(
-        "{} scenes, depth {}, init {}:\n{}",
-        scenes.len(),
+        "{} scenes ({} views to register), depth {}, labels {}, init {}:\n{}",
+        report.scenes.len(),
+        report.methods.first().map_or(0, |m| m.registration.views),
         args.depth,
+        exp.labels.describe(),
         args.init,
         iternet_eval::table::render(
             &[
@@ -314,10 +327,44 @@ fn registration(args: RegistrationArgs) -> Result<()> {
             &rows
         )
     );
+    println!(
+        "Pose columns: every view after each scene's first; unregistered views count as 180° / ∞. \
+         Reconstruction columns: mean over the {} of {} scenes that every method fused.",
+        report.recon_scenes.len(),
+        report.scenes.len()
+    );
+    for m in &report.methods {
+        for f in &m.failed_scenes {
+            println!("{}: scene {} failed: {}", m.method, f.scene, f.error);
+        }
+        if !m.unfused_scenes.is_empty() {
+            println!(
+                "{}: no fused cloud for scene(s) {}",
+                m.method,
+                m.unfused_scenes.join(", ")
+            );
+        }
+    }
+    for s in &report.skipped {
+        println!(
+            "skipped scene {}: {} view(s), registration needs 2",
+            s.scene, s.views
+        );
+    }
     if let Some(path) = &args.json {
         write_json(
             path,
-            &serde_json::json!({"dataset": args.dataset, "split": args.split, "depth": args.depth, "init": args.init, "methods": results}),
+            &serde_json::json!({
+                "dataset": args.dataset,
+                "split": args.split,
+                "depth": args.depth,
+                "labels": exp.labels.describe(),
+                "init": args.init,
+                "scenes": report.scenes,
+                "skipped": report.skipped,
+                "recon_scenes": report.recon_scenes,
+                "methods": report.methods,
+            }),
         )?;
     }
     Ok(())
@@ -333,8 +380,8 @@ pub struct AblationArgs {
     data: PathBuf,
     #[arg(long, default_value = "test")]
     split: String,
-    /// K, the iterations of the alternating inference.
-    #[arg(long, default_value_t = 5)]
+    /// K, the iterations of the alternating inference (1–20).
+    #[arg(long, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..=20), default_value_t = 5)]
     iterations: usize,
     /// Write all metrics as JSON.
     #[arg(long)]

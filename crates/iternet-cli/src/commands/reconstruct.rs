@@ -8,7 +8,7 @@ use clap::Args;
 use iternet_recon::{
     ModelChoice, ReconEvent, ReconstructConfig, Reconstructor, ViewInput, WriteOptions,
 };
-use iternet_register::evaluate::MethodSpec;
+use iternet_register::MethodSpec;
 
 use super::netio;
 use crate::progress;
@@ -38,14 +38,15 @@ pub struct ReconstructArgs {
     /// Output directory (must not exist unless --force).
     #[arg(long)]
     out: PathBuf,
-    /// Replace an existing output directory.
+    /// Replace an existing output directory written by iternet (one with a .iternet-output
+    /// marker); any other directory is refused and left untouched.
     #[arg(long)]
     force: bool,
     /// Model file or training run directory (default: the bundled small model).
     #[arg(long)]
     model: Option<PathBuf>,
-    /// K: segmentation → depth rounds of the alternating inference.
-    #[arg(long, default_value_t = 3)]
+    /// K: segmentation → depth rounds of the alternating inference (1–20).
+    #[arg(long, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..=20), default_value_t = 3)]
     iterations: usize,
     /// Horizontal field of view of every photo, degrees.
     #[arg(long, conflicts_with = "intrinsics")]
@@ -70,12 +71,8 @@ pub struct ReconstructArgs {
 
 pub fn run(args: ReconstructArgs) -> Result<()> {
     super::set_threads(args.threads);
-    if args.out.exists() && !args.force {
-        anyhow::bail!(
-            "{} exists; pass --force to replace it or choose another --out",
-            args.out.display()
-        );
-    }
+    // Refused before any work unless --out is absent, or --force and an output of this tool.
+    iternet_core::outdir::check_replaceable(&args.out, args.force)?;
     let method = MethodSpec::parse(&args.method).with_context(|| {
         format!(
             "unknown --method {} (iternet, global-only, no-semantic, icp, icp-plane, ransac)",

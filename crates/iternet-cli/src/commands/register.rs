@@ -7,8 +7,10 @@ use iternet_core::camera::pose_to_rows;
 use iternet_core::dataset::{Dataset, Frame};
 use iternet_core::ply::{PlyFormat, write_ply};
 use iternet_core::{PointCloud, Pose};
-use iternet_geometry::rigid::pose_error;
-use iternet_register::evaluate::{DepthSource, MethodSpec, view_cloud};
+use iternet_eval::registration::PoseError;
+use iternet_experiments::scene::view_cloud;
+use iternet_experiments::{DepthSource, LabelSource, load_scene};
+use iternet_register::MethodSpec;
 use iternet_register::fusion::{PipelineResult, register_views};
 use std::path::{Path, PathBuf};
 
@@ -36,6 +38,12 @@ pub struct RegisterArgs {
     /// DIR/<scene>/<view>.png.
     #[arg(long, default_value = "gt")]
     depth: String,
+    /// Labels of --dataset views: by default from where the depth comes from (the dataset's
+    /// for gt and corrupt, DIR/<scene>/<view>_labels.png for pred:DIR, each of which must
+    /// exist); gt for the dataset's labels, pred for the maps beside --depth pred:DIR,
+    /// pred:DIR for another directory.
+    #[arg(long, requires = "dataset")]
+    labels: Option<String>,
     /// Registration method: iternet (7D global + plane filter + local per-label stage + fusion,
     /// the paper's method), global-only (7D global), no-semantic (colour without the semantic
     /// term), icp (point-to-point), icp-plane (point-to-plane), ransac (FPFH + RANSAC alone).
@@ -100,9 +108,8 @@ pub fn write_outputs(
                     .collect::<Vec<_>>()
             );
             if let Some(t) = truth {
-                let gt = t[0].inverse() * t[i];
-                let (rot, tr) = pose_error(p, &gt);
-                e["error"] = serde_json::json!({"rotation_deg": rot, "translation_m": tr, "success": rot < 5.0 && tr < 0.1});
+                let e_pose = PoseError::of(p, &(t[0].inverse() * t[i]));
+                e["error"] = serde_json::json!({"rotation_deg": e_pose.rotation_deg, "translation_m": e_pose.translation_m, "success": e_pose.success()});
             }
         }
         if let Some(f) = &v.failure {
@@ -122,25 +129,18 @@ pub fn run(args: RegisterArgs) -> Result<()> {
     let have_truth;
     if let (Some(dataset), Some(scene)) = (&args.dataset, &args.scene) {
         let ds = Dataset::open(dataset)?;
-        let frames: Vec<_> = ds
-            .frames(None)?
-            .into_iter()
-            .filter(|f| &f.scene == scene)
-            .collect();
-        if frames.is_empty() {
-            bail!("{}: scene '{scene}' has no view", dataset.display());
-        }
-        let depth = DepthSource::parse(&args.depth).map_err(anyhow::Error::msg)?;
-        for (i, f) in frames.iter().enumerate() {
-            let mut frame = ds.load(f)?;
-            frame.depth = depth.depth_of(&frame, f, i)?;
-            clouds.push(
-                frame_cloud(&frame, args.voxel)
-                    .with_context(|| format!("view {} of scene {}", f.view, f.scene))?,
-            );
-            truth.push(frame.camera.world_from_camera);
-            names.push(f.view.clone());
-        }
+        let depth = DepthSource::parse(&args.depth)?;
+        let labels = LabelSource::resolve(&depth, args.labels.as_deref())?;
+        let loaded = load_scene(&ds, scene, &depth, &labels)?;
+        tracing::info!(
+            "scene {scene}: {} views, depth {}, labels {}",
+            loaded.views.len(),
+            args.depth,
+            labels.describe()
+        );
+        clouds = loaded.clouds(args.voxel)?;
+        truth = loaded.world_poses();
+        names = loaded.names();
         have_truth = true;
     } else {
         for dir in &args.views {

@@ -42,8 +42,8 @@ pub struct TrainArgs {
     /// Epochs per stage (default: the preset's schedule).
     #[arg(long)]
     epochs: Option<usize>,
-    /// Batch size.
-    #[arg(long, default_value_t = 8)]
+    /// Batch size (at least 2: batch normalisation needs two samples).
+    #[arg(long, default_value_t = 8, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(2..=4096))]
     batch: usize,
     /// Base learning rate (fine-tuning stages use a tenth).
     #[arg(long, default_value_t = 0.01)]
