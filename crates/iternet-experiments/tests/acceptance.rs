@@ -3,7 +3,9 @@
 //! register with the FPFH + RANSAC initialiser. Success = rotation < 5° and translation < 0.1 m.
 
 use iternet_core::dataset::Dataset;
-use iternet_register::evaluate::{DepthSource, MethodSpec, evaluate};
+use iternet_experiments::registration::{RegistrationExperiment, evaluate};
+use iternet_experiments::{DepthSource, LabelSource};
+use iternet_register::MethodSpec;
 use iternet_register::global::GlobalConfig;
 use iternet_synth::generate::{Shard, SynthConfig, generate_dataset};
 
@@ -28,25 +30,33 @@ fn dataset(
     Dataset::open(dir).unwrap()
 }
 
+fn experiment(global_init: Option<GlobalConfig>) -> RegistrationExperiment {
+    RegistrationExperiment {
+        methods: vec![MethodSpec::Iternet],
+        depth: DepthSource::GroundTruth,
+        labels: LabelSource::GroundTruth,
+        voxel: 0.02,
+        global_init,
+    }
+}
+
 #[test]
 fn narrow_views_register_from_identity() {
     let tmp = tempfile::tempdir().unwrap();
     let ds = dataset(tmp.path(), "narrow", 3, 4, 31);
     let scenes = ds.scenes(None).unwrap();
-    let r = evaluate(
-        &ds,
-        &scenes,
-        &[MethodSpec::Iternet],
-        &DepthSource::GroundTruth,
-        0.02,
-        None,
-        &|_| {},
-    )
-    .unwrap();
-    eprintln!("{:?}", r[0]);
-    assert_eq!(r[0].views, 9);
-    assert!(r[0].success_rate >= 95.0, "success {}%", r[0].success_rate);
-    assert!(r[0].median_rotation_deg < 0.5 && r[0].median_translation_m < 0.01);
+    let r = evaluate(&ds, &scenes, &experiment(None), &|_| {}).unwrap();
+    let m = &r.methods[0].registration;
+    eprintln!("{m:?}");
+    assert_eq!(m.views, 9);
+    assert!(
+        m.success_rate.unwrap() >= 95.0,
+        "success {:?}%",
+        m.success_rate
+    );
+    assert!(m.median_rotation_deg.unwrap() < 0.5 && m.median_translation_m.unwrap() < 0.01);
+    assert_eq!(r.recon_scenes.len(), 3);
+    assert!(r.skipped.is_empty());
 }
 
 #[test]
@@ -54,18 +64,19 @@ fn wide_views_register_with_the_global_initialiser() {
     let tmp = tempfile::tempdir().unwrap();
     let ds = dataset(tmp.path(), "wide", 3, 3, 32);
     let scenes = ds.scenes(None).unwrap();
-    let g = GlobalConfig::default();
     let r = evaluate(
         &ds,
         &scenes,
-        &[MethodSpec::Iternet],
-        &DepthSource::GroundTruth,
-        0.02,
-        Some(&g),
+        &experiment(Some(GlobalConfig::default())),
         &|_| {},
     )
     .unwrap();
-    eprintln!("{:?}", r[0]);
-    assert_eq!(r[0].views, 6);
-    assert!(r[0].success_rate >= 80.0, "success {}%", r[0].success_rate);
+    let m = &r.methods[0].registration;
+    eprintln!("{m:?}");
+    assert_eq!(m.views, 6);
+    assert!(
+        m.success_rate.unwrap() >= 80.0,
+        "success {:?}%",
+        m.success_rate
+    );
 }
