@@ -36,8 +36,19 @@ fn browser(chromium: &str) -> Command {
     }
 }
 
-/// Opens `report` in headless Chromium; returns the viewer's status line, or `None` (with a
-/// message) where Chromium is not installed.
+/// A skipped browser check: a message, and a failure where CI=true (CI installs Debian's
+/// `chromium`, see `.ci/run`), so that a skip never passes unnoticed there.
+fn skip_browser_check(why: &str) {
+    let message = format!("SKIPPED the browser check: {why}");
+    if std::env::var("CI").is_ok_and(|v| v == "true" || v == "1") {
+        panic!("{message} (CI=true: the browser check must run)");
+    }
+    eprintln!("{message}");
+}
+
+/// Opens `report` in headless Chromium; returns the viewer's status line, or `None` (see
+/// [`skip_browser_check`]) where Chromium is not installed or does not run. With
+/// `screenshot`, also writes a 1280×900 PNG of the page there.
 fn chromium_viewer_status(report: &Path, screenshot: Option<&Path>) -> Option<String> {
     let chromium = ["chromium", "chromium-browser", "google-chrome"]
         .into_iter()
@@ -48,9 +59,7 @@ fn chromium_viewer_status(report: &Path, screenshot: Option<&Path>) -> Option<St
                 .is_ok_and(|o| o.status.success())
         });
     let Some(chromium) = chromium else {
-        eprintln!(
-            "SKIPPED the browser check: no Chromium found (install Debian's `chromium` to run it)"
-        );
+        skip_browser_check("no Chromium found (install Debian's `chromium` to run it)");
         return None;
     };
     let url = format!("file://{}", report.canonicalize().unwrap().display());
@@ -67,7 +76,13 @@ fn chromium_viewer_status(report: &Path, screenshot: Option<&Path>) -> Option<St
         let mut a = args.clone();
         a.push(format!("--screenshot={}", p.display()));
         a.push(url.clone());
-        browser(chromium).args(&a).output().unwrap();
+        let o = browser(chromium).args(&a).output().unwrap();
+        assert!(
+            p.is_file(),
+            "{chromium} wrote no screenshot to {}: {}",
+            p.display(),
+            String::from_utf8_lossy(&o.stderr)
+        );
     }
     args.push("--dump-dom".into());
     args.push(url);
@@ -77,11 +92,11 @@ fn chromium_viewer_status(report: &Path, screenshot: Option<&Path>) -> Option<St
         // The browser itself did not run (sandbox, display, missing libraries): an
         // environment problem, not a report problem.
         let err = String::from_utf8_lossy(&o.stderr);
-        eprintln!(
-            "SKIPPED the browser check: {chromium} produced no page ({}): {}",
+        skip_browser_check(&format!(
+            "{chromium} produced no page ({}): {}",
             o.status,
             err.lines().rev().take(3).collect::<Vec<_>>().join(" | ")
-        );
+        ));
         return None;
     };
     let end = start + dom[start..].find('<').unwrap();
@@ -143,7 +158,9 @@ fn reconstruct_redwood_photos_and_view_the_report_in_chromium() {
         !html.contains("<script src=") && !html.contains("<link "),
         "the report loads nothing from outside"
     );
-    if let Some(status) = chromium_viewer_status(&out.join("report.html"), None) {
+    // ITERNET_SCREENSHOT=path also writes a screenshot of the report there.
+    let shot = std::env::var_os("ITERNET_SCREENSHOT").map(std::path::PathBuf::from);
+    if let Some(status) = chromium_viewer_status(&out.join("report.html"), shot.as_deref()) {
         assert!(status.starts_with("ok points="), "viewer status: {status}");
         let lit: usize = status
             .split("lit_pixels=")
@@ -415,9 +432,14 @@ fn demo_reconstructs_a_generated_room_from_its_photos_and_refuses_to_overwrite()
         serde_json::from_slice(&std::fs::read(out.join("summary.json")).unwrap()).unwrap();
     let per_it = summary["evaluation"]["per_iteration"].as_array().unwrap();
     assert_eq!(per_it.len(), 4, "iterations 0..=3");
-    // The bundled model predicts room-scale depth on a room it has never seen.
+    // The bundled model on this room (seed 11, 128×96, 3 views) measured depth rel 0.1846 and
+    // mIoU 16.5 % at K = 3 (`iternet demo --width 128 --height 96 --spp 8 --views 3`): a band
+    // around them, so that a regression of the model or of inference fails here (the golden
+    // inference test in iternet-recon pins the outputs exactly).
     let rel = per_it[3]["depth"]["rel"].as_f64().unwrap();
-    assert!(rel < 0.35, "depth rel {rel}");
+    assert!((0.17..0.20).contains(&rel), "depth rel {rel}");
+    let miou = per_it[3]["seg"]["miou"].as_f64().unwrap();
+    assert!(miou > 14.0, "mIoU {miou}");
     assert!(
         summary["evaluation"]["reconstruction"]["accuracy"]
             .as_f64()

@@ -11,7 +11,8 @@ use iternet_eval::seg::{SegEvaluator, SegMetrics};
 use serde::Serialize;
 
 use crate::NetError;
-use crate::model::{InferenceOptions, IterNet};
+use crate::model::{InferenceOptions, IterNet, Iteration};
+use iternet_core::{DepthMap, LabelMap};
 
 /// Depth and segmentation metrics of one configuration (segmentation absent for iteration 0).
 #[derive(Debug, Clone, Serialize)]
@@ -62,6 +63,62 @@ impl Accumulator {
     }
 }
 
+/// Depth and segmentation metrics of the alternating inference after each iteration 0..=K over
+/// a set of views: the convergence curve of Fig. 14, shared by the ablation study and the
+/// demo's scoring.
+pub struct IterationScorer {
+    per_iteration: Vec<Accumulator>,
+}
+
+impl IterationScorer {
+    /// A scorer for iterations 0..=`iterations`.
+    pub fn new(iterations: usize) -> Self {
+        IterationScorer {
+            per_iteration: (0..=iterations).map(|_| Accumulator::new()).collect(),
+        }
+    }
+
+    /// Adds one view's outputs (iterations 0..=K) against its ground truth; labels are scored
+    /// where both the iteration and the ground truth have them.
+    pub fn add(
+        &mut self,
+        outputs: &[Iteration],
+        gt_depth: &DepthMap,
+        gt_labels: Option<&LabelMap>,
+    ) -> Result<(), NetError> {
+        if outputs.len() != self.per_iteration.len() {
+            return Err(NetError::Input(format!(
+                "{} iterations to score, expected {}",
+                outputs.len(),
+                self.per_iteration.len()
+            )));
+        }
+        let eval_err = |e: iternet_eval::EvalError| NetError::Input(e.to_string());
+        for (acc, it) in self.per_iteration.iter_mut().zip(outputs) {
+            acc.depth.add(&it.depth, gt_depth).map_err(eval_err)?;
+            if let (Some(l), Some(g)) = (&it.labels, gt_labels) {
+                acc.seg.add(l, g).map_err(eval_err)?;
+                acc.has_seg = true;
+            }
+        }
+        Ok(())
+    }
+
+    /// The metrics after each iteration, named `iteration k`.
+    pub fn finish(&self) -> Result<Vec<VariantMetrics>, NetError> {
+        self.per_iteration
+            .iter()
+            .enumerate()
+            .map(|(k, acc)| acc.finish(&format!("iteration {k}")))
+            .collect()
+    }
+
+    /// The accumulator of iteration K.
+    fn last(&self) -> &Accumulator {
+        self.per_iteration.last().expect("iterations 0..=K")
+    }
+}
+
 /// Runs the study on every frame of `split` (ground truth at the dataset's resolution).
 pub fn run_ablation(
     model: &IterNet,
@@ -82,8 +139,7 @@ pub fn run_ablation(
                 .into(),
         ));
     }
-    let mut per_iteration: Vec<Accumulator> =
-        (0..=iterations).map(|_| Accumulator::new()).collect();
+    let mut per_iteration = IterationScorer::new(iterations);
     let mut no_sem = Accumulator::new();
     let mut no_depth = Accumulator::new();
     let eval_err = |e: iternet_eval::EvalError| NetError::Input(e.to_string());
@@ -102,13 +158,7 @@ pub fn run_ablation(
                 ..Default::default()
             },
         )?;
-        for (acc, it) in per_iteration.iter_mut().zip(&full) {
-            acc.depth.add(&it.depth, &frame.depth).map_err(eval_err)?;
-            if let Some(l) = &it.labels {
-                acc.seg.add(l, gt_labels).map_err(eval_err)?;
-                acc.has_seg = true;
-            }
-        }
+        per_iteration.add(&full, &frame.depth, Some(gt_labels))?;
         let variants = [
             (
                 &mut no_sem,
@@ -138,13 +188,9 @@ pub fn run_ablation(
         }
         on_frame(i + 1, frames.len());
     }
-    let convergence = per_iteration
-        .iter()
-        .enumerate()
-        .map(|(k, acc)| acc.finish(&format!("iteration {k}")))
-        .collect::<Result<Vec<_>, _>>()?;
+    let convergence = per_iteration.finish()?;
     let variants = vec![
-        per_iteration[iterations].finish("F")?,
+        per_iteration.last().finish("F")?,
         no_sem.finish("F-S")?,
         no_depth.finish("F-D")?,
     ];

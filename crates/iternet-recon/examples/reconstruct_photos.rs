@@ -34,8 +34,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     // 3. scene.ply, poses.json, views/, summary.json, report.html (atomically).
     let summary = reconstruction.write(&out, true)?;
     println!(
-        "{} points; timings {}",
-        summary["points"], summary["timings_s"]
+        "{} points; {:.1} s in total, {:.1} s per view",
+        summary.points, summary.timings_s.total, summary.timings_s.per_view_end_to_end
     );
 
     // A contact sheet of what the networks saw and predicted.

@@ -20,6 +20,7 @@
 //! ```
 
 pub mod report;
+pub mod summary;
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -491,7 +492,7 @@ impl Reconstruction {
     /// absent. An existing `dir` is an error unless `force`, and even then it is replaced only
     /// if it is an output directory of this tool (or empty; see [`iternet_core::outdir`]):
     /// anything else is refused and nothing is deleted.
-    pub fn write(&self, dir: &Path, force: bool) -> Result<serde_json::Value, ReconError> {
+    pub fn write(&self, dir: &Path, force: bool) -> Result<summary::Summary, ReconError> {
         self.write_with(dir, force, &WriteOptions::default())
     }
 
@@ -500,7 +501,7 @@ impl Reconstruction {
         dir: &Path,
         force: bool,
         opts: &WriteOptions,
-    ) -> Result<serde_json::Value, ReconError> {
+    ) -> Result<summary::Summary, ReconError> {
         report::write_outputs(self, dir, force, opts)
     }
 }
@@ -510,8 +511,12 @@ impl Reconstruction {
 pub struct WriteOptions {
     /// Also write one PLY per class under `classes/`.
     pub split_classes: bool,
-    /// Extra JSON merged into `summary.json` (e.g. the demo's evaluation).
-    pub extra_summary: Option<serde_json::Value>,
+    /// The generated scene, recorded in `summary.json` (the demo).
+    pub scene: Option<summary::SceneSummary>,
+    /// Scores against a ground truth, recorded in `summary.json` and shown in the report.
+    pub evaluation: Option<summary::Evaluation>,
+    /// Seconds spent rendering the input (the demo).
+    pub render_seconds: Option<f64>,
     /// Title of the report.
     pub title: Option<String>,
     /// A note shown at the top of the report.
@@ -520,7 +525,7 @@ pub struct WriteOptions {
     pub command: Option<String>,
 }
 
-fn write_json(path: &Path, value: &serde_json::Value) -> Result<(), ReconError> {
+fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<(), ReconError> {
     iternet_core::atomic::write_json_atomic(path, value).map_err(|e| ReconError::Output {
         path: path.to_path_buf(),
         cause: e.to_string(),

@@ -19,6 +19,10 @@ use iternet_core::{DepthMap, LabelMap, PointCloud, RgbImage};
 use iternet_net::Iteration;
 use serde_json::json;
 
+use crate::summary::{
+    ClassCount, IntrinsicsSummary, IterationChange, Summary, TimingSummary, ViewSeconds,
+    ViewSummary,
+};
 use crate::{ReconError, Reconstruction, WriteOptions};
 
 const THREE_JS: &str = include_str!("../assets/three-0.147.0.min.js");
@@ -99,7 +103,7 @@ pub fn write_iterations(
 
 /// Change between consecutive iterations (a convergence measure that needs no ground truth):
 /// mean |Δdepth| in metres and the fraction of pixels whose label changed.
-pub fn iteration_changes(iterations: &[Iteration]) -> Vec<serde_json::Value> {
+pub fn iteration_changes(iterations: &[Iteration]) -> Vec<IterationChange> {
     let mut out = Vec::new();
     for k in 1..iterations.len() {
         let (a, b) = (&iterations[k - 1], &iterations[k]);
@@ -118,16 +122,24 @@ pub fn iteration_changes(iterations: &[Iteration]) -> Vec<serde_json::Value> {
             }
             _ => None,
         };
-        out.push(json!({ "iteration": k, "mean_abs_depth_change_m": dd, "labels_changed_fraction": changed }));
+        out.push(IterationChange {
+            iteration: k,
+            mean_abs_depth_change_m: dd,
+            labels_changed_fraction: changed,
+        });
     }
     out
 }
 
-fn class_histogram(cloud: &PointCloud) -> Vec<serde_json::Value> {
+fn class_histogram(cloud: &PointCloud) -> Vec<ClassCount> {
     let hist = cloud.label_histogram();
     (0..=40u8)
         .filter(|&l| hist[l as usize] > 0)
-        .map(|l| json!({ "id": l, "name": labels::name(l), "points": hist[l as usize] }))
+        .map(|l| ClassCount {
+            id: l,
+            name: labels::name(l).into(),
+            points: hist[l as usize],
+        })
         .collect()
 }
 
@@ -145,7 +157,7 @@ pub fn write_outputs(
     dir: &Path,
     force: bool,
     opts: &WriteOptions,
-) -> Result<serde_json::Value, ReconError> {
+) -> Result<Summary, ReconError> {
     outdir::check_replaceable(dir, force)?;
     for stale in outdir::remove_stale(dir)? {
         tracing::info!("removed {} left by a killed run", stale.display());
@@ -165,11 +177,7 @@ pub fn write_outputs(
     Ok(summary)
 }
 
-fn write_into(
-    r: &Reconstruction,
-    out: &Path,
-    opts: &WriteOptions,
-) -> Result<serde_json::Value, ReconError> {
+fn write_into(r: &Reconstruction, out: &Path, opts: &WriteOptions) -> Result<Summary, ReconError> {
     let fused = r.fused();
     write_ply(&out.join("scene.ply"), fused, PlyFormat::BinaryLittleEndian)?;
     if opts.split_classes {
@@ -201,45 +209,54 @@ fn write_into(
         write_iterations(&out.join("views"), &stem, &v.iterations)?;
         let k = &v.input.intrinsics;
         poses.push(json!({ "view": v.input.name, "T_first_from_view": reg.pose.as_ref().map(pose_to_rows) }));
-        views.push(json!({
-            "name": v.input.name,
-            "width": v.input.rgb.width,
-            "height": v.input.rgb.height,
-            "intrinsics": { "fx": k.fx, "fy": k.fy, "cx": k.cx, "cy": k.cy, "source": v.input.intrinsics_source },
-            "cloud_points": v.cloud.len(),
-            "registered": reg.pose.is_some(),
-            "failure": reg.failure,
-            "fitness": reg.global.as_ref().map(|g| g.fitness),
-            "inlier_rmse_m": reg.global.as_ref().map(|g| g.inlier_rmse),
-            "local_labels": reg.local_labels.iter().map(|(l, _)| labels::name(*l)).collect::<Vec<_>>(),
-            "convergence": iteration_changes(&v.iterations),
-            "seconds": { "predict": r.timings.predict_per_view.get(i), "cloud": r.timings.cloud_per_view.get(i) },
-        }));
+        views.push(ViewSummary {
+            name: v.input.name.clone(),
+            width: v.input.rgb.width,
+            height: v.input.rgb.height,
+            intrinsics: IntrinsicsSummary {
+                fx: k.fx,
+                fy: k.fy,
+                cx: k.cx,
+                cy: k.cy,
+                source: v.input.intrinsics_source.clone(),
+            },
+            cloud_points: v.cloud.len(),
+            registered: reg.pose.is_some(),
+            failure: reg.failure.clone(),
+            fitness: reg.global.as_ref().map(|g| g.fitness),
+            inlier_rmse_m: reg.global.as_ref().map(|g| g.inlier_rmse),
+            local_labels: reg
+                .local_labels
+                .iter()
+                .map(|(l, _)| labels::name(*l).to_string())
+                .collect(),
+            convergence: iteration_changes(&v.iterations),
+            seconds: ViewSeconds {
+                predict: r.timings.predict_per_view.get(i).copied(),
+                cloud: r.timings.cloud_per_view.get(i).copied(),
+            },
+        });
     }
     crate::write_json(&out.join("poses.json"), &json!(poses))?;
     let n_views = r.views.len().max(1) as f64;
-    let mut summary = json!({
-        "model": r.model,
-        "views": views,
-        "points": fused.len(),
-        "classes": class_histogram(fused),
-        "notices": r.notices,
-        "timings_s": {
-            "model_load": r.timings.model_load,
-            "predict_per_view": r.timings.predict_per_view,
-            "cloud_per_view": r.timings.cloud_per_view,
-            "registration": r.timings.registration,
-            "total": r.timings.total,
-            "per_view_end_to_end": r.timings.total / n_views,
+    let summary = Summary {
+        model: r.model.clone(),
+        views,
+        points: fused.len(),
+        classes: class_histogram(fused),
+        notices: r.notices.clone(),
+        timings_s: TimingSummary {
+            model_load: r.timings.model_load,
+            predict_per_view: r.timings.predict_per_view.clone(),
+            cloud_per_view: r.timings.cloud_per_view.clone(),
+            registration: r.timings.registration,
+            total: r.timings.total,
+            per_view_end_to_end: r.timings.total / n_views,
         },
-    });
-    if let Some(extra) = &opts.extra_summary
-        && let (Some(s), Some(e)) = (summary.as_object_mut(), extra.as_object())
-    {
-        for (k, v) in e {
-            s.insert(k.clone(), v.clone());
-        }
-    }
+        scene: opts.scene.clone(),
+        evaluation: opts.evaluation.clone(),
+        render_seconds: opts.render_seconds,
+    };
     crate::write_json(&out.join("summary.json"), &summary)?;
     let html = render_html(r, &summary, opts);
     iternet_core::atomic::write_bytes_atomic(&out.join("report.html"), html.as_bytes())?;
@@ -264,17 +281,17 @@ fn label_thumb(l: &LabelMap, width: usize) -> RgbImage {
     io::colorize_labels(&small)
 }
 
-fn legend(classes: &[serde_json::Value]) -> String {
+fn legend(classes: &[ClassCount]) -> String {
     let mut h = String::from("<div class=\"legend\">");
     for c in classes {
-        let id = c["id"].as_u64().unwrap_or(0) as u8;
+        let id = c.id;
         let [cr, cg, cb] = labels::color(id);
         let light = 0.299 * cr as f64 + 0.587 * cg as f64 + 0.114 * cb as f64 > 140.0;
         h.push_str(&format!(
             "<span style=\"background:rgb({cr},{cg},{cb});color:{}\">{} ({})</span>",
             if light { "#000" } else { "#fff" },
-            esc(c["name"].as_str().unwrap_or("")),
-            c["points"]
+            esc(&c.name),
+            c.points
         ));
     }
     h.push_str("</div>");
@@ -367,7 +384,7 @@ const VIEWER_JS: &str = r#"
 })();
 "#;
 
-fn render_html(r: &Reconstruction, summary: &serde_json::Value, opts: &WriteOptions) -> String {
+fn render_html(r: &Reconstruction, summary: &Summary, opts: &WriteOptions) -> String {
     let title = opts
         .title
         .clone()
@@ -396,14 +413,14 @@ fn render_html(r: &Reconstruction, summary: &serde_json::Value, opts: &WriteOpti
     }
 
     // 3D viewer first: it is what people come for.
-    let classes = summary["classes"].as_array().cloned().unwrap_or_default();
+    let classes = &summary.classes;
     h.push_str("<h2>3D scene</h2><p>Drag to orbit, scroll to zoom, right-drag to pan. <button id=\"toggle-colour\">Show semantic colours</button></p><div id=\"class-toggles\">Classes: ");
-    for c in &classes {
-        let id = c["id"].as_u64().unwrap_or(0) as u8;
+    for c in classes {
+        let id = c.id;
         let [cr, cg, cb] = labels::color(id);
         h.push_str(&format!(
             "<label><input type=\"checkbox\" checked data-label=\"{id}\"><span style=\"background:rgb({cr},{cg},{cb});padding:0 6px;margin:0 3px\">&nbsp;</span>{}</label>",
-            esc(c["name"].as_str().unwrap_or(""))
+            esc(&c.name)
         ));
     }
     h.push_str("</div><div id=\"viewer\"></div><pre id=\"viewer-status\">viewer not started (JavaScript disabled?)</pre>");
@@ -444,7 +461,7 @@ fn render_html(r: &Reconstruction, summary: &serde_json::Value, opts: &WriteOpti
         h.push_str("</div>");
     }
     h.push_str("<p>Classes (points in the fused scene):</p>");
-    h.push_str(&legend(&classes));
+    h.push_str(&legend(classes));
 
     h.push_str("<h2>Convergence of the alternating inference</h2><p>Each row is one photo; columns are iterations k = 0..K (k = 0: depth from RGB alone). The table gives the change from the previous iteration.</p>");
     for v in &r.views {
@@ -466,106 +483,90 @@ fn render_html(r: &Reconstruction, summary: &serde_json::Value, opts: &WriteOpti
         h.push_str("</div>");
     }
     h.push_str("<table><tr><th>view</th><th>iteration</th><th>mean |Δdepth| (cm)</th><th>labels changed %</th></tr>");
-    for v in summary["views"].as_array().into_iter().flatten() {
-        for c in v["convergence"].as_array().into_iter().flatten() {
+    for v in &summary.views {
+        for c in &v.convergence {
             h.push_str(&format!(
                 "<tr><td>{}</td><td>{}</td><td>{:.2}</td><td>{}</td></tr>",
-                esc(v["name"].as_str().unwrap_or("")),
-                c["iteration"],
-                100.0 * c["mean_abs_depth_change_m"].as_f64().unwrap_or(0.0),
-                c["labels_changed_fraction"]
-                    .as_f64()
+                esc(&v.name),
+                c.iteration,
+                100.0 * c.mean_abs_depth_change_m,
+                c.labels_changed_fraction
                     .map_or("—".into(), |f| format!("{:.2}", 100.0 * f))
             ));
         }
     }
     h.push_str("</table>");
-    if let Some(rows) = summary["evaluation"]["per_iteration"].as_array() {
+    let evaluation = summary.evaluation.as_ref();
+    if let Some(rows) = evaluation.map(|e| &e.per_iteration) {
         h.push_str("<p>Against the known ground truth (demo):</p><table><tr><th>iteration</th><th>depth rel</th><th>depth rms (m)</th><th>pixel acc %</th><th>mIoU %</th></tr>");
         for row in rows {
             h.push_str(&format!(
                 "<tr><td>{}</td><td>{:.4}</td><td>{:.4}</td><td>{}</td><td>{}</td></tr>",
-                row["iteration"],
-                row["depth"]["rel"].as_f64().unwrap_or(f64::NAN),
-                row["depth"]["rms"].as_f64().unwrap_or(f64::NAN),
-                row["seg"]["pixel_acc"]
-                    .as_f64()
-                    .map_or("—".into(), |f| format!("{f:.2}")),
-                row["seg"]["miou"]
-                    .as_f64()
-                    .map_or("—".into(), |f| format!("{f:.2}"))
+                row.iteration,
+                row.depth.rel,
+                row.depth.rms,
+                row.seg
+                    .as_ref()
+                    .map_or("—".into(), |s| format!("{:.2}", s.pixel_acc)),
+                row.seg
+                    .as_ref()
+                    .map_or("—".into(), |s| format!("{:.2}", s.miou))
             ));
         }
         h.push_str("</table>");
     }
 
     h.push_str("<h2>Registration</h2><table><tr><th>view</th><th>registered</th><th>fitness</th><th>inlier RMSE (cm)</th><th>points</th><th>labels refined locally</th>");
-    let truth = summary["evaluation"]["pose_errors"].as_array();
+    let truth = evaluation.map(|e| &e.pose_errors);
     if truth.is_some() {
         h.push_str("<th>rotation error (°)</th><th>translation error (cm)</th>");
     }
     h.push_str("</tr>");
-    for (i, v) in summary["views"]
-        .as_array()
-        .into_iter()
-        .flatten()
-        .enumerate()
-    {
+    for (i, v) in summary.views.iter().enumerate() {
         h.push_str(&format!(
             "<tr><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td style=\"text-align:left\">{}</td>",
-            esc(v["name"].as_str().unwrap_or("")),
-            if v["registered"].as_bool() == Some(true) { if i == 0 { "reference" } else { "yes" } } else { "no" },
-            v["fitness"].as_f64().map_or("—".into(), |f| format!("{f:.3}")),
-            v["inlier_rmse_m"].as_f64().map_or("—".into(), |f| format!("{:.2}", 100.0 * f)),
-            v["cloud_points"],
-            v["local_labels"].as_array().map_or(String::new(), |a| a.iter().filter_map(|x| x.as_str()).collect::<Vec<_>>().join(", "))
+            esc(&v.name),
+            if v.registered { if i == 0 { "reference" } else { "yes" } } else { "no" },
+            v.fitness.map_or("—".into(), |f| format!("{f:.3}")),
+            v.inlier_rmse_m.map_or("—".into(), |f| format!("{:.2}", 100.0 * f)),
+            v.cloud_points,
+            esc(&v.local_labels.join(", "))
         ));
         if let Some(t) = truth {
-            let e = &t.get(i).cloned().unwrap_or_default();
+            let e = t.get(i).copied().flatten();
             h.push_str(&format!(
                 "<td>{}</td><td>{}</td>",
-                e["rotation_deg"]
-                    .as_f64()
-                    .map_or("—".into(), |f| format!("{f:.2}")),
-                e["translation_m"]
-                    .as_f64()
-                    .map_or("—".into(), |f| format!("{:.2}", 100.0 * f))
+                e.map_or("—".into(), |e| format!("{:.2}", e.rotation_deg)),
+                e.map_or("—".into(), |e| format!("{:.2}", 100.0 * e.translation_m))
             ));
         }
         h.push_str("</tr>");
     }
     h.push_str("</table>");
-    if let Some(m) = summary["evaluation"]["reconstruction"].as_object() {
+    if let Some(m) = evaluation.map(|e| &e.reconstruction) {
         h.push_str(&format!(
             "<h2>Reconstruction vs ground truth (τ = {:.2} m)</h2><table><tr><th>accuracy (cm)</th><th>completeness %</th><th>precision %</th><th>recall %</th><th>F-score %</th></tr>\
              <tr><td>{:.2}</td><td>{:.2}</td><td>{:.2}</td><td>{:.2}</td><td>{:.2}</td></tr></table>",
-            m["threshold"].as_f64().unwrap_or(0.1),
-            100.0 * m["accuracy"].as_f64().unwrap_or(f64::NAN),
-            m["completeness"].as_f64().unwrap_or(f64::NAN),
-            m["precision"].as_f64().unwrap_or(f64::NAN),
-            m["recall"].as_f64().unwrap_or(f64::NAN),
-            m["fscore"].as_f64().unwrap_or(f64::NAN)
+            m.threshold,
+            100.0 * m.accuracy,
+            m.completeness,
+            m.precision,
+            m.recall,
+            m.fscore
         ));
     }
-    let t = &summary["timings_s"];
+    let t = &summary.timings_s;
     h.push_str("<h2>Timings</h2><table><tr><th>stage</th><th>seconds</th></tr>");
-    let sum = |k: &str| {
-        t[k].as_array()
-            .map_or(0.0, |a| a.iter().filter_map(|x| x.as_f64()).sum::<f64>())
-    };
     for (name, v) in [
-        ("model load", t["model_load"].as_f64().unwrap_or(0.0)),
-        ("IterNet (all views)", sum("predict_per_view")),
-        ("clouds (all views)", sum("cloud_per_view")),
+        ("model load", t.model_load),
         (
-            "registration + fusion",
-            t["registration"].as_f64().unwrap_or(0.0),
+            "IterNet (all views)",
+            t.predict_per_view.iter().sum::<f64>(),
         ),
-        ("total", t["total"].as_f64().unwrap_or(0.0)),
-        (
-            "per view, end to end",
-            t["per_view_end_to_end"].as_f64().unwrap_or(0.0),
-        ),
+        ("clouds (all views)", t.cloud_per_view.iter().sum::<f64>()),
+        ("registration + fusion", t.registration),
+        ("total", t.total),
+        ("per view, end to end", t.per_view_end_to_end),
     ] {
         h.push_str(&format!(
             "<tr><td style=\"text-align:left\">{name}</td><td>{v:.2}</td></tr>"

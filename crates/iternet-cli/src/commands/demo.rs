@@ -9,15 +9,14 @@ use std::time::Instant;
 use anyhow::{Context, Result};
 use clap::Args;
 use iternet_core::dataset::Dataset;
-use iternet_core::labels::ClassSet;
-use iternet_core::ply::read_ply_requiring;
-use iternet_eval::depth::{Crop, DepthEvaluator};
 use iternet_eval::recon;
-use iternet_eval::seg::SegEvaluator;
-use iternet_geometry::rigid::pose_error;
+use iternet_eval::registration::{PoseError, fmt_opt};
+use iternet_experiments::scene::gt_points_in_frame;
+use iternet_experiments::{DepthSource, LabelSource, load_scene};
+use iternet_net::ablation::IterationScorer;
+use iternet_recon::summary::{Evaluation, IterationScore, SceneSummary, SegScores};
 use iternet_recon::{ModelChoice, ReconstructConfig, Reconstructor, ViewInput, WriteOptions};
 use iternet_synth::generate::{Shard, SynthConfig, generate_dataset};
-use serde_json::json;
 
 /// Render a room (fixed seed, 4 views), reconstruct it from the photos with the bundled model,
 /// evaluate against the known geometry, and write scene.ply, poses.json, summary.json,
@@ -100,24 +99,25 @@ fn run_in(args: &DemoArgs, data: &Path, t_all: Instant) -> Result<()> {
     let t_render = t.elapsed().as_secs_f64();
 
     let ds = Dataset::open(data)?;
-    let frames = ds.frames(None)?;
-    let scene_id = frames[0].scene.clone();
+    let scene_id = ds.scenes(None)?[0].clone();
     let scene_info = ds.scene_info(&scene_id)?;
-    let mut views = Vec::new();
-    let mut truth = Vec::new();
-    let mut gt = Vec::new();
-    for f in &frames {
-        let frame = ds.load(f)?;
-        // Only the photo and its intrinsics go in; depth, labels and poses are kept for scoring.
-        views.push(ViewInput {
-            name: format!("view{}", f.view),
-            rgb: frame.rgb.clone(),
-            intrinsics: frame.camera.intrinsics,
+    let gt = load_scene(
+        &ds,
+        &scene_id,
+        &DepthSource::GroundTruth,
+        &LabelSource::GroundTruth,
+    )?;
+    // Only the photo and its intrinsics go in; depth, labels and poses are kept for scoring.
+    let views: Vec<ViewInput> = gt
+        .views
+        .iter()
+        .map(|v| ViewInput {
+            name: format!("view{}", v.id.view),
+            rgb: v.frame.rgb.clone(),
+            intrinsics: v.frame.camera.intrinsics,
             intrinsics_source: "the generator's camera".into(),
-        });
-        truth.push(frame.camera.world_from_camera);
-        gt.push(frame);
-    }
+        })
+        .collect();
 
     tracing::info!(
         "[2/4] IterNet on each photo (K = {}), [3/4] joint registration and fusion",
@@ -134,57 +134,47 @@ fn run_in(args: &DemoArgs, data: &Path, t_all: Instant) -> Result<()> {
     let r = super::reconstruct::run_with_progress(&reconstructor, &views)?;
 
     tracing::info!("[4/4] evaluating against the renderer's ground truth");
-    let k_max = r.views[0].iterations.len();
-    let mut per_iteration = Vec::new();
-    for k in 0..k_max {
-        let mut de = DepthEvaluator::new(Crop::None);
-        let mut se = SegEvaluator::new(ClassSet::Nyu40);
-        let mut has_seg = false;
-        for (v, frame) in r.views.iter().zip(&gt) {
-            let it = &v.iterations[k];
-            de.add(&it.depth, &frame.depth)?;
-            if let (Some(l), Some(g)) = (&it.labels, &frame.labels) {
-                se.add(l, g)?;
-                has_seg = true;
-            }
-        }
-        let seg = if has_seg { Some(se.finish()?) } else { None };
-        per_iteration.push(json!({
-            "iteration": k,
-            "depth": de.finish()?,
-            "seg": seg.map(|s| json!({"pixel_acc": s.pixel_acc, "mean_acc": s.mean_acc, "miou": s.miou, "fw_iou": s.fw_iou})),
-        }));
+    let mut scorer = IterationScorer::new(args.iterations);
+    for (v, g) in r.views.iter().zip(&gt.views) {
+        scorer.add(&v.iterations, &g.frame.depth, g.frame.labels.as_ref())?;
     }
-    let pose_errors: Vec<serde_json::Value> = r
+    let per_iteration: Vec<IterationScore> = scorer
+        .finish()?
+        .into_iter()
+        .enumerate()
+        .map(|(k, m)| IterationScore {
+            iteration: k,
+            depth: m.depth,
+            seg: m.seg.as_ref().map(SegScores::from),
+        })
+        .collect();
+    let truth = gt.relative_truth();
+    let pose_errors: Vec<Option<PoseError>> = r
         .poses()
         .iter()
         .zip(&truth)
-        .map(|(p, t)| match p {
-            Some(p) => {
-                let (rot, trans) = pose_error(p, &(truth[0].inverse() * t));
-                json!({"rotation_deg": rot, "translation_m": trans})
-            }
-            None => serde_json::Value::Null,
-        })
+        .map(|(p, t)| p.as_ref().map(|p| PoseError::of(p, t)))
         .collect();
-    let gt_world = read_ply_requiring(&ds.scene_dir(&scene_id).join("gt_points.ply"), true, true)?;
-    let gt_first = gt_world.transformed(&truth[0].inverse());
+    let gt_first = gt_points_in_frame(&ds, &scene_id, &gt.world_poses()[0], true, true)?;
     let metrics = recon::evaluate(&r.fused().points, &gt_first.points, 0.1)?;
-    let evaluation = json!({
-        "per_iteration": per_iteration,
-        "pose_errors": pose_errors,
-        "reconstruction": metrics,
-    });
-    let extra = json!({
-        "scene": {"id": scene_id, "room_type": scene_info.room_type, "views": frames.len(), "view_overlaps": scene_info.view_overlaps, "seed": args.seed},
-        "evaluation": evaluation,
-        "render_seconds": t_render,
-    });
+    let evaluation = Evaluation {
+        per_iteration,
+        pose_errors,
+        reconstruction: metrics.clone(),
+    };
     let summary = r.write_with(
         &args.out,
         args.force,
         &WriteOptions {
-            extra_summary: Some(extra),
+            scene: Some(SceneSummary {
+                id: scene_id.clone(),
+                room_type: scene_info.room_type.clone(),
+                views: gt.views.len(),
+                view_overlaps: scene_info.view_overlaps.clone(),
+                seed: args.seed,
+            }),
+            evaluation: Some(evaluation),
+            render_seconds: Some(t_render),
             title: Some(format!("IterNet demo — {} (generated scene {scene_id})", scene_info.room_type.replace('_', " "))),
             note: Some(format!(
                 "A room rendered by the built-in path tracer (seed {}). Only the photos and their intrinsics went into the reconstruction: \
@@ -212,32 +202,31 @@ fn run_in(args: &DemoArgs, data: &Path, t_all: Instant) -> Result<()> {
         "pixel acc %",
         "mIoU %",
     ];
-    let rows: Vec<Vec<String>> = summary["evaluation"]["per_iteration"]
-        .as_array()
-        .into_iter()
-        .flatten()
+    let evaluation = summary
+        .evaluation
+        .as_ref()
+        .expect("the demo scores its output");
+    let rows: Vec<Vec<String>> = evaluation
+        .per_iteration
+        .iter()
         .map(|row| {
             vec![
-                row["iteration"].to_string(),
-                format!("{:.4}", row["depth"]["rel"].as_f64().unwrap_or(f64::NAN)),
-                format!("{:.4}", row["depth"]["rms"].as_f64().unwrap_or(f64::NAN)),
-                format!("{:.4}", row["depth"]["delta1"].as_f64().unwrap_or(f64::NAN)),
-                row["seg"]["pixel_acc"]
-                    .as_f64()
-                    .map_or("–".into(), |f| format!("{f:.2}")),
-                row["seg"]["miou"]
-                    .as_f64()
-                    .map_or("–".into(), |f| format!("{f:.2}")),
+                row.iteration.to_string(),
+                format!("{:.4}", row.depth.rel),
+                format!("{:.4}", row.depth.rms),
+                format!("{:.4}", row.depth.delta1),
+                fmt_opt(row.seg.as_ref().map(|s| s.pixel_acc), 2),
+                fmt_opt(row.seg.as_ref().map(|s| s.miou), 2),
             ]
         })
         .collect();
     println!("{}", iternet_eval::table::render(&header, &rows));
-    for (i, e) in pose_errors.iter().enumerate().skip(1) {
-        match e.as_object() {
+    for (i, e) in evaluation.pose_errors.iter().enumerate().skip(1) {
+        match e {
             Some(e) => println!(
                 "view {i}: pose error {:.2}°, {:.1} cm",
-                e["rotation_deg"].as_f64().unwrap_or(f64::NAN),
-                100.0 * e["translation_m"].as_f64().unwrap_or(f64::NAN)
+                e.rotation_deg,
+                100.0 * e.translation_m
             ),
             None => println!("view {i}: not registered"),
         }

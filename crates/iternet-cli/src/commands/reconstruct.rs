@@ -153,19 +153,16 @@ pub fn run_with_progress(
     Ok(result?)
 }
 
-pub fn print_summary(summary: &serde_json::Value, out: &std::path::Path) {
-    let t = &summary["timings_s"];
+pub fn print_summary(summary: &iternet_recon::summary::Summary, out: &std::path::Path) {
+    let t = &summary.timings_s;
     println!(
         "{} points from {} photos; registered {}/{}; {:.1} s total ({:.1} s per view)",
-        summary["points"],
-        summary["views"].as_array().map_or(0, |v| v.len()),
-        summary["views"].as_array().map_or(0, |v| v
-            .iter()
-            .filter(|x| x["registered"].as_bool() == Some(true))
-            .count()),
-        summary["views"].as_array().map_or(0, |v| v.len()),
-        t["total"].as_f64().unwrap_or(0.0),
-        t["per_view_end_to_end"].as_f64().unwrap_or(0.0)
+        summary.points,
+        summary.views.len(),
+        summary.registered(),
+        summary.views.len(),
+        t.total,
+        t.per_view_end_to_end
     );
     println!(
         "Outputs in {}: scene.ply, poses.json, summary.json, views/, report.html",
