@@ -402,6 +402,8 @@ fn register_views_from_directories() {
     }
     let json = dir.path().join("reg.json");
     let depth_arg = format!("pred:{}", s(&dir.path().join("pred")));
+    // Labels follow the depth: without predicted label maps the run stops, naming the file
+    // (it used to fall back to the ground-truth labels silently and exit 0).
     let o = iternet(&[
         "eval",
         "registration",
@@ -411,6 +413,32 @@ fn register_views_from_directories() {
         "all",
         "--depth",
         &depth_arg,
+    ]);
+    assert_fails(&o, "pred/000000/00_labels.png: predicted label map missing");
+    let o = iternet(&[
+        "register",
+        "--dataset",
+        s(&ds),
+        "--scene",
+        "000000",
+        "--depth",
+        &depth_arg,
+        "--out",
+        s(&dir.path().join("regpred")),
+    ]);
+    assert_fails(&o, "00_labels.png");
+    // Ground-truth labels chosen explicitly.
+    let o = iternet(&[
+        "eval",
+        "registration",
+        "--dataset",
+        s(&ds),
+        "--split",
+        "all",
+        "--depth",
+        &depth_arg,
+        "--labels",
+        "gt",
         "--methods",
         "global-only,ransac",
         "--json",
@@ -431,6 +459,8 @@ fn register_views_from_directories() {
         "all",
         "--depth",
         &depth_arg,
+        "--labels",
+        "gt",
     ]);
     assert_fails(&o, "02.png");
     // A view directory without camera.json nor --intrinsics.
