@@ -20,6 +20,48 @@ use iternet_register::global::GlobalConfig;
 use serde::{Deserialize, Serialize};
 
 use crate::ExperimentError;
+use crate::scene::SceneViews;
+use iternet_register::RegisterError;
+use iternet_register::fusion::PipelineResult;
+use iternet_views::place::ViewImage;
+use iternet_views::scene::{CloudConfig, SceneConfig, place_and_fuse};
+
+/// The full `iternet` pipeline on a loaded scene: feature placement on the photos with the
+/// scene's depth and labels, depth correction, guarded polish with `polish` (the paper's
+/// method), fusion. Clouds at the frames' resolution on `voxel`-metre voxels, like the
+/// depth-only methods' clouds.
+fn place_scene(
+    loaded: &SceneViews,
+    polish: PipelineConfig,
+    voxel: f64,
+) -> Result<PipelineResult, RegisterError> {
+    let images: Vec<ViewImage<'_>> = loaded
+        .views
+        .iter()
+        .map(|v| ViewImage {
+            rgb: &v.frame.rgb,
+            intrinsics: v.frame.camera.intrinsics,
+            depth: &v.frame.depth,
+            labels: v.frame.labels.as_ref(),
+        })
+        .collect();
+    let width = images.iter().map(|v| v.rgb.width).max().unwrap_or(0);
+    let cfg = SceneConfig {
+        registration: PipelineConfig {
+            local_max_deviation: (2.0, 0.05),
+            ..polish
+        },
+        cloud: CloudConfig {
+            width,
+            voxel,
+            ..CloudConfig::default()
+        },
+        ..SceneConfig::default()
+    };
+    place_and_fuse(&images, &cfg)
+        .map(|s| s.registration)
+        .map_err(|e| RegisterError::Degenerate(e.to_string()))
+}
 use crate::scene::{DepthSource, LabelSource, gt_points_in_frame, load_frames};
 
 /// The distance threshold τ of the reconstruction metrics (m, DESIGN §7).
@@ -130,7 +172,11 @@ pub fn evaluate(
                 global_init: exp.global_init.clone().or(base.global_init.clone()),
                 ..base
             };
-            let result = register_views(&clouds, &cfg);
+            let result = if m.uses_features() {
+                place_scene(&loaded, cfg, exp.voxel)
+            } else {
+                register_views(&clouds, &cfg)
+            };
             seconds[mi] += t.elapsed().as_secs_f64();
             let result = match result {
                 Ok(r) => r,

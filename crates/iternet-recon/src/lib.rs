@@ -27,11 +27,15 @@ use std::time::Instant;
 
 use iternet_core::io::{Photo, read_photo};
 use iternet_core::{Intrinsics, PointCloud, Pose, RgbImage};
-use iternet_geometry::backproject::{backproject, remove_flying_pixels};
-use iternet_geometry::voxel::voxel_downsample;
 use iternet_net::{InferenceOptions, IterNet, Iteration};
 use iternet_register::MethodSpec;
 use iternet_register::fusion::{PipelineConfig, PipelineResult, register_views};
+use iternet_views::place::ViewImage;
+use iternet_views::refine::DepthCorrection;
+use iternet_views::scene::{
+    CloudConfig, SceneConfig, SceneError, ViewPlacement, place_and_fuse, view_cloud,
+};
+use iternet_views::twoview::PairReport;
 use serde::Serialize;
 
 /// The bundled `small` IterNet model (trained on generated rooms; see README "Bundled model").
@@ -216,8 +220,20 @@ pub struct Timings {
     pub model_load: f64,
     pub predict_per_view: Vec<f64>,
     pub cloud_per_view: Vec<f64>,
+    /// Keypoints and descriptors of every photo (feature-based placement only).
+    pub features: f64,
+    /// Matching, two-view geometry and the joint refinement.
+    pub view_geometry: f64,
+    /// Everything from the predictions to the fused cloud (features, geometry, polish, fusion).
     pub registration: f64,
     pub total: f64,
+}
+
+/// How the feature pipeline placed each view, and every pair's geometry.
+#[derive(Debug, Clone, Serialize)]
+pub struct PlacementSummary {
+    pub views: Vec<ViewPlacement>,
+    pub pairs: Vec<PairReport>,
 }
 
 /// Everything a reconstruction produced.
@@ -239,6 +255,8 @@ pub struct Reconstruction {
     pub timings: Timings,
     /// Notices for the user (single view, views left out, ...).
     pub notices: Vec<String>,
+    /// The feature-based placement (method `iternet`); `None` for the depth-only methods.
+    pub placement: Option<PlacementSummary>,
 }
 
 /// The pipeline: a loaded model and its settings.
@@ -417,12 +435,58 @@ impl Reconstructor {
         }
         progress(ReconEvent::Register { views: views.len() });
         let t = Instant::now();
-        let clouds: Vec<PointCloud> = outputs.iter().map(|o| o.cloud.clone()).collect();
         let mut cfg: PipelineConfig = self.config.method.pipeline();
         if self.config.global_init && cfg.global_init.is_none() {
             cfg.global_init = Some(iternet_register::global::GlobalConfig::default());
         }
-        let registration = register_views(&clouds, &cfg)?;
+        let mut placement = None;
+        let registration = if self.config.method == MethodSpec::Iternet {
+            // Image features place the views; each view's depth is corrected by its fitted
+            // scale and shift; the paper's 7D registration polishes under a guard (DESIGN §6b).
+            let images: Vec<ViewImage<'_>> = outputs
+                .iter()
+                .map(|o| {
+                    let last = o.iterations.last().expect("K ≥ 1");
+                    ViewImage {
+                        rgb: &o.input.rgb,
+                        intrinsics: o.input.intrinsics,
+                        depth: &last.depth,
+                        labels: last.labels.as_ref(),
+                    }
+                })
+                .collect();
+            let scene_cfg = SceneConfig {
+                registration: PipelineConfig {
+                    local_max_deviation: (2.0, 0.05),
+                    ..cfg
+                },
+                cloud: self.cloud_config(),
+                ..SceneConfig::default()
+            };
+            let scene = place_and_fuse(&images, &scene_cfg).map_err(|e| match e {
+                SceneError::View { view, cause } => ReconError::View {
+                    view: views[view].name.clone(),
+                    cause,
+                },
+                SceneError::Empty => ReconError::Input("no image given".into()),
+            })?;
+            timings.features = scene.seconds_features;
+            timings.view_geometry = scene.seconds_geometry;
+            for (o, c) in outputs.iter_mut().zip(&scene.clouds) {
+                if let Some(c) = c {
+                    o.cloud = c.clone();
+                }
+            }
+            let registration = scene.registration.clone();
+            placement = Some(PlacementSummary {
+                views: scene.views,
+                pairs: scene.placement.pairs,
+            });
+            registration
+        } else {
+            let clouds: Vec<PointCloud> = outputs.iter().map(|o| o.cloud.clone()).collect();
+            register_views(&clouds, &cfg)?
+        };
         timings.registration = t.elapsed().as_secs_f64();
         for (o, r) in outputs.iter().zip(&registration.views) {
             if let Some(why) = &r.failure {
@@ -432,6 +496,17 @@ impl Reconstructor {
                 ));
             }
         }
+        if let Some(p) = &placement {
+            for (o, v) in outputs.iter().zip(&p.views) {
+                if let iternet_views::scene::PlacedBy::DepthRegistration { fitness } = v.placed_by {
+                    notices.push(format!(
+                        "view {}: no verified feature matches to the other photos; placed by \
+                         depth-only registration (fitness {fitness:.2}, low confidence)",
+                        o.input.name
+                    ));
+                }
+            }
+        }
         timings.total = t_all.elapsed().as_secs_f64() + self.load_seconds;
         Ok(Reconstruction {
             model: self.model_name.clone(),
@@ -439,38 +514,33 @@ impl Reconstructor {
             registration,
             timings,
             notices,
+            placement,
         })
     }
 
-    /// The camera-frame cloud of one view from its final depth and labels.
-    fn view_cloud(&self, v: &ViewInput, it: &Iteration) -> Result<PointCloud, ReconError> {
-        let (w, h) = v.rgb.size();
-        let cw = self.config.cloud_width.min(w).max(8);
-        let ch = ((h as f64 * cw as f64 / w as f64).round() as usize).max(8);
-        let k = v.intrinsics.scaled_to(cw, ch);
-        let rgb = v.rgb.resized(cw, ch);
-        let max = self.config.max_depth;
-        let depth = it
-            .depth
-            .resize_nearest(cw, ch)
-            .map(|&d| if d > 0.05 && d < max { d } else { 0.0 });
-        let depth = remove_flying_pixels(&depth, self.config.flying_pixel_jump);
-        let labels = it.labels.as_ref().map(|l| l.resize_nearest(cw, ch));
-        let view_err = |cause: String| ReconError::View {
-            view: v.name.clone(),
-            cause,
-        };
-        let cloud = backproject(&depth, &k, Some(&rgb), labels.as_ref())
-            .map_err(|e| view_err(e.to_string()))?;
-        let cloud =
-            voxel_downsample(&cloud, self.config.voxel).map_err(|e| view_err(e.to_string()))?;
-        if cloud.len() < 200 {
-            return Err(view_err(format!(
-                "no usable depth: only {} points within {max} m (is it a photo of a room?)",
-                cloud.len()
-            )));
+    fn cloud_config(&self) -> CloudConfig {
+        CloudConfig {
+            width: self.config.cloud_width,
+            voxel: self.config.voxel,
+            max_depth: self.config.max_depth,
+            flying_pixel_jump: self.config.flying_pixel_jump,
         }
-        Ok(cloud)
+    }
+
+    /// The camera-frame cloud of one view from its final depth and labels (uncorrected).
+    fn view_cloud(&self, v: &ViewInput, it: &Iteration) -> Result<PointCloud, ReconError> {
+        let image = ViewImage {
+            rgb: &v.rgb,
+            intrinsics: v.intrinsics,
+            depth: &it.depth,
+            labels: it.labels.as_ref(),
+        };
+        view_cloud(&image, &DepthCorrection::IDENTITY, &self.cloud_config()).map_err(|cause| {
+            ReconError::View {
+                view: v.name.clone(),
+                cause: format!("{cause} (is it a photo of a room?)"),
+            }
+        })
     }
 }
 

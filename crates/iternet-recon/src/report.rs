@@ -245,10 +245,13 @@ fn write_into(r: &Reconstruction, out: &Path, opts: &WriteOptions) -> Result<Sum
         points: fused.len(),
         classes: class_histogram(fused),
         notices: r.notices.clone(),
+        placement: r.placement.clone(),
         timings_s: TimingSummary {
             model_load: r.timings.model_load,
             predict_per_view: r.timings.predict_per_view.clone(),
             cloud_per_view: r.timings.cloud_per_view.clone(),
+            features: r.timings.features,
+            view_geometry: r.timings.view_geometry,
             registration: r.timings.registration,
             total: r.timings.total,
             per_view_end_to_end: r.timings.total / n_views,

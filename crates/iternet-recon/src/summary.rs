@@ -22,6 +22,9 @@ pub struct Summary {
     /// Points per class in the fused scene (classes with points only).
     pub classes: Vec<ClassCount>,
     pub notices: Vec<String>,
+    /// How the feature pipeline placed each view (method `iternet`).
+    #[serde(default, skip_deserializing)]
+    pub placement: Option<crate::PlacementSummary>,
     pub timings_s: TimingSummary,
     /// The generated scene (demo only).
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -97,6 +100,12 @@ pub struct TimingSummary {
     pub model_load: f64,
     pub predict_per_view: Vec<f64>,
     pub cloud_per_view: Vec<f64>,
+    /// Keypoints and descriptors of every photo (feature-based placement only).
+    #[serde(default)]
+    pub features: f64,
+    /// Matching, two-view geometry and the joint refinement.
+    #[serde(default)]
+    pub view_geometry: f64,
     pub registration: f64,
     pub total: f64,
     pub per_view_end_to_end: f64,

@@ -8,8 +8,14 @@ use crate::icp::Method;
 /// A named registration method of the comparison.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum MethodSpec {
-    /// 7D global + local per-label stage (the paper's method).
+    /// The full pipeline of `iternet reconstruct` (DESIGN §6b): image features place the views,
+    /// every view's depth is corrected by a fitted scale and shift, and the paper's method
+    /// ([`MethodSpec::Paper`]) polishes under a guard. It needs the photos and depth maps, so it
+    /// runs in `iternet-views::scene::place_and_fuse`; [`MethodSpec::pipeline`] gives its polish
+    /// stage.
     Iternet,
+    /// 7D global + local per-label stage on the clouds alone (the paper's method, §III-C).
+    Paper,
     /// 7D global only.
     GlobalOnly,
     /// Colour without the semantic term.
@@ -24,8 +30,9 @@ pub enum MethodSpec {
 
 impl MethodSpec {
     /// Every method, in the order of the comparison tables.
-    pub const ALL: [MethodSpec; 6] = [
+    pub const ALL: [MethodSpec; 7] = [
         MethodSpec::Iternet,
+        MethodSpec::Paper,
         MethodSpec::GlobalOnly,
         MethodSpec::NoSemantic,
         MethodSpec::Icp,
@@ -37,6 +44,7 @@ impl MethodSpec {
     pub fn name(self) -> &'static str {
         match self {
             MethodSpec::Iternet => "iternet",
+            MethodSpec::Paper => "paper",
             MethodSpec::GlobalOnly => "global-only",
             MethodSpec::NoSemantic => "no-semantic",
             MethodSpec::Icp => "icp",
@@ -50,10 +58,17 @@ impl MethodSpec {
         Self::ALL.iter().copied().find(|m| m.name() == s)
     }
 
-    /// The registration pipeline settings of this method.
+    /// Whether the method places views from image features (it needs photos and depth maps,
+    /// not only clouds).
+    pub fn uses_features(self) -> bool {
+        self == MethodSpec::Iternet
+    }
+
+    /// The registration pipeline settings of this method (for [`MethodSpec::Iternet`], those
+    /// of its guarded polish stage).
     pub fn pipeline(self) -> PipelineConfig {
         let (method, local) = match self {
-            MethodSpec::Iternet => (Method::SevenD, true),
+            MethodSpec::Iternet | MethodSpec::Paper => (Method::SevenD, true),
             MethodSpec::GlobalOnly => (Method::SevenD, false),
             MethodSpec::NoSemantic => (Method::ColorOnly, false),
             MethodSpec::Icp => (Method::PointToPoint, false),
@@ -61,7 +76,8 @@ impl MethodSpec {
             MethodSpec::Ransac => (Method::SevenD, false),
         };
         // The full method also cleans each view by the plane constraint before fusion.
-        let filter = (self == MethodSpec::Iternet).then(crate::filter::FilterConfig::default);
+        let filter = matches!(self, MethodSpec::Iternet | MethodSpec::Paper)
+            .then(crate::filter::FilterConfig::default);
         let ransac_only = self == MethodSpec::Ransac;
         PipelineConfig {
             method,

@@ -43,10 +43,12 @@ pub struct RegistrationArgs {
     /// Split to evaluate (train, val, test; "all" for every scene).
     #[arg(long, default_value = "test")]
     split: String,
-    /// Comma-separated methods: iternet, global-only, no-semantic, icp, icp-plane, ransac.
+    /// Comma-separated methods: iternet (image features + per-view depth correction + guarded
+    /// 7D polish), paper (7D global + plane filter + per-label local on the clouds alone),
+    /// global-only, no-semantic, icp, icp-plane, ransac.
     #[arg(
         long,
-        default_value = "iternet,global-only,no-semantic,icp,icp-plane,ransac"
+        default_value = "iternet,paper,global-only,no-semantic,icp,icp-plane,ransac"
     )]
     methods: String,
     /// View depth: gt (exact), corrupt (smooth per-view scale and warp plus noise, the model of

@@ -54,8 +54,10 @@ pub struct ReconstructArgs {
     /// Intrinsics fx,fy,cx,cy in pixels (same for every photo).
     #[arg(long)]
     intrinsics: Option<String>,
-    /// Registration method: iternet (joint 7D global + per-label local), global-only,
-    /// no-semantic, icp, icp-plane, ransac.
+    /// Registration method: iternet (image features place the views, each view's depth is
+    /// corrected by a fitted scale and shift, the paper's 7D global + per-label local
+    /// registration polishes under a guard), paper (the 7D registration on the clouds alone),
+    /// global-only, no-semantic, icp, icp-plane, ransac.
     #[arg(long, default_value = "iternet")]
     method: String,
     /// Start each view from the previous one only (no FPFH + RANSAC initialisation).

@@ -44,10 +44,12 @@ pub struct RegisterArgs {
     /// pred:DIR for another directory.
     #[arg(long, requires = "dataset")]
     labels: Option<String>,
-    /// Registration method: iternet (7D global + plane filter + local per-label stage + fusion,
-    /// the paper's method), global-only (7D global), no-semantic (colour without the semantic
+    /// Registration method on the clouds alone: paper (7D global + plane filter + local
+    /// per-label stage + fusion, the paper's method), global-only (7D global), no-semantic (colour without the semantic
     /// term), icp (point-to-point), icp-plane (point-to-plane), ransac (FPFH + RANSAC alone).
-    #[arg(long, default_value = "iternet", value_parser = parse_method)]
+    /// (`iternet`, which places views from image features, needs photos: use `iternet
+    /// reconstruct` or `iternet eval registration`.)
+    #[arg(long, default_value = "paper", value_parser = parse_method)]
     method: MethodSpec,
     /// Initialisation: identity (each view from the previous view's estimate) or global (also
     /// FPFH + RANSAC, label-aware and gravity-constrained, for wide baselines).
@@ -180,6 +182,13 @@ pub fn run(args: RegisterArgs) -> Result<()> {
     }
     if clouds.len() == 1 {
         tracing::warn!("one view: writing its cloud without registration");
+    }
+    if args.method.uses_features() {
+        anyhow::bail!(
+            "method iternet places views from image features and needs the photos: use \
+             `iternet reconstruct PHOTOS...` or `iternet eval registration --dataset D`; on \
+             clouds alone use --method paper (the paper's 7D registration)"
+        );
     }
     let start = std::time::Instant::now();
     let mut cfg = args.method.pipeline();

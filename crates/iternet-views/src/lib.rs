@@ -1,0 +1,24 @@
+//! # iternet-views — placing sparse views from image features and predicted depth
+//!
+//! 3-D↔3-D registration of monocular depth fails because every view's depth has its own scale
+//! error and warp (DESIGN §6b). This crate places the views by image geometry instead and
+//! makes every view's depth consistent before fusion:
+//!
+//! - [`features`]: SIFT (`kornia-imgproc`) per photo at its own resolution; mutual nearest
+//!   neighbours with Lowe's ratio test.
+//! - [`twoview`]: per pair, PnP from each view's predicted depth (`kornia-3d`, AP3P + LM), the
+//!   5-point essential matrix as the rotation check and the homography for degeneracy, with
+//!   recorded acceptance rules.
+//! - [`graph`]: the view graph over all pairs and its maximum spanning tree (initial poses).
+//! - [`refine`]: one joint refinement of all views — reprojection + robust depth residuals
+//!   with a per-view depth scale and shift as unknowns (hand-written: kornia's bundle
+//!   adjustment has one camera for all views and a depth scale but no shift).
+//! - [`place`]: the whole feature pipeline ([`place::place_views`]).
+//!
+//! The crate reads no files; it works on in-memory photos, depth maps and intrinsics.
+pub mod features;
+pub mod graph;
+pub mod place;
+pub mod refine;
+pub mod scene;
+pub mod twoview;

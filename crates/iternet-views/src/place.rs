@@ -1,0 +1,331 @@
+//! Placing every view from image features and predicted depth (DESIGN §6b): features per
+//! photo, matches and two-view geometry for every pair (not only consecutive ones), the view
+//! graph's maximum spanning tree for initial poses, then one joint refinement of all poses,
+//! per-view depth corrections and track depths ([`crate::refine`]).
+
+use crate::features::{FeatureConfig, Features, extract, match_features};
+use crate::graph::{Edge, spanning_tree_poses};
+use crate::refine::{
+    DepthCorrection, Observation, RefineConfig, Track, refine, reprojection_errors,
+};
+use crate::twoview::{PairGeometry, PairReport, TwoViewConfig, sample_depth, two_view};
+use iternet_core::{DepthMap, Intrinsics, LabelMap, Pose, RgbImage};
+use rayon::prelude::*;
+use serde::Serialize;
+use std::time::Instant;
+
+/// One photo with its predicted depth (and labels) at the photo's resolution.
+#[derive(Debug, Clone, Copy)]
+pub struct ViewImage<'a> {
+    pub rgb: &'a RgbImage,
+    pub intrinsics: Intrinsics,
+    pub depth: &'a DepthMap,
+    pub labels: Option<&'a LabelMap>,
+}
+
+/// Settings of [`place_views`].
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct PlaceConfig {
+    pub features: FeatureConfig,
+    pub two_view: TwoViewConfig,
+    pub refine: RefineConfig,
+}
+
+/// How one view was placed by the feature geometry.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct FeaturePlacement {
+    /// `T_first_from_view`; `None` when no verified pair connects it to view 0.
+    pub pose: Option<Pose>,
+    pub correction: DepthCorrection,
+    /// The spanning-tree parent and the inliers of that edge.
+    pub parent: Option<usize>,
+    pub parent_inliers: usize,
+    /// Verified observations of this view that entered the refinement.
+    pub observations: usize,
+    /// Median reprojection error of those observations after refinement (pixels).
+    pub median_reprojection_px: Option<f64>,
+    pub keypoints: usize,
+}
+
+/// The outcome of [`place_views`].
+#[derive(Debug, Clone)]
+pub struct Placement {
+    pub views: Vec<FeaturePlacement>,
+    pub pairs: Vec<PairReport>,
+    /// The tracks and their refined depths (for the guard of later stages).
+    pub tracks: Vec<Track>,
+    pub track_depths: Vec<f64>,
+    pub intrinsics: Vec<Intrinsics>,
+    pub seconds_features: f64,
+    pub seconds_geometry: f64,
+}
+
+impl Placement {
+    /// Median reprojection error (pixels) of the observations that involve `view`, with the
+    /// poses `poses` (the guard's score).
+    pub fn view_reprojection(&self, poses: &[Pose], view: usize) -> Option<f64> {
+        let e = reprojection_errors(&self.tracks, &self.track_depths, poses, &self.intrinsics);
+        median(&e[view])
+    }
+}
+
+fn median(v: &[f64]) -> Option<f64> {
+    if v.is_empty() {
+        return None;
+    }
+    let mut s = v.to_vec();
+    s.sort_by(f64::total_cmp);
+    Some(s[s.len() / 2])
+}
+
+/// Union-find over (view, keypoint) nodes, merging pairwise matches into tracks.
+struct Tracks {
+    parent: Vec<usize>,
+}
+
+impl Tracks {
+    fn find(&mut self, mut x: usize) -> usize {
+        while self.parent[x] != x {
+            self.parent[x] = self.parent[self.parent[x]];
+            x = self.parent[x];
+        }
+        x
+    }
+    fn union(&mut self, a: usize, b: usize) {
+        let (ra, rb) = (self.find(a), self.find(b));
+        if ra != rb {
+            self.parent[ra] = rb;
+        }
+    }
+}
+
+/// Builds multi-view tracks from verified pairwise matches; a track seen twice in one view
+/// (inconsistent matching) is dropped. The reference observation is the one with a depth in
+/// the lowest-numbered view.
+fn build_tracks(
+    views: &[ViewImage<'_>],
+    features: &[Features],
+    pairs: &[PairGeometry],
+) -> Vec<Track> {
+    let offsets: Vec<usize> = features
+        .iter()
+        .scan(0, |acc, f| {
+            let o = *acc;
+            *acc += f.len();
+            Some(o)
+        })
+        .collect();
+    let total = features.iter().map(|f| f.len()).sum();
+    let mut uf = Tracks {
+        parent: (0..total).collect(),
+    };
+    let mut used = vec![false; total];
+    for p in pairs.iter().filter(|p| p.report.accepted) {
+        let (i, j) = (p.report.i, p.report.j);
+        for &(a, b) in &p.verified {
+            let (x, y) = (offsets[i] + a, offsets[j] + b);
+            used[x] = true;
+            used[y] = true;
+            uf.union(x, y);
+        }
+    }
+    let mut groups: std::collections::BTreeMap<usize, Vec<(usize, usize)>> = Default::default();
+    for (v, f) in features.iter().enumerate() {
+        for k in 0..f.len() {
+            let node = offsets[v] + k;
+            if used[node] {
+                groups.entry(uf.find(node)).or_default().push((v, k));
+            }
+        }
+    }
+    let mut tracks = Vec::new();
+    for (_, members) in groups {
+        let mut seen = vec![false; views.len()];
+        if members
+            .iter()
+            .any(|&(v, _)| std::mem::replace(&mut seen[v], true))
+        {
+            continue;
+        }
+        let obs: Vec<Observation> = members
+            .iter()
+            .map(|&(v, k)| {
+                let pixel = features[v].pixels[k];
+                Observation {
+                    view: v,
+                    pixel,
+                    depth: sample_depth(views[v].depth, pixel),
+                }
+            })
+            .collect();
+        let Some(r) = obs.iter().position(|o| o.depth.is_some()) else {
+            continue;
+        };
+        let mut others = obs.clone();
+        let reference = others.remove(r);
+        tracks.push(Track { reference, others });
+    }
+    tracks
+}
+
+/// Places `views` (see the module doc). View 0 defines the frame.
+pub fn place_views(views: &[ViewImage<'_>], cfg: &PlaceConfig) -> Placement {
+    let n = views.len();
+    let t = Instant::now();
+    let features: Vec<Features> = views
+        .iter()
+        .map(|v| {
+            extract(v.rgb, &cfg.features).unwrap_or_else(|e| {
+                tracing::warn!("features: {e}");
+                Features::default()
+            })
+        })
+        .collect();
+    let seconds_features = t.elapsed().as_secs_f64();
+    let t = Instant::now();
+    let pair_ids: Vec<(usize, usize)> = (0..n)
+        .flat_map(|i| (i + 1..n).map(move |j| (i, j)))
+        .collect();
+    let pairs: Vec<PairGeometry> = pair_ids
+        .par_iter()
+        .map(|&(i, j)| {
+            let labels = views[i].labels.zip(views[j].labels);
+            let m = match_features(&features[i], &features[j], labels, &cfg.features);
+            two_view(
+                (i, j),
+                &features[i],
+                &features[j],
+                &views[i].intrinsics,
+                &views[j].intrinsics,
+                views[i].depth,
+                views[j].depth,
+                &m,
+                &cfg.two_view,
+            )
+        })
+        .collect();
+    for p in &pairs {
+        tracing::debug!("pair {:?}", p.report);
+    }
+    let edges: Vec<Edge> = pairs
+        .iter()
+        .filter_map(|p| {
+            p.j_from_i.map(|pose| Edge {
+                i: p.report.i,
+                j: p.report.j,
+                j_from_i: pose,
+                weight: p.report.pnp_inliers as f64,
+            })
+        })
+        .collect();
+    let (initial, links) = spanning_tree_poses(n, &edges);
+    // Only views the tree reached are refined; the others keep no pose.
+    let reached: Vec<usize> = (0..n).filter(|&v| initial[v].is_some()).collect();
+    let mut index_of = vec![usize::MAX; n];
+    for (k, &v) in reached.iter().enumerate() {
+        index_of[v] = k;
+    }
+    let intrinsics: Vec<Intrinsics> = views.iter().map(|v| v.intrinsics).collect();
+    let all_tracks = build_tracks(views, &features, &pairs);
+    // Restrict to reached views, renumbered.
+    let sub_tracks: Vec<Track> = all_tracks
+        .iter()
+        .filter_map(|t| {
+            let keep = |o: &Observation| index_of[o.view] != usize::MAX;
+            let map = |o: &Observation| Observation {
+                view: index_of[o.view],
+                ..*o
+            };
+            if !keep(&t.reference) {
+                return None;
+            }
+            let others: Vec<Observation> = t.others.iter().filter(|o| keep(o)).map(map).collect();
+            (!others.is_empty()).then(|| Track {
+                reference: map(&t.reference),
+                others,
+            })
+        })
+        .collect();
+    let sub_k: Vec<Intrinsics> = reached.iter().map(|&v| intrinsics[v]).collect();
+    let sub_init: Vec<Pose> = reached
+        .iter()
+        .map(|&v| initial[v].expect("reached"))
+        .collect();
+    let mut result = refine(&sub_tracks, &sub_k, &sub_init, &cfg.refine);
+    // Drop observations far off after the first pass and refine again.
+    let threshold = 4.0 * cfg.two_view.pnp_threshold_px / 6.0
+        * views.iter().map(|v| v.rgb.width).max().unwrap_or(640) as f64
+        / 640.0;
+    let cleaned: Vec<Track> = sub_tracks
+        .iter()
+        .zip(&result.track_depths)
+        .filter_map(|(t, &d)| {
+            let x = crate::refine::track_point(t, d, &result.poses, &sub_k);
+            let others: Vec<Observation> = t
+                .others
+                .iter()
+                .filter(|o| {
+                    let p = result.poses[o.view].inverse() * x;
+                    crate::refine::project(&sub_k[o.view], &p)
+                        .is_some_and(|q| (q[0] - o.pixel[0]).hypot(q[1] - o.pixel[1]) < threshold)
+                })
+                .copied()
+                .collect();
+            (!others.is_empty()).then(|| Track {
+                reference: t.reference,
+                others,
+            })
+        })
+        .collect();
+    if cleaned.len() < sub_tracks.len() && !cleaned.is_empty() {
+        result = refine(&cleaned, &sub_k, &result.poses, &cfg.refine);
+    }
+    let tracks = if cleaned.is_empty() {
+        sub_tracks
+    } else {
+        cleaned
+    };
+    let errors = reprojection_errors(&tracks, &result.track_depths, &result.poses, &sub_k);
+    let views_out = (0..n)
+        .map(|v| {
+            let k = index_of[v];
+            let placed = k != usize::MAX;
+            FeaturePlacement {
+                pose: placed.then(|| result.poses[k]),
+                correction: if placed {
+                    result.corrections[k]
+                } else {
+                    DepthCorrection::IDENTITY
+                },
+                parent: links[v].map(|l| l.parent),
+                parent_inliers: links[v].map_or(0, |l| l.weight as usize),
+                observations: if placed { errors[k].len() } else { 0 },
+                median_reprojection_px: if placed { median(&errors[k]) } else { None },
+                keypoints: features[v].len(),
+            }
+        })
+        .collect();
+    // The tracks of the guard, in the original view numbering.
+    let tracks_full: Vec<Track> = tracks
+        .iter()
+        .map(|t| {
+            let back = |o: &Observation| Observation {
+                view: reached[o.view],
+                ..*o
+            };
+            Track {
+                reference: back(&t.reference),
+                others: t.others.iter().map(back).collect(),
+            }
+        })
+        .collect();
+    Placement {
+        views: views_out,
+        pairs: pairs.into_iter().map(|p| p.report).collect(),
+        tracks: tracks_full,
+        track_depths: result.track_depths,
+        intrinsics,
+        seconds_features,
+        seconds_geometry: t.elapsed().as_secs_f64(),
+    }
+}

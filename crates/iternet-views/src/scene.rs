@@ -1,0 +1,455 @@
+//! The full view-placement pipeline of `iternet reconstruct`: feature geometry first
+//! ([`crate::place`]), every view's depth corrected by its fitted scale and shift, then the
+//! paper's 7D global + per-label local registration (§III-C) as a guarded polish, and fusion.
+//!
+//! The guard ("never worse than the evidence"): an ICP update of a feature-placed view is kept
+//! only if it moves the pose by at most [`Guard::max_rotation_deg`] /
+//! [`Guard::max_translation`] and does not raise the median reprojection error of the view's
+//! verified matches. A view without feature evidence is placed by the depth-only path (FPFH +
+//! RANSAC initialiser and 7D ICP against the views placed so far) only when that registration
+//! is convincing (fitness ≥ [`Guard::min_fallback_fitness`]); otherwise it is reported as
+//! unplaced with the reason, and left out of the fused cloud.
+
+use crate::place::{PlaceConfig, Placement, ViewImage, place_views};
+use crate::refine::DepthCorrection;
+use iternet_core::{PointCloud, Pose};
+use iternet_geometry::backproject::{backproject, remove_flying_pixels};
+use iternet_geometry::rigid::pose_error;
+use iternet_geometry::voxel::voxel_downsample;
+use iternet_register::filter::filter_view;
+use iternet_register::fusion::{
+    PipelineConfig, PipelineResult, ViewResult, apply_local, fuse, local_refine,
+};
+use iternet_register::global::{GlobalConfig, global_register, view_gravity};
+use iternet_register::icp::{Target, register_prepared};
+use serde::Serialize;
+use std::time::Instant;
+
+/// How a view's cloud is made from its (corrected) depth.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CloudConfig {
+    /// Back-projection width (height keeps the aspect ratio).
+    pub width: usize,
+    /// Voxel size (m).
+    pub voxel: f64,
+    /// Depth beyond this (m) is dropped.
+    pub max_depth: f32,
+    /// Relative depth jump that marks a flying pixel.
+    pub flying_pixel_jump: f32,
+}
+
+impl Default for CloudConfig {
+    fn default() -> Self {
+        CloudConfig {
+            width: 256,
+            voxel: 0.02,
+            max_depth: 8.0,
+            flying_pixel_jump: 0.06,
+        }
+    }
+}
+
+/// Errors of the scene pipeline.
+#[derive(Debug, thiserror::Error)]
+pub enum SceneError {
+    #[error("view {view}: {cause}")]
+    View { view: usize, cause: String },
+    #[error("no view given")]
+    Empty,
+}
+
+/// The camera-frame cloud of one view from its predicted depth under `correction`.
+pub fn view_cloud(
+    view: &ViewImage<'_>,
+    correction: &DepthCorrection,
+    cfg: &CloudConfig,
+) -> Result<PointCloud, String> {
+    let (w, h) = view.rgb.size();
+    let cw = cfg.width.min(w).max(8);
+    let ch = ((h as f64 * cw as f64 / w as f64).round() as usize).max(8);
+    let k = view.intrinsics.scaled_to(cw, ch);
+    let rgb = view.rgb.resized(cw, ch);
+    let max = cfg.max_depth;
+    let depth = view.depth.resize_nearest(cw, ch).map(|&d| {
+        if d > 0.0 && d.is_finite() {
+            let c = correction.apply(d as f64) as f32;
+            if c > 0.05 && c < max { c } else { 0.0 }
+        } else {
+            0.0
+        }
+    });
+    let depth = remove_flying_pixels(&depth, cfg.flying_pixel_jump);
+    let labels = view.labels.map(|l| l.resize_nearest(cw, ch));
+    let cloud = backproject(&depth, &k, Some(&rgb), labels.as_ref()).map_err(|e| e.to_string())?;
+    let cloud = voxel_downsample(&cloud, cfg.voxel).map_err(|e| e.to_string())?;
+    if cloud.len() < 200 {
+        return Err(format!(
+            "no usable depth: only {} points within {max} m",
+            cloud.len()
+        ));
+    }
+    Ok(cloud)
+}
+
+/// Limits of the ICP polish and of the depth-only fallback.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Guard {
+    pub max_rotation_deg: f64,
+    pub max_translation: f64,
+    /// The reprojection median may grow by this factor (plus 0.25 px) at most.
+    pub max_reprojection_growth: f64,
+    pub min_fallback_fitness: f64,
+}
+
+impl Default for Guard {
+    fn default() -> Self {
+        Guard {
+            max_rotation_deg: 2.0,
+            max_translation: 0.05,
+            max_reprojection_growth: 1.0,
+            min_fallback_fitness: 0.6,
+        }
+    }
+}
+
+/// Settings of [`place_and_fuse`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct SceneConfig {
+    pub place: PlaceConfig,
+    /// The paper's registration (method, local stage, plane filter, fusion radius).
+    pub registration: PipelineConfig,
+    /// Run the 7D ICP polish on feature-placed views.
+    pub polish: bool,
+    pub guard: Guard,
+    pub cloud: CloudConfig,
+}
+
+impl Default for SceneConfig {
+    fn default() -> Self {
+        SceneConfig {
+            place: PlaceConfig::default(),
+            registration: PipelineConfig {
+                filter: Some(iternet_register::filter::FilterConfig::default()),
+                local_max_deviation: (2.0, 0.05),
+                ..PipelineConfig::default()
+            },
+            polish: true,
+            guard: Guard::default(),
+            cloud: CloudConfig::default(),
+        }
+    }
+}
+
+/// What placed a view.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+#[serde(tag = "method", rename_all = "kebab-case")]
+pub enum PlacedBy {
+    /// View 0 defines the frame.
+    Reference,
+    /// Image features: PnP + essential matrix in the view graph, joint refinement.
+    Features {
+        parent: usize,
+        inliers: usize,
+        observations: usize,
+    },
+    /// No feature evidence: depth-only registration (FPFH + RANSAC, 7D ICP).
+    DepthRegistration {
+        fitness: f64,
+    },
+    Unplaced {
+        reason: String,
+    },
+}
+
+/// The ICP polish of one feature-placed view.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct PolishReport {
+    pub accepted: bool,
+    pub moved_deg: f64,
+    pub moved_m: f64,
+    pub fitness: f64,
+    pub reprojection_before_px: Option<f64>,
+    pub reprojection_after_px: Option<f64>,
+    pub reason: String,
+}
+
+/// Per-view outcome of [`place_and_fuse`].
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ViewPlacement {
+    pub placed_by: PlacedBy,
+    /// `high` (≥ 50 verified observations), `medium` (features, fewer), `low` (depth only),
+    /// `none` (unplaced).
+    pub confidence: &'static str,
+    pub correction: DepthCorrection,
+    pub keypoints: usize,
+    pub median_reprojection_px: Option<f64>,
+    pub polish: Option<PolishReport>,
+}
+
+/// The fused scene with every view's placement.
+#[derive(Debug, Clone)]
+pub struct SceneResult {
+    /// Poses, fused cloud and per-view ICP results in the registration crate's form.
+    pub registration: PipelineResult,
+    pub views: Vec<ViewPlacement>,
+    pub placement: Placement,
+    /// The cloud of each view (its corrected depth) that entered fusion; `None` where it had
+    /// no usable depth.
+    pub clouds: Vec<Option<PointCloud>>,
+    pub seconds_features: f64,
+    pub seconds_geometry: f64,
+    pub seconds_fusion: f64,
+}
+
+/// Places, corrects, polishes and fuses `views` (see the module doc).
+pub fn place_and_fuse(
+    views: &[ViewImage<'_>],
+    cfg: &SceneConfig,
+) -> Result<SceneResult, SceneError> {
+    if views.is_empty() {
+        return Err(SceneError::Empty);
+    }
+    let placement = if views.len() > 1 {
+        place_views(views, &cfg.place)
+    } else {
+        place_views(&views[..1], &cfg.place)
+    };
+    let t = Instant::now();
+    let reg = &cfg.registration;
+    let clouds: Vec<Option<PointCloud>> = views
+        .iter()
+        .zip(&placement.views)
+        .map(|(v, p)| {
+            view_cloud(v, &p.correction, &cfg.cloud)
+                .ok()
+                .map(|c| match &reg.filter {
+                    Some(f) => filter_view(&c, f).0,
+                    None => c,
+                })
+        })
+        .collect();
+    let Some(first) = clouds[0].clone() else {
+        return Err(SceneError::View {
+            view: 0,
+            cause: "no usable depth in the reference view".into(),
+        });
+    };
+    let mut fused = first;
+    fused.set_view(0);
+    let mut weights = vec![1u32; fused.len()];
+    let n = views.len();
+    let mut poses: Vec<Option<Pose>> = placement.views.iter().map(|p| p.pose).collect();
+    let mut results: Vec<Option<ViewResult>> = vec![None; n];
+    let mut reports: Vec<Option<ViewPlacement>> = vec![None; n];
+    results[0] = Some(ViewResult {
+        pose: Some(Pose::identity()),
+        global: None,
+        local_labels: vec![],
+        failure: None,
+    });
+    reports[0] = Some(ViewPlacement {
+        placed_by: PlacedBy::Reference,
+        confidence: "high",
+        correction: placement.views[0].correction,
+        keypoints: placement.views[0].keypoints,
+        median_reprojection_px: placement.views[0].median_reprojection_px,
+        polish: None,
+    });
+    let guard_poses = |poses: &[Option<Pose>]| -> Vec<Pose> {
+        poses
+            .iter()
+            .map(|p| p.unwrap_or_else(Pose::identity))
+            .collect()
+    };
+    // Feature-placed views first (their poses are the evidence), then the rest.
+    let order: Vec<usize> = (1..n)
+        .filter(|&v| poses[v].is_some())
+        .chain((1..n).filter(|&v| poses[v].is_none()))
+        .collect();
+    for v in order {
+        let fp = &placement.views[v];
+        let Some(cloud) = &clouds[v] else {
+            poses[v] = None;
+            results[v] = Some(ViewResult {
+                pose: None,
+                global: None,
+                local_labels: vec![],
+                failure: Some("no usable depth".into()),
+            });
+            reports[v] = Some(ViewPlacement {
+                placed_by: PlacedBy::Unplaced {
+                    reason: "no usable depth".into(),
+                },
+                confidence: "none",
+                correction: fp.correction,
+                keypoints: fp.keypoints,
+                median_reprojection_px: None,
+                polish: None,
+            });
+            continue;
+        };
+        let target = Target::new(&fused, reg.method);
+        let (pose, global, placed_by, polish, confidence) = if let Some(feature_pose) = poses[v] {
+            let mut pose = feature_pose;
+            let mut polish = None;
+            let mut global = None;
+            if cfg.polish {
+                match register_prepared(cloud, &target, &feature_pose, &reg.icp, reg.method) {
+                    Ok(r) => {
+                        let candidate = r.transformation;
+                        let (rot, tr) = pose_error(&candidate, &feature_pose);
+                        let before = placement.view_reprojection(&guard_poses(&poses), v);
+                        let mut trial = poses.clone();
+                        trial[v] = Some(candidate);
+                        let after = placement.view_reprojection(&guard_poses(&trial), v);
+                        let reproj_ok = match (before, after) {
+                            (Some(b), Some(a)) => a <= b * cfg.guard.max_reprojection_growth + 0.25,
+                            _ => true,
+                        };
+                        let small =
+                            rot <= cfg.guard.max_rotation_deg && tr <= cfg.guard.max_translation;
+                        let accepted = small && reproj_ok;
+                        let reason = if accepted {
+                            "kept: small move, reprojection error did not grow".to_string()
+                        } else if !small {
+                            format!(
+                                "rejected: moves {rot:.2}° / {:.1} cm (limit {}° / {} cm)",
+                                tr * 100.0,
+                                cfg.guard.max_rotation_deg,
+                                cfg.guard.max_translation * 100.0
+                            )
+                        } else {
+                            format!(
+                                "rejected: reprojection error {:.2} → {:.2} px",
+                                before.unwrap_or(0.0),
+                                after.unwrap_or(0.0)
+                            )
+                        };
+                        polish = Some(PolishReport {
+                            accepted,
+                            moved_deg: rot,
+                            moved_m: tr,
+                            fitness: r.fitness,
+                            reprojection_before_px: before,
+                            reprojection_after_px: after,
+                            reason,
+                        });
+                        if accepted {
+                            pose = candidate;
+                        }
+                        global = Some(r);
+                    }
+                    Err(e) => {
+                        polish = Some(PolishReport {
+                            accepted: false,
+                            moved_deg: 0.0,
+                            moved_m: 0.0,
+                            fitness: 0.0,
+                            reprojection_before_px: None,
+                            reprojection_after_px: None,
+                            reason: format!("ICP failed: {e}"),
+                        })
+                    }
+                }
+            }
+            let placed_by = PlacedBy::Features {
+                parent: fp.parent.unwrap_or(0),
+                inliers: fp.parent_inliers,
+                observations: fp.observations,
+            };
+            let confidence = if fp.observations >= 50 {
+                "high"
+            } else {
+                "medium"
+            };
+            (Some(pose), global, placed_by, polish, confidence)
+        } else {
+            // No feature evidence: the depth-only path, kept only when convincing.
+            let mut starts = vec![Pose::identity()];
+            if let Some(gc) = reg
+                .global_init
+                .clone()
+                .or_else(|| Some(GlobalConfig::default()))
+            {
+                let g0 = view_gravity(&fused);
+                if let Ok((p, _)) =
+                    global_register(cloud, &fused, Some((view_gravity(cloud), g0)), &gc)
+                {
+                    starts.push(p);
+                }
+            }
+            let best = starts
+                .iter()
+                .filter_map(|s| register_prepared(cloud, &target, s, &reg.icp, reg.method).ok())
+                .max_by(|a, b| a.fitness.total_cmp(&b.fitness));
+            match best {
+                Some(r) if r.fitness >= cfg.guard.min_fallback_fitness => (
+                    Some(r.transformation),
+                    Some(r.clone()),
+                    PlacedBy::DepthRegistration { fitness: r.fitness },
+                    None,
+                    "low",
+                ),
+                other => {
+                    let reason = match other {
+                        Some(r) => format!(
+                            "no verified feature matches to the other views, and depth-only \
+                             registration is not convincing (fitness {:.2} < {})",
+                            r.fitness, cfg.guard.min_fallback_fitness
+                        ),
+                        None => "no verified feature matches and depth-only registration failed"
+                            .to_string(),
+                    };
+                    (None, None, PlacedBy::Unplaced { reason }, None, "none")
+                }
+            }
+        };
+        drop(target);
+        poses[v] = pose;
+        let mut local = Vec::new();
+        if let Some(pose) = pose {
+            if reg.local {
+                local = local_refine(cloud, &fused, &pose, reg);
+            }
+            let mut registered = apply_local(cloud, &pose, &local);
+            registered.set_view(v as u8);
+            fuse(&mut fused, &mut weights, &registered, reg.fusion_radius);
+        }
+        let failure = match &placed_by {
+            PlacedBy::Unplaced { reason } => Some(reason.clone()),
+            _ => None,
+        };
+        results[v] = Some(ViewResult {
+            pose,
+            global,
+            local_labels: local,
+            failure,
+        });
+        reports[v] = Some(ViewPlacement {
+            placed_by,
+            confidence,
+            correction: fp.correction,
+            keypoints: fp.keypoints,
+            median_reprojection_px: fp.median_reprojection_px,
+            polish,
+        });
+    }
+    Ok(SceneResult {
+        registration: PipelineResult {
+            fused,
+            views: results
+                .into_iter()
+                .map(|r| r.expect("every view visited"))
+                .collect(),
+        },
+        views: reports
+            .into_iter()
+            .map(|r| r.expect("every view visited"))
+            .collect(),
+        seconds_features: placement.seconds_features,
+        seconds_geometry: placement.seconds_geometry,
+        placement,
+        clouds,
+        seconds_fusion: t.elapsed().as_secs_f64(),
+    })
+}
