@@ -16,7 +16,10 @@ pub struct FeatureConfig {
     pub max_features: usize,
     /// SIFT contrast threshold (OpenCV units); rendered and indoor photos need 0.01–0.02.
     pub contrast_threshold: f32,
-    /// Photos narrower than this start SIFT from a 2× upsampled octave.
+    /// Photos narrower than this start SIFT from a 2× upsampled octave. 512: measured on the
+    /// Redwood photos (640×480) with the bundled model's depth, the upsampled octave triples
+    /// the keypoints but places the views worse (2.75° / 18.5 cm vs 0.18° / 5.1 cm off for a
+    /// 3° / 10 cm motion) and costs 4× the time.
     pub upsample_below_width: usize,
     /// Lowe's ratio (nearest / second nearest descriptor distance).
     pub ratio: f32,
@@ -117,7 +120,7 @@ pub fn match_features(
     let dot = &ma * mb.transpose();
     let mut best_a = vec![(usize::MAX, f32::MAX, f32::MAX); na];
     let mut best_b = vec![(usize::MAX, f32::MAX); nb];
-    for j in 0..nb {
+    for (j, best_j) in best_b.iter_mut().enumerate() {
         let col = dot.column(j);
         for i in 0..na {
             let d = (2.0 - 2.0 * col[i]).max(0.0);
@@ -129,8 +132,8 @@ pub fn match_features(
             } else if d < e.2 {
                 e.2 = d;
             }
-            if d < best_b[j].1 {
-                best_b[j] = (i, d);
+            if d < best_j.1 {
+                *best_j = (i, d);
             }
         }
     }

@@ -271,7 +271,7 @@ pub fn place_views(views: &[ViewImage<'_>], cfg: &PlaceConfig) -> Placement {
                 })
                 .copied()
                 .collect();
-            (!others.is_empty()).then(|| Track {
+            (!others.is_empty()).then_some(Track {
                 reference: t.reference,
                 others,
             })

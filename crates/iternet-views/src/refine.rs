@@ -87,10 +87,7 @@ impl Default for RefineConfig {
         RefineConfig {
             pixel_sigma: 1.0,
             pixel_huber: 3.0,
-            depth_sigma: std::env::var("XX_DS")
-                .ok()
-                .and_then(|v| v.parse().ok())
-                .unwrap_or(0.1),
+            depth_sigma: 1.0,
             depth_huber: 2.0,
             shift_sigma: 0.1,
             log_scale_sigma: 0.5,
@@ -685,8 +682,8 @@ mod tests {
             .collect();
         let r = refine(&tracks, &k, &start, &RefineConfig::default());
         assert!(r.final_cost < r.initial_cost);
-        for v in 1..3 {
-            let (rot, tr) = pose_error(&r.poses[v], &truth[v]);
+        for (v, truth) in truth.iter().enumerate().skip(1) {
+            let (rot, tr) = pose_error(&r.poses[v], truth);
             assert!(rot < 0.3 && tr < 0.02, "view {v}: {rot}° {tr} m");
         }
         for (v, c) in r.corrections.iter().enumerate() {

@@ -33,9 +33,10 @@ pub struct DemoArgs {
     /// Scene seed.
     #[arg(long, default_value_t = 11)]
     seed: u64,
-    #[arg(long, default_value_t = 256)]
+    /// Render width: 512 px gives image features enough texture to place the views.
+    #[arg(long, default_value_t = 512)]
     width: usize,
-    #[arg(long, default_value_t = 192)]
+    #[arg(long, default_value_t = 384)]
     height: usize,
     #[arg(long, default_value_t = 32)]
     spp: u32,
