@@ -154,6 +154,8 @@ fn reconstruct_redwood_photos_and_view_the_report_in_chromium() {
         .fold((f32::MAX, f32::MIN), |(a, b), p| (a.min(p.z), b.max(p.z)));
     assert!(lo > 0.0 && hi < 8.0, "depth range {lo}..{hi}");
     let html = std::fs::read_to_string(out.join("report.html")).unwrap();
+    // Every view's placement and depth correction are shown (issue #10).
+    assert!(html.contains("How each view was placed") && html.contains("features: "));
     assert!(
         !html.contains("<script src=") && !html.contains("<link "),
         "the report loads nothing from outside"

@@ -546,6 +546,47 @@ fn render_html(r: &Reconstruction, summary: &Summary, opts: &WriteOptions) -> St
         h.push_str("</tr>");
     }
     h.push_str("</table>");
+    if let Some(p) = &summary.placement {
+        h.push_str(
+            "<h2>How each view was placed</h2><p>Image features place the views; each view's \
+             predicted depth is corrected by the fitted scale and shift before fusion; the 7D \
+             ICP may only polish within the guard.</p><table><tr><th>view</th><th>placed by</th>\
+             <th>confidence</th><th>keypoints</th><th>median reprojection (px)</th>\
+             <th>depth correction</th><th>ICP polish</th></tr>",
+        );
+        for (v, pv) in summary.views.iter().zip(&p.views) {
+            let by = match &pv.placed_by {
+                iternet_views::scene::PlacedBy::Reference => "reference view".to_string(),
+                iternet_views::scene::PlacedBy::Features {
+                    parent,
+                    inliers,
+                    observations,
+                } => format!(
+                    "features: {inliers} PnP inliers to view {parent}, {observations} observations"
+                ),
+                iternet_views::scene::PlacedBy::DepthRegistration { fitness } => {
+                    format!("depth-only registration (fitness {fitness:.2})")
+                }
+                iternet_views::scene::PlacedBy::Unplaced { reason } => {
+                    format!("unplaced: {reason}")
+                }
+            };
+            h.push_str(&format!(
+                "<tr><td>{}</td><td style=\"text-align:left\">{}</td><td>{}</td><td>{}</td><td>{}</td>\
+                 <td>d′ = {:.3}·d {:+.3} m</td><td style=\"text-align:left\">{}</td></tr>",
+                esc(&v.name),
+                esc(&by),
+                pv.confidence,
+                pv.keypoints,
+                pv.median_reprojection_px
+                    .map_or("—".into(), |e| format!("{e:.2}")),
+                pv.correction.scale,
+                pv.correction.shift,
+                esc(pv.polish.as_ref().map_or("—", |p| p.reason.as_str()))
+            ));
+        }
+        h.push_str("</table>");
+    }
     if let Some(m) = evaluation.map(|e| &e.reconstruction) {
         h.push_str(&format!(
             "<h2>Reconstruction vs ground truth (τ = {:.2} m)</h2><table><tr><th>accuracy (cm)</th><th>completeness %</th><th>precision %</th><th>recall %</th><th>F-score %</th></tr>\

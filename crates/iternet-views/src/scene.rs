@@ -96,8 +96,12 @@ pub fn view_cloud(
 pub struct Guard {
     pub max_rotation_deg: f64,
     pub max_translation: f64,
-    /// The reprojection median may grow by this factor (plus 0.25 px) at most.
+    /// The reprojection median may grow by this factor plus [`Guard::reprojection_slack_px`]
+    /// at most.
     pub max_reprojection_growth: f64,
+    /// Pixels the reprojection median may grow by: the feature-localisation noise, within
+    /// which an ICP move on accurate depth is not evidence against it.
+    pub reprojection_slack_px: f64,
     pub min_fallback_fitness: f64,
 }
 
@@ -107,6 +111,7 @@ impl Default for Guard {
             max_rotation_deg: 2.0,
             max_translation: 0.05,
             max_reprojection_growth: 1.0,
+            reprojection_slack_px: 1.0,
             min_fallback_fitness: 0.6,
         }
     }
@@ -303,7 +308,10 @@ pub fn place_and_fuse(
                         trial[v] = Some(candidate);
                         let after = placement.view_reprojection(&guard_poses(&trial), v);
                         let reproj_ok = match (before, after) {
-                            (Some(b), Some(a)) => a <= b * cfg.guard.max_reprojection_growth + 0.25,
+                            (Some(b), Some(a)) => {
+                                a <= b * cfg.guard.max_reprojection_growth
+                                    + cfg.guard.reprojection_slack_px
+                            }
                             _ => true,
                         };
                         let small =
