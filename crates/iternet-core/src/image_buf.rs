@@ -11,6 +11,11 @@ pub struct ImageBuf<T> {
 
 /// 8-bit sRGB colour image.
 pub type RgbImage = ImageBuf<[u8; 3]>;
+
+/// Rec. 601 luma of an sRGB pixel, 0..255.
+pub fn luma(p: &[u8; 3]) -> f32 {
+    0.299 * p[0] as f32 + 0.587 * p[1] as f32 + 0.114 * p[2] as f32
+}
 /// Planar z-depth in metres; `0` or NaN mark invalid pixels (DESIGN §1).
 pub type DepthMap = ImageBuf<f32>;
 /// NYU-40 label ids, `0` = void.

@@ -46,4 +46,4 @@ pub mod viz;
 pub use camera::{Intrinsics, Pose};
 pub use cloud::PointCloud;
 pub use error::{CoreError, Result};
-pub use image_buf::{DepthMap, ImageBuf, LabelMap, RgbImage, is_valid_depth};
+pub use image_buf::{DepthMap, ImageBuf, LabelMap, RgbImage, is_valid_depth, luma};

@@ -143,15 +143,7 @@ pub struct RegistrationSummary {
     pub median_translation_m: Option<f64>,
 }
 
-/// The median (upper median for an even count) of `v`; `None` when empty.
-pub fn median(v: &[f64]) -> Option<f64> {
-    if v.is_empty() {
-        return None;
-    }
-    let mut v = v.to_vec();
-    v.sort_by(f64::total_cmp);
-    Some(v[v.len() / 2])
-}
+pub use iternet_geometry::median;
 
 /// Formats an optional value for a table: `—` when absent, `∞` when infinite.
 pub fn fmt_opt(v: Option<f64>, decimals: usize) -> String {

@@ -9,7 +9,7 @@
 use iternet_core::dataset::Dataset;
 use iternet_experiments::scene::{DepthSource, LabelSource, load_scene};
 use iternet_geometry::rigid::pose_error;
-use iternet_views::place::{PlaceConfig, ViewImage, place_views};
+use iternet_views::place::{PlaceConfig, place_views};
 
 fn env<T: std::str::FromStr>(name: &str, default: T) -> T {
     std::env::var(name)
@@ -38,17 +38,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     for scene in ds.scenes(None)? {
         let loaded = load_scene(&ds, &scene, &depth, &labels)?;
         let truth = loaded.relative_truth();
-        let images: Vec<ViewImage<'_>> = loaded
-            .views
-            .iter()
-            .map(|v| ViewImage {
-                rgb: &v.frame.rgb,
-                intrinsics: v.frame.camera.intrinsics,
-                depth: &v.frame.depth,
-                labels: v.frame.labels.as_ref(),
-            })
-            .collect();
-        let p = place_views(&images, &cfg);
+        let p = place_views(&loaded.images(), &cfg);
         for r in &p.pairs {
             println!(
                 "{scene} pair {}-{}: {} matches, pnp {} E {:?} H {:?} dis {:.2?} {}",

@@ -23,7 +23,6 @@ use crate::ExperimentError;
 use crate::scene::SceneViews;
 use iternet_register::RegisterError;
 use iternet_register::fusion::PipelineResult;
-use iternet_views::place::ViewImage;
 use iternet_views::scene::{CloudConfig, SceneConfig, place_and_fuse};
 
 /// The full `iternet` pipeline on a loaded scene: feature placement on the photos with the
@@ -35,22 +34,10 @@ fn place_scene(
     polish: PipelineConfig,
     voxel: f64,
 ) -> Result<PipelineResult, RegisterError> {
-    let images: Vec<ViewImage<'_>> = loaded
-        .views
-        .iter()
-        .map(|v| ViewImage {
-            rgb: &v.frame.rgb,
-            intrinsics: v.frame.camera.intrinsics,
-            depth: &v.frame.depth,
-            labels: v.frame.labels.as_ref(),
-        })
-        .collect();
+    let images = loaded.images();
     let width = images.iter().map(|v| v.rgb.width).max().unwrap_or(0);
     let cfg = SceneConfig {
-        registration: PipelineConfig {
-            local_max_deviation: (2.0, 0.05),
-            ..polish
-        },
+        registration: polish,
         cloud: CloudConfig {
             width,
             voxel,

@@ -6,6 +6,7 @@
 //! ([`LabelSource::resolve`]). A predicted label map that is missing is an error naming the
 //! file, never a silent fall-back to ground truth.
 
+use iternet_views::place::ViewImage;
 use std::path::{Path, PathBuf};
 
 use iternet_core::dataset::{Dataset, Frame, FrameRef};
@@ -198,6 +199,20 @@ impl SceneViews {
             .map(Pose::inverse)
             .unwrap_or_else(Pose::identity);
         poses.iter().map(|p| first_inv * p).collect()
+    }
+
+    /// The views as photos with their (chosen) depth and labels, for the feature placement of
+    /// `iternet_views`.
+    pub fn images(&self) -> Vec<ViewImage<'_>> {
+        self.views
+            .iter()
+            .map(|v| ViewImage {
+                rgb: &v.frame.rgb,
+                intrinsics: v.frame.camera.intrinsics,
+                depth: &v.frame.depth,
+                labels: v.frame.labels.as_ref(),
+            })
+            .collect()
     }
 
     /// Every view's camera-frame cloud, down-sampled on `voxel`-metre voxels.

@@ -33,6 +33,16 @@ pub mod voxel;
 
 pub use iternet_core::PointCloud;
 
+/// The median (upper median for an even count) of `v`; `None` when empty.
+pub fn median(v: &[f64]) -> Option<f64> {
+    if v.is_empty() {
+        return None;
+    }
+    let mut v = v.to_vec();
+    v.sort_by(f64::total_cmp);
+    Some(v[v.len() / 2])
+}
+
 /// Errors of geometric computations.
 #[derive(Debug, thiserror::Error)]
 pub enum GeometryError {

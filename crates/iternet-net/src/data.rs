@@ -120,9 +120,9 @@ pub fn augment(sample: &Sample, seed: u64) -> Sample {
     let brightness = 0.8 + 0.4 * rng.unit() as f32;
     let contrast = 0.8 + 0.4 * rng.unit() as f32;
     let saturation = 0.8 + 0.4 * rng.unit() as f32;
-    let mean = rgb.data.iter().map(luma).sum::<f32>() / rgb.len().max(1) as f32;
+    let mean = rgb.data.iter().map(iternet_core::luma).sum::<f32>() / rgb.len().max(1) as f32;
     for p in &mut rgb.data {
-        let y = luma(p);
+        let y = iternet_core::luma(p);
         for c in p.iter_mut() {
             let v = y + (*c as f32 - y) * saturation;
             let v = mean + (v - mean) * contrast;
@@ -138,10 +138,6 @@ pub fn augment(sample: &Sample, seed: u64) -> Sample {
         hha_predicted,
         intrinsics: sample.intrinsics,
     }
-}
-
-fn luma(p: &[u8; 3]) -> f32 {
-    0.299 * p[0] as f32 + 0.587 * p[1] as f32 + 0.114 * p[2] as f32
 }
 
 /// A permutation of `0..n` from `seed` (Fisher–Yates).

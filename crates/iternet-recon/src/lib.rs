@@ -456,10 +456,7 @@ impl Reconstructor {
                 })
                 .collect();
             let scene_cfg = SceneConfig {
-                registration: PipelineConfig {
-                    local_max_deviation: (2.0, 0.05),
-                    ..cfg
-                },
+                registration: cfg,
                 cloud: self.cloud_config(),
                 ..SceneConfig::default()
             };
@@ -472,17 +469,16 @@ impl Reconstructor {
             })?;
             timings.features = scene.seconds_features;
             timings.view_geometry = scene.seconds_geometry;
-            for (o, c) in outputs.iter_mut().zip(&scene.clouds) {
+            for (o, c) in outputs.iter_mut().zip(scene.clouds) {
                 if let Some(c) = c {
-                    o.cloud = c.clone();
+                    o.cloud = c;
                 }
             }
-            let registration = scene.registration.clone();
             placement = Some(PlacementSummary {
                 views: scene.views,
                 pairs: scene.placement.pairs,
             });
-            registration
+            scene.registration
         } else {
             let clouds: Vec<PointCloud> = outputs.iter().map(|o| o.cloud.clone()).collect();
             register_views(&clouds, &cfg)?

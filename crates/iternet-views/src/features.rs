@@ -67,11 +67,7 @@ pub enum FeatureError {
 /// SIFT on the luminance of `rgb`.
 pub fn extract(rgb: &RgbImage, cfg: &FeatureConfig) -> Result<Features, FeatureError> {
     let (w, h) = rgb.size();
-    let gray: Vec<f32> = rgb
-        .data
-        .iter()
-        .map(|p| 0.299 * p[0] as f32 + 0.587 * p[1] as f32 + 0.114 * p[2] as f32)
-        .collect();
+    let gray: Vec<f32> = rgb.data.iter().map(iternet_core::luma).collect();
     let sift = SiftConfig {
         n_features: cfg.max_features,
         contrast_threshold: cfg.contrast_threshold as f64,

@@ -7,9 +7,11 @@ use crate::features::{FeatureConfig, Features, extract, match_features};
 use crate::graph::{Edge, spanning_tree_poses};
 use crate::refine::{
     DepthCorrection, Observation, RefineConfig, Track, refine, reprojection_errors,
+    view_reprojection_errors,
 };
 use crate::twoview::{PairGeometry, PairReport, TwoViewConfig, sample_depth, two_view};
 use iternet_core::{DepthMap, Intrinsics, LabelMap, Pose, RgbImage};
+use iternet_geometry::median;
 use rayon::prelude::*;
 use serde::Serialize;
 use std::time::Instant;
@@ -64,18 +66,14 @@ impl Placement {
     /// Median reprojection error (pixels) of the observations that involve `view`, with the
     /// poses `poses` (the guard's score).
     pub fn view_reprojection(&self, poses: &[Pose], view: usize) -> Option<f64> {
-        let e = reprojection_errors(&self.tracks, &self.track_depths, poses, &self.intrinsics);
-        median(&e[view])
+        median(&view_reprojection_errors(
+            &self.tracks,
+            &self.track_depths,
+            poses,
+            &self.intrinsics,
+            view,
+        ))
     }
-}
-
-fn median(v: &[f64]) -> Option<f64> {
-    if v.is_empty() {
-        return None;
-    }
-    let mut s = v.to_vec();
-    s.sort_by(f64::total_cmp);
-    Some(s[s.len() / 2])
 }
 
 /// Union-find over (view, keypoint) nodes, merging pairwise matches into tracks.
@@ -253,9 +251,9 @@ pub fn place_views(views: &[ViewImage<'_>], cfg: &PlaceConfig) -> Placement {
         .collect();
     let mut result = refine(&sub_tracks, &sub_k, &sub_init, &cfg.refine);
     // Drop observations far off after the first pass and refine again.
-    let threshold = 4.0 * cfg.two_view.pnp_threshold_px / 6.0
-        * views.iter().map(|v| v.rgb.width).max().unwrap_or(640) as f64
-        / 640.0;
+    // Two thirds of the PnP gate, scaled with the width like it (4 px at 640 px by default).
+    let width_scale = views.iter().map(|v| v.rgb.width).max().unwrap_or(640) as f64 / 640.0;
+    let threshold = cfg.two_view.pnp_threshold_px * 2.0 / 3.0 * width_scale;
     let cleaned: Vec<Track> = sub_tracks
         .iter()
         .zip(&result.track_depths)

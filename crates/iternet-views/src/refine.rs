@@ -139,19 +139,53 @@ pub fn reprojection_errors(
     k: &[Intrinsics],
 ) -> Vec<Vec<f64>> {
     let mut out = vec![Vec::new(); poses.len()];
+    each_reprojection(tracks, depths, poses, k, None, |reference, observer, e| {
+        out[observer].push(e);
+        // The reference view is charged too, so both ends of a match count.
+        out[reference].push(e);
+    });
+    out
+}
+
+/// The reprojection errors of [`reprojection_errors`] that involve `view` only (the other
+/// tracks are not evaluated).
+pub fn view_reprojection_errors(
+    tracks: &[Track],
+    depths: &[f64],
+    poses: &[Pose],
+    k: &[Intrinsics],
+    view: usize,
+) -> Vec<f64> {
+    let mut out = Vec::new();
+    each_reprojection(tracks, depths, poses, k, Some(view), |_, _, e| out.push(e));
+    out
+}
+
+/// Calls `f(reference view, observing view, error in pixels)` for every non-reference
+/// observation (behind the camera: 1000 px), restricted to those involving `only`.
+fn each_reprojection(
+    tracks: &[Track],
+    depths: &[f64],
+    poses: &[Pose],
+    k: &[Intrinsics],
+    only: Option<usize>,
+    mut f: impl FnMut(usize, usize, f64),
+) {
     for (t, &d) in tracks.iter().zip(depths) {
+        let r = t.reference.view;
+        let involved = |o: &Observation| only.is_none_or(|v| v == r || v == o.view);
+        if !t.others.iter().any(involved) {
+            continue;
+        }
         let x = track_point(t, d, poses, k);
-        for o in &t.others {
+        for o in t.others.iter().filter(|o| involved(o)) {
             let p = poses[o.view].inverse() * x;
             let e = project(&k[o.view], &p).map_or(1e3, |q| {
                 ((q[0] - o.pixel[0]).powi(2) + (q[1] - o.pixel[1]).powi(2)).sqrt()
             });
-            out[o.view].push(e);
-            // The reference view is charged too, so both ends of a match count.
-            out[t.reference.view].push(e);
+            f(r, o.view, e);
         }
     }
-    out
 }
 
 struct Layout {
@@ -485,23 +519,19 @@ pub fn refine(
             let pr = prior_residuals(&s, cfg);
             let mut rows: Vec<(f64, Vec<(usize, f64)>)> = Vec::new();
             if cfg.estimate_correction {
-                // The gauge row by central differences; the priors are linear.
+                // The gauge row: ∂/∂ln a and ∂/∂b of 100·ln(a·m + b); the priors are linear.
                 let mut gauge_row = Vec::new();
                 for v in 0..n {
-                    for (q, off) in [(0usize, lay.correction(v)), (1, lay.correction(v) + 1)] {
-                        let mut plus = s.clone();
-                        let mut minus = s.clone();
-                        if q == 0 {
-                            plus.log_a[v] += H;
-                            minus.log_a[v] -= H;
-                        } else {
-                            plus.b[v] += H;
-                            minus.b[v] -= H;
-                        }
-                        let d = (prior_residuals(&plus, cfg)[0] - prior_residuals(&minus, cfg)[0])
-                            / (2.0 * H);
-                        gauge_row.push((off, d));
-                    }
+                    let m = s.median_depth[v];
+                    let a_m = s.log_a[v].exp() * m;
+                    let corrected = a_m + s.b[v];
+                    let (d_log_a, d_b) = if corrected > 1e-3 {
+                        (100.0 * a_m / corrected, 100.0 / corrected)
+                    } else {
+                        (0.0, 0.0) // clamped in `log_depth`
+                    };
+                    gauge_row.push((lay.correction(v), d_log_a));
+                    gauge_row.push((lay.correction(v) + 1, d_b));
                 }
                 rows.push((pr[0], gauge_row));
                 for v in 0..n {

@@ -20,7 +20,7 @@ use iternet_register::filter::filter_view;
 use iternet_register::fusion::{
     PipelineConfig, PipelineResult, ViewResult, apply_local, fuse, local_refine,
 };
-use iternet_register::global::{GlobalConfig, global_register, view_gravity};
+use iternet_register::global::{global_register, view_gravity};
 use iternet_register::icp::{Target, register_prepared};
 use serde::Serialize;
 use std::time::Instant;
@@ -121,7 +121,8 @@ impl Default for Guard {
 #[derive(Debug, Clone, PartialEq)]
 pub struct SceneConfig {
     pub place: PlaceConfig,
-    /// The paper's registration (method, local stage, plane filter, fusion radius).
+    /// The paper's registration (method, local stage, plane filter, fusion radius); its
+    /// `local_max_deviation` is replaced by the guard's limits.
     pub registration: PipelineConfig,
     /// Run the 7D ICP polish on feature-placed views.
     pub polish: bool,
@@ -135,7 +136,6 @@ impl Default for SceneConfig {
             place: PlaceConfig::default(),
             registration: PipelineConfig {
                 filter: Some(iternet_register::filter::FilterConfig::default()),
-                local_max_deviation: (2.0, 0.05),
                 ..PipelineConfig::default()
             },
             polish: true,
@@ -214,13 +214,13 @@ pub fn place_and_fuse(
     if views.is_empty() {
         return Err(SceneError::Empty);
     }
-    let placement = if views.len() > 1 {
-        place_views(views, &cfg.place)
-    } else {
-        place_views(&views[..1], &cfg.place)
-    };
+    let placement = place_views(views, &cfg.place);
     let t = Instant::now();
-    let reg = &cfg.registration;
+    // The local per-label stage obeys the guard's limits too.
+    let reg = &PipelineConfig {
+        local_max_deviation: (cfg.guard.max_rotation_deg, cfg.guard.max_translation),
+        ..cfg.registration.clone()
+    };
     let clouds: Vec<Option<PointCloud>> = views
         .iter()
         .zip(&placement.views)
@@ -374,17 +374,10 @@ pub fn place_and_fuse(
         } else {
             // No feature evidence: the depth-only path, kept only when convincing.
             let mut starts = vec![Pose::identity()];
-            if let Some(gc) = reg
-                .global_init
-                .clone()
-                .or_else(|| Some(GlobalConfig::default()))
-            {
-                let g0 = view_gravity(&fused);
-                if let Ok((p, _)) =
-                    global_register(cloud, &fused, Some((view_gravity(cloud), g0)), &gc)
-                {
-                    starts.push(p);
-                }
+            let gc = reg.global_init.clone().unwrap_or_default();
+            let gravity = (view_gravity(cloud), view_gravity(&fused));
+            if let Ok((p, _)) = global_register(cloud, &fused, Some(gravity), &gc) {
+                starts.push(p);
             }
             let best = starts
                 .iter()
