@@ -25,6 +25,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let labels = LabelSource::resolve(&depth, None)?;
     let mut cfg = PlaceConfig::default();
     cfg.refine.depth_sigma = env("DEPTH_SIGMA", cfg.refine.depth_sigma);
+    cfg.refine.adapt_depth_sigma = env("ADAPT", cfg.refine.adapt_depth_sigma);
+    cfg.refine.adapt_inflation = env("INFLATE", cfg.refine.adapt_inflation);
+    cfg.refine.adapt_max_sigma = env("ADAPT_MAX", cfg.refine.adapt_max_sigma);
     cfg.features.contrast_threshold = env("CONTRAST", cfg.features.contrast_threshold);
     cfg.features.ratio = env("RATIO", cfg.features.ratio);
     cfg.features.upsample_below_width = env("UPSAMPLE_BELOW", cfg.features.upsample_below_width);
@@ -38,7 +41,40 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     for scene in ds.scenes(None)? {
         let loaded = load_scene(&ds, &scene, &depth, &labels)?;
         let truth = loaded.relative_truth();
+        if std::env::var("FULL").is_ok() {
+            full(&loaded, &cfg, &truth, &scene, &mut ok, &mut total)?;
+            continue;
+        }
         let p = place_views(&loaded.images(), &cfg);
+        if std::env::var("DIAG").is_ok() {
+            // Reprojection of the verified matches under the true poses and the sampled depth.
+            let (mut sx, mut sy, mut errs) = (0.0, 0.0, Vec::new());
+            for t in &p.tracks {
+                let Some(d) = t.reference.depth else { continue };
+                let x = iternet_views::refine::track_point(t, d, &truth, &p.intrinsics);
+                for o in &t.others {
+                    if let Some(q) = iternet_views::refine::project(
+                        &p.intrinsics[o.view],
+                        &(truth[o.view].inverse() * x),
+                    ) {
+                        let (dx, dy) = (q[0] - o.pixel[0], q[1] - o.pixel[1]);
+                        if dx.hypot(dy) < 5.0 {
+                            sx += dx;
+                            sy += dy;
+                        }
+                        errs.push(dx.hypot(dy));
+                    }
+                }
+            }
+            let n = errs.len() as f64;
+            println!(
+                "{scene} truth reprojection: median {:.2?} px, mean offset ({:.2}, {:.2}) px over {n}",
+                iternet_geometry::median(&errs),
+                sx / n,
+                sy / n
+            );
+        }
+        println!("{scene} depth prior σ {:.3}", p.depth_sigma);
         for r in &p.pairs {
             println!(
                 "{scene} pair {}-{}: {} matches, pnp {} E {:?} H {:?} dis {:.2?} {}",
@@ -81,5 +117,75 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         "placed within 5° / 10 cm: {ok}/{total} in {:.1} s",
         t.elapsed().as_secs_f64()
     );
+    Ok(())
+}
+
+/// The whole `iternet` pipeline (placement, guarded polish, fusion) on one scene, with the
+/// polish decision of every view next to the errors of the feature pose and of the ICP
+/// candidate (`INIT_GLOBAL=1` adds the FPFH initialiser like `--init global`).
+fn full(
+    loaded: &iternet_experiments::scene::SceneViews,
+    cfg: &PlaceConfig,
+    truth: &[iternet_core::Pose],
+    scene: &str,
+    ok: &mut usize,
+    total: &mut usize,
+) -> Result<(), Box<dyn std::error::Error>> {
+    use iternet_register::MethodSpec;
+    use iternet_views::scene::{CloudConfig, SceneConfig, place_and_fuse};
+    let images = loaded.images();
+    let mut registration = MethodSpec::Iternet.pipeline();
+    if std::env::var("INIT_GLOBAL").is_ok() {
+        registration.global_init = Some(Default::default());
+    }
+    let scfg = SceneConfig {
+        place: cfg.clone(),
+        registration,
+        cloud: CloudConfig {
+            width: images.iter().map(|v| v.rgb.width).max().unwrap_or(0),
+            voxel: 0.02,
+            ..CloudConfig::default()
+        },
+        ..SceneConfig::default()
+    };
+    let r = place_and_fuse(&images, &scfg)?;
+    for (v, true_pose) in truth.iter().enumerate().skip(1) {
+        *total += 1;
+        let err = |p: &Option<iternet_core::Pose>| {
+            p.map(|p| {
+                let (a, b) = pose_error(&p, true_pose);
+                format!("{a:.2}° {:.1} cm", b * 100.0)
+            })
+            .unwrap_or_else(|| "-".into())
+        };
+        let fin = r.registration.views[v].pose;
+        if let Some(p) = fin {
+            let (a, b) = pose_error(&p, true_pose);
+            *ok += usize::from(a < 5.0 && b < 0.1);
+        }
+        let vp = &r.views[v];
+        let polish = vp.polish.as_ref().map(|p| {
+            format!(
+                "d² {:.1?} reproj {:.2?}→{:.2?} fit {:.2} {}",
+                p.mahalanobis,
+                p.reprojection_before_px,
+                p.reprojection_after_px,
+                p.fitness,
+                p.reason
+            )
+        });
+        let candidate = r.registration.views[v]
+            .global
+            .as_ref()
+            .map(|g| g.transformation);
+        println!(
+            "{scene} view {v}: final {} | features {} | icp {} | {:?} | {}",
+            err(&fin),
+            err(&r.placement.views[v].pose),
+            err(&candidate),
+            vp.placed_by,
+            polish.unwrap_or_default()
+        );
+    }
     Ok(())
 }

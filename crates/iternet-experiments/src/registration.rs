@@ -20,7 +20,7 @@ use iternet_register::global::GlobalConfig;
 use serde::{Deserialize, Serialize};
 
 use crate::ExperimentError;
-use crate::scene::SceneViews;
+use crate::scene::{DepthSource, LabelSource, SceneViews, gt_points_in_frame, load_frames};
 use iternet_register::RegisterError;
 use iternet_register::fusion::PipelineResult;
 use iternet_views::scene::{CloudConfig, SceneConfig, place_and_fuse};
@@ -49,7 +49,6 @@ fn place_scene(
         .map(|s| s.registration)
         .map_err(|e| RegisterError::Degenerate(e.to_string()))
 }
-use crate::scene::{DepthSource, LabelSource, gt_points_in_frame, load_frames};
 
 /// The distance threshold τ of the reconstruction metrics (m, DESIGN §7).
 pub const RECON_THRESHOLD_M: f64 = 0.1;

@@ -234,6 +234,9 @@ pub struct Timings {
 pub struct PlacementSummary {
     pub views: Vec<ViewPlacement>,
     pub pairs: Vec<PairReport>,
+    /// σ of the depth prior (log depth) of the joint refinement: the weak default, or the
+    /// error of the predicted depth that well-triangulated matches showed.
+    pub depth_prior_sigma: f64,
 }
 
 /// Everything a reconstruction produced.
@@ -477,6 +480,7 @@ impl Reconstructor {
             placement = Some(PlacementSummary {
                 views: scene.views,
                 pairs: scene.placement.pairs,
+                depth_prior_sigma: scene.placement.depth_sigma,
             });
             scene.registration
         } else {
@@ -494,10 +498,16 @@ impl Reconstructor {
         }
         if let Some(p) = &placement {
             for (o, v) in outputs.iter().zip(&p.views) {
-                if let iternet_views::scene::PlacedBy::DepthRegistration { fitness } = v.placed_by {
+                if let iternet_views::scene::PlacedBy::DepthRegistration {
+                    fitness,
+                    matches_agreeing,
+                    matches,
+                } = v.placed_by
+                {
                     notices.push(format!(
-                        "view {}: no verified feature matches to the other photos; placed by \
-                         depth-only registration (fitness {fitness:.2}, low confidence)",
+                        "view {}: no verified feature geometry to the other photos; placed by \
+                         depth-only registration (fitness {fitness:.2}, {matches_agreeing} of \
+                         {matches} descriptor matches agree; low confidence)",
                         o.input.name
                     ));
                 }

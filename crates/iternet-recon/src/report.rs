@@ -564,9 +564,14 @@ fn render_html(r: &Reconstruction, summary: &Summary, opts: &WriteOptions) -> St
                 } => format!(
                     "features: {inliers} PnP inliers to view {parent}, {observations} observations"
                 ),
-                iternet_views::scene::PlacedBy::DepthRegistration { fitness } => {
-                    format!("depth-only registration (fitness {fitness:.2})")
-                }
+                iternet_views::scene::PlacedBy::DepthRegistration {
+                    fitness,
+                    matches_agreeing,
+                    matches,
+                } => format!(
+                    "depth-only registration (fitness {fitness:.2}; {matches_agreeing} of \
+                     {matches} descriptor matches agree)"
+                ),
                 iternet_views::scene::PlacedBy::Unplaced { reason } => {
                     format!("unplaced: {reason}")
                 }

@@ -46,3 +46,100 @@ fn redwood_photos_are_placed_near_their_trajectory() {
         );
     }
 }
+
+/// Bad input of issue #10 in one run: a textureless photo (a blank wall: a smooth gradient
+/// with sensor noise), a second copy of the first photo, a photo of another room (SUN), and a
+/// photo at half the resolution (frame 4 at 320×240, its intrinsics scaled). Each gets a
+/// per-view verdict and the others are still placed; nothing panics. Then the three photos
+/// with intrinsics 30 % off: placed, with a larger error, not a failure.
+#[test]
+fn bad_photos_get_a_verdict_and_the_others_are_placed() {
+    use iternet_views::scene::PlacedBy;
+    let data = iternet_core::reference::shared_data_dir().unwrap();
+    let r = data.join("rgbd-frames/redwood");
+    let k = Intrinsics::parse("525,525,319.5,239.5", 640, 480).unwrap();
+    let photo =
+        |i: usize| ViewInput::from_photo(&r.join(format!("color/0000{i}.jpg")), Some(k)).unwrap();
+    let mut rng = iternet_geometry::SplitMix64::new(3);
+    let wall_pixels = (0..640 * 480)
+        .map(|i| {
+            let g = 150.0 + 30.0 * (i / 640) as f64 / 480.0 + (rng.next_u64() % 5) as f64 - 2.0;
+            [g as u8, (g - 5.0) as u8, (g - 12.0) as u8]
+        })
+        .collect();
+    let wall = ViewInput {
+        name: "wall".into(),
+        rgb: iternet_core::RgbImage::from_vec(640, 480, wall_pixels).unwrap(),
+        intrinsics: k,
+        intrinsics_source: "test".into(),
+    };
+    let mut copy = photo(0);
+    copy.name = "copy-of-0".into();
+    let other_room =
+        ViewInput::from_photo(&data.join("rgbd-frames/single/SUN_color.jpg"), None).unwrap();
+    let full = photo(4);
+    let small = ViewInput {
+        name: "small-4".into(),
+        rgb: full.rgb.resized(320, 240),
+        intrinsics: k.scaled_to(320, 240),
+        intrinsics_source: "test".into(),
+    };
+    let views = vec![photo(0), photo(2), wall, copy, other_room, small];
+    let rec = Reconstructor::new(ReconstructConfig::default())
+        .unwrap()
+        .run(&views, &mut |_| {})
+        .unwrap();
+    let placement = rec.placement.as_ref().unwrap();
+    let by = |v: usize| &placement.views[v].placed_by;
+    for (v, view) in views.iter().enumerate() {
+        eprintln!("{}: {:?} {:?}", view.name, by(v), rec.poses()[v]);
+    }
+    // The textureless photo and the other room: unplaced with a reason, or low confidence.
+    for v in [2, 4] {
+        match by(v) {
+            PlacedBy::Unplaced { reason } => assert!(!reason.is_empty()),
+            other => assert_eq!(placement.views[v].confidence, "low", "{other:?}"),
+        }
+        assert!(
+            rec.notices.iter().any(|n| n.contains(&views[v].name)),
+            "no notice for {}: {:?}",
+            views[v].name,
+            rec.notices
+        );
+    }
+    // The copy lands on the first photo; the real photos are placed by their features.
+    let (rot, t) = pose_error(
+        &rec.poses()[3].expect("copy placed"),
+        &iternet_core::Pose::identity(),
+    );
+    assert!(
+        rot < 0.5 && t < 0.02,
+        "copy of view 0 placed {rot}° / {t} m away"
+    );
+    let traj = read_trajectory_log(&r.join("trajectory.log")).unwrap();
+    for (v, frame) in [(1, 2), (5, 4)] {
+        assert!(matches!(by(v), PlacedBy::Features { .. }), "{:?}", by(v));
+        let (rot, t) = pose_error(&rec.poses()[v].unwrap(), &(traj[0].inverse() * traj[frame]));
+        assert!(rot < 2.0 && t < 0.1, "{}: {rot}° / {t} m", views[v].name);
+    }
+
+    // Intrinsics 30 % off (fx = fy = 682 instead of 525).
+    let off = Intrinsics::parse("682,682,319.5,239.5", 640, 480).unwrap();
+    let views: Vec<ViewInput> = [0, 2, 4]
+        .iter()
+        .map(|i| ViewInput::from_photo(&r.join(format!("color/0000{i}.jpg")), Some(off)).unwrap())
+        .collect();
+    let rec = Reconstructor::new(ReconstructConfig::default())
+        .unwrap()
+        .run(&views, &mut |_| {})
+        .unwrap();
+    for (v, frame) in [(1, 2), (2, 4)] {
+        let pose = rec.poses()[v].expect("placed despite wrong intrinsics");
+        let (rot, t) = pose_error(&pose, &(traj[0].inverse() * traj[frame]));
+        eprintln!(
+            "intrinsics 30 % off, view {v}: {rot:.2}° {:.1} cm",
+            t * 100.0
+        );
+        assert!(rot < 5.0 && t < 0.2, "view {v}: {rot}° / {t} m");
+    }
+}

@@ -54,6 +54,8 @@ impl Default for PipelineConfig {
 pub struct ViewResult {
     /// Estimated `T_first_from_view` (identity for the first view); `None` if unregistered.
     pub pose: Option<Pose>,
+    /// The registration found for the view (kept also when a guard rejected it: `pose` is
+    /// then `None`).
     pub global: Option<RegistrationResult>,
     /// Labels refined by the local stage, with their accepted transforms.
     pub local_labels: Vec<(u8, Pose)>,

@@ -6,12 +6,13 @@
 use crate::features::{FeatureConfig, Features, extract, match_features};
 use crate::graph::{Edge, spanning_tree_poses};
 use crate::refine::{
-    DepthCorrection, Observation, RefineConfig, Track, refine, reprojection_errors,
-    view_reprojection_errors,
+    DepthCorrection, Observation, RefineConfig, Track, depth_residual_spread, refine,
+    reprojection_errors, view_reprojection_errors,
 };
 use crate::twoview::{PairGeometry, PairReport, TwoViewConfig, sample_depth, two_view};
 use iternet_core::{DepthMap, Intrinsics, LabelMap, Pose, RgbImage};
 use iternet_geometry::median;
+use nalgebra::{Matrix6, Point3};
 use rayon::prelude::*;
 use serde::Serialize;
 use std::time::Instant;
@@ -47,6 +48,19 @@ pub struct FeaturePlacement {
     /// Median reprojection error of those observations after refinement (pixels).
     pub median_reprojection_px: Option<f64>,
     pub keypoints: usize,
+    /// Covariance of the pose from the refinement (see [`crate::refine::RefineResult`]).
+    #[serde(skip)]
+    pub pose_covariance: Option<Matrix6<f64>>,
+}
+
+impl FeaturePlacement {
+    /// Squared Mahalanobis distance of `candidate` from the feature pose under the pose's
+    /// covariance (`None` when the view has no feature pose or covariance): how strongly the
+    /// image evidence contradicts the move. Along directions the features do not constrain
+    /// (the rotation–translation ambiguity of a narrow field of view) a move costs little.
+    pub fn move_mahalanobis(&self, candidate: &Pose) -> Option<f64> {
+        crate::refine::move_mahalanobis(&self.pose?, &self.pose_covariance?, candidate)
+    }
 }
 
 /// The outcome of [`place_views`].
@@ -54,10 +68,19 @@ pub struct FeaturePlacement {
 pub struct Placement {
     pub views: Vec<FeaturePlacement>,
     pub pairs: Vec<PairReport>,
+    /// Every pair's descriptor matches (verified or not) and every view's keypoints, to test
+    /// poses that the feature geometry did not produce ([`Placement::match_support`]).
+    pub matches: Vec<PairMatches>,
+    pub keypoints: Vec<Vec<[f64; 2]>>,
+    /// The pixel distance under which a match supports a pose (the PnP gate at this width).
+    pub support_threshold_px: f64,
     /// The tracks and their refined depths (for the guard of later stages).
     pub tracks: Vec<Track>,
     pub track_depths: Vec<f64>,
     pub intrinsics: Vec<Intrinsics>,
+    /// The depth prior's σ (log depth) of the final refinement: the configured one, or the
+    /// spread the data showed ([`RefineConfig::adapt_depth_sigma`]).
+    pub depth_sigma: f64,
     pub seconds_features: f64,
     pub seconds_geometry: f64,
 }
@@ -73,6 +96,77 @@ impl Placement {
             &self.intrinsics,
             view,
         ))
+    }
+}
+
+/// The descriptor matches of views `i < j` (keypoint indices), before any verification.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PairMatches {
+    pub i: usize,
+    pub j: usize,
+    pub matches: Vec<(usize, usize)>,
+}
+
+impl Placement {
+    /// How many of `view`'s descriptor matches with the views placed in `poses` agree with
+    /// `candidate` as its pose, and how many there are: a match agrees when the point that one
+    /// view's corrected depth gives at its keypoint reprojects within
+    /// [`Placement::support_threshold_px`] of the other keypoint (either direction). Image
+    /// evidence for a pose found from depth alone; a textureless view has few matches to
+    /// judge by.
+    pub fn match_support(
+        &self,
+        views: &[ViewImage<'_>],
+        poses: &[Option<Pose>],
+        view: usize,
+        candidate: &Pose,
+    ) -> (usize, usize) {
+        let (mut agree, mut total) = (0, 0);
+        let point = |v: usize, pixel: [f64; 2]| {
+            sample_depth(views[v].depth, pixel).map(|d| {
+                crate::refine::ray_point(
+                    &views[v].intrinsics,
+                    pixel,
+                    self.views[v].correction.apply(d),
+                )
+            })
+        };
+        for pm in &self.matches {
+            let other = match (pm.i == view, pm.j == view) {
+                (true, _) => pm.j,
+                (_, true) => pm.i,
+                _ => continue,
+            };
+            let Some(other_pose) = poses[other] else {
+                continue;
+            };
+            let view_from_other = candidate.inverse() * other_pose;
+            for &(a, b) in &pm.matches {
+                let (kv, ko) = if pm.i == view { (a, b) } else { (b, a) };
+                let (pv, po) = (self.keypoints[view][kv], self.keypoints[other][ko]);
+                total += 1;
+                let close = |from: Option<Point3<f64>>, to: &Pose, k: &Intrinsics, px: [f64; 2]| {
+                    from.and_then(|x| crate::refine::project(k, &(to * x)))
+                        .is_some_and(|q| {
+                            (q[0] - px[0]).hypot(q[1] - px[1]) < self.support_threshold_px
+                        })
+                };
+                if close(
+                    point(other, po),
+                    &view_from_other,
+                    &views[view].intrinsics,
+                    pv,
+                ) || close(
+                    point(view, pv),
+                    &view_from_other.inverse(),
+                    &views[other].intrinsics,
+                    po,
+                ) {
+                    agree += 1;
+                }
+            }
+        }
+        (agree, total)
     }
 }
 
@@ -184,12 +278,12 @@ pub fn place_views(views: &[ViewImage<'_>], cfg: &PlaceConfig) -> Placement {
     let pair_ids: Vec<(usize, usize)> = (0..n)
         .flat_map(|i| (i + 1..n).map(move |j| (i, j)))
         .collect();
-    let pairs: Vec<PairGeometry> = pair_ids
+    let (pairs, raw): (Vec<PairGeometry>, Vec<PairMatches>) = pair_ids
         .par_iter()
         .map(|&(i, j)| {
             let labels = views[i].labels.zip(views[j].labels);
             let m = match_features(&features[i], &features[j], labels, &cfg.features);
-            two_view(
+            let g = two_view(
                 (i, j),
                 &features[i],
                 &features[j],
@@ -199,9 +293,10 @@ pub fn place_views(views: &[ViewImage<'_>], cfg: &PlaceConfig) -> Placement {
                 views[j].depth,
                 &m,
                 &cfg.two_view,
-            )
+            );
+            (g, PairMatches { i, j, matches: m })
         })
-        .collect();
+        .unzip();
     for p in &pairs {
         tracing::debug!("pair {:?}", p.report);
     }
@@ -283,6 +378,28 @@ pub fn place_views(views: &[ViewImage<'_>], cfg: &PlaceConfig) -> Placement {
     } else {
         cleaned
     };
+    let mut depth_sigma = cfg.refine.depth_sigma;
+    if cfg.refine.adapt_depth_sigma
+        && let Some(spread) = depth_residual_spread(
+            &tracks,
+            &result,
+            &sub_k,
+            cfg.refine.adapt_max_triangulation_error,
+            cfg.refine.adapt_min_tracks,
+        )
+    {
+        let sigma = (spread * cfg.refine.adapt_inflation)
+            .clamp(cfg.refine.min_depth_sigma, cfg.refine.depth_sigma);
+        if spread <= cfg.refine.adapt_max_sigma && sigma < cfg.refine.depth_sigma {
+            let adapted = RefineConfig {
+                depth_sigma: sigma,
+                ..cfg.refine.clone()
+            };
+            result = refine(&tracks, &sub_k, &result.poses, &adapted);
+            depth_sigma = sigma;
+        }
+    }
+    tracing::debug!("depth prior σ {depth_sigma:.3} (log depth)");
     let errors = reprojection_errors(&tracks, &result.track_depths, &result.poses, &sub_k);
     let views_out = (0..n)
         .map(|v| {
@@ -300,6 +417,11 @@ pub fn place_views(views: &[ViewImage<'_>], cfg: &PlaceConfig) -> Placement {
                 observations: if placed { errors[k].len() } else { 0 },
                 median_reprojection_px: if placed { median(&errors[k]) } else { None },
                 keypoints: features[v].len(),
+                pose_covariance: if placed {
+                    result.pose_covariance[k]
+                } else {
+                    None
+                },
             }
         })
         .collect();
@@ -320,9 +442,13 @@ pub fn place_views(views: &[ViewImage<'_>], cfg: &PlaceConfig) -> Placement {
     Placement {
         views: views_out,
         pairs: pairs.into_iter().map(|p| p.report).collect(),
+        matches: raw,
+        keypoints: features.into_iter().map(|f| f.pixels).collect(),
+        support_threshold_px: cfg.two_view.pnp_threshold_px * width_scale,
         tracks: tracks_full,
         track_depths: result.track_depths,
         intrinsics,
+        depth_sigma,
         seconds_features,
         seconds_geometry: t.elapsed().as_secs_f64(),
     }

@@ -17,10 +17,13 @@
 //! The normal equations are solved by Levenberg–Marquardt with the Schur complement on the
 //! track depths (each is one scalar, so the point block is diagonal); Jacobians are central
 //! differences of the residual blocks (≤ 17 parameters each). Poses are updated on the
-//! manifold: `T ← T · Iso(τ, ω)`.
+//! manifold: `T ← T · Iso(τ, ω)`. At the solution the inverse of the same Schur complement
+//! gives each pose's marginal covariance ([`RefineResult::pose_covariance`]), by which the
+//! guard of [`crate::scene`] tells a move the matches allow from one they contradict
+//! ([`move_mahalanobis`]).
 
 use iternet_core::{Intrinsics, Pose};
-use nalgebra::{DMatrix, DVector, Isometry3, Point3, Vector3};
+use nalgebra::{DMatrix, DVector, Isometry3, Matrix6, Point3, Vector3};
 
 /// One view's observation of a track.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -79,6 +82,26 @@ pub struct RefineConfig {
     pub log_scale_sigma: f64,
     /// Estimate the per-view depth correction (else it stays the identity).
     pub estimate_correction: bool,
+    /// After a first solve at [`Self::depth_sigma`], refit at the depth error the data show
+    /// ([`depth_residual_spread`], clamped to `[min_depth_sigma, depth_sigma]`): accurate
+    /// depth (a depth sensor, exact renders) then anchors the points tightly. Off by default:
+    /// measured on the generated narrow rooms (`place_views` example), exact depth placed
+    /// 17/18 views within 5° / 10 cm without it and 18/18 with it (estimates 0.02–0.08), the
+    /// bundled model's depth 11/18 without and 9/18 with it (estimates 0.06–0.15) — its error
+    /// is correlated over the image, which one σ per scene does not describe.
+    pub adapt_depth_sigma: bool,
+    pub min_depth_sigma: f64,
+    /// Tracks that enter the estimate: triangulated to this log-depth error or better ...
+    pub adapt_max_triangulation_error: f64,
+    /// ... at least this many of them, else σ stays.
+    pub adapt_min_tracks: usize,
+    /// σ stays unless the estimate is below this: a prediction that far off is no shape
+    /// prior, and where the views' baseline is short the solution leans on the prior (the
+    /// Redwood photos: an estimate of 0.56 refitted gave 0.23° / 3.2 cm and 0.51° / 6.8 cm off
+    /// `trajectory.log`, σ = 1 gives 0.07° / 2.4 cm and 0.18° / 5.1 cm).
+    pub adapt_max_sigma: f64,
+    /// The refit's σ is the estimate times this.
+    pub adapt_inflation: f64,
     pub max_iterations: usize,
 }
 
@@ -92,6 +115,12 @@ impl Default for RefineConfig {
             shift_sigma: 0.1,
             log_scale_sigma: 0.5,
             estimate_correction: true,
+            adapt_depth_sigma: false,
+            min_depth_sigma: 0.01,
+            adapt_max_triangulation_error: 0.05,
+            adapt_min_tracks: 20,
+            adapt_max_sigma: 0.25,
+            adapt_inflation: 1.0,
             max_iterations: 60,
         }
     }
@@ -105,6 +134,9 @@ pub struct RefineResult {
     pub corrections: Vec<DepthCorrection>,
     /// Depth of each track along its reference ray (m).
     pub track_depths: Vec<f64>,
+    /// Marginal covariance of each view's pose update `T · Iso(τ, ω)` (τ in m, ω in rad),
+    /// with residuals in units of their σ; `None` for view 0.
+    pub pose_covariance: Vec<Option<Matrix6<f64>>>,
     /// Robust cost before and after.
     pub initial_cost: f64,
     pub final_cost: f64,
@@ -186,6 +218,64 @@ fn each_reprojection(
             f(r, o.view, e);
         }
     }
+}
+
+/// The error of the predicted depth that the triangulated structure shows, after a
+/// refinement under a weak depth prior (variance-component estimation, one component).
+///
+/// Only tracks whose rays meet at an angle `α` that determines their depth to better than
+/// `max_triangulation_error` in log depth (`σ_px / (f·α)`, with σ = one pixel) take part:
+/// their refined depth is mostly triangulation, so `ln z − ln d'` (the corrected prediction
+/// of the reference view) measures the prediction's error. Returns the robust spread
+/// `1.4826 · median |ln z − ln d'|` with the median triangulation error removed in quadrature,
+/// or `None` with fewer than `min_tracks` such tracks — short baselines (hand-held photos a
+/// few centimetres apart) cannot tell, and comparing the views' predictions with each other
+/// instead would see the network's error, which nearby views share, as agreement.
+pub fn depth_residual_spread(
+    tracks: &[Track],
+    result: &RefineResult,
+    k: &[Intrinsics],
+    max_triangulation_error: f64,
+    min_tracks: usize,
+) -> Option<f64> {
+    let mut abs = Vec::new();
+    for (t, &d) in tracks.iter().zip(&result.track_depths) {
+        let r = &t.reference;
+        let Some(pred) = r
+            .depth
+            .map(|p| result.corrections[r.view].apply(p))
+            .filter(|&p| p > 1e-3)
+        else {
+            continue;
+        };
+        let x = track_point(t, d, &result.poses, k);
+        let ray = |v: usize| (x - result.poses[v].translation.vector).coords.normalize();
+        let from_reference = ray(r.view);
+        let angle = t
+            .others
+            .iter()
+            .map(|o| from_reference.angle(&ray(o.view)))
+            .fold(0.0, f64::max);
+        let error = 1.0 / (k[r.view].fx * angle.max(1e-9));
+        if error <= max_triangulation_error && d > 1e-3 {
+            abs.push((d.ln() - pred.ln()).abs());
+        }
+    }
+    if abs.len() < min_tracks.max(1) {
+        return None;
+    }
+    iternet_geometry::median(&abs).map(|m| 1.4826 * m)
+}
+
+/// Squared Mahalanobis distance of `candidate` from `pose` under `covariance` (of the update
+/// `pose · Iso(τ, ω)`, as [`RefineResult::pose_covariance`]); `None` if it is singular.
+pub fn move_mahalanobis(pose: &Pose, covariance: &Matrix6<f64>, candidate: &Pose) -> Option<f64> {
+    let delta = pose.inverse() * candidate;
+    let w = delta.rotation.scaled_axis();
+    let t = delta.translation.vector;
+    let d = nalgebra::Vector6::new(t.x, t.y, t.z, w.x, w.y, w.z);
+    let info = covariance.try_inverse()?;
+    Some((d.transpose() * info * d)[(0, 0)])
 }
 
 struct Layout {
@@ -449,6 +539,135 @@ fn linearise(
     blocks
 }
 
+/// The Gauss–Newton normal equations at `s`: the camera block (poses, corrections), the
+/// gradient, and per track its coupling to the cameras, its (scalar) Hessian and gradient.
+struct NormalEquations {
+    hcc: DMatrix<f64>,
+    gc: DVector<f64>,
+    hpc: Vec<DVector<f64>>,
+    hpp: Vec<f64>,
+    gp: Vec<f64>,
+}
+
+fn normal_equations(
+    tracks: &[Track],
+    intrinsics: &[Intrinsics],
+    s: &State,
+    lay: &Layout,
+    cfg: &RefineConfig,
+) -> NormalEquations {
+    let n = s.poses.len();
+    let nc = lay.cameras();
+    let blocks = linearise(tracks, intrinsics, s, lay, cfg);
+    let nt = tracks.len();
+    let mut hcc = DMatrix::<f64>::zeros(nc, nc);
+    let mut gc = DVector::<f64>::zeros(nc);
+    let mut hpc = vec![DVector::<f64>::zeros(nc); nt];
+    let mut hpp = vec![0.0; nt];
+    let mut gp = vec![0.0; nt];
+    for (t, b) in &blocks {
+        for row in 0..b.r.len() {
+            let (w, r, jp) = (b.w[row], b.r[row], b.jp[row]);
+            let jc = &b.jc[row];
+            for (a, &ia) in b.cams.iter().enumerate() {
+                gc[ia] += w * jc[a] * r;
+                hpc[*t][ia] += w * jp * jc[a];
+                for (c, &ic) in b.cams.iter().enumerate() {
+                    hcc[(ia, ic)] += w * jc[a] * jc[c];
+                }
+            }
+            hpp[*t] += w * jp * jp;
+            gp[*t] += w * jp * r;
+        }
+    }
+    // Priors (linear or nearly: exact Jacobians).
+    {
+        let pr = prior_residuals(s, cfg);
+        let mut rows: Vec<(f64, Vec<(usize, f64)>)> = Vec::new();
+        if cfg.estimate_correction {
+            // The gauge row: ∂/∂ln a and ∂/∂b of 100·ln(a·m + b); the priors are linear.
+            let mut gauge_row = Vec::new();
+            for v in 0..n {
+                let m = s.median_depth[v];
+                let a_m = s.log_a[v].exp() * m;
+                let corrected = a_m + s.b[v];
+                let (d_log_a, d_b) = if corrected > 1e-3 {
+                    (100.0 * a_m / corrected, 100.0 / corrected)
+                } else {
+                    (0.0, 0.0) // clamped in `log_depth`
+                };
+                gauge_row.push((lay.correction(v), d_log_a));
+                gauge_row.push((lay.correction(v) + 1, d_b));
+            }
+            rows.push((pr[0], gauge_row));
+            for v in 0..n {
+                rows.push((
+                    pr[1 + 2 * v],
+                    vec![(
+                        lay.correction(v) + 1,
+                        1.0 / (cfg.shift_sigma * s.median_depth[v]),
+                    )],
+                ));
+                rows.push((
+                    pr[2 + 2 * v],
+                    vec![(lay.correction(v), 1.0 / cfg.log_scale_sigma)],
+                ));
+            }
+        } else {
+            // Keep the (unused) correction parameters well-posed.
+            for v in 0..n {
+                rows.push((0.0, vec![(lay.correction(v), 1.0)]));
+                rows.push((0.0, vec![(lay.correction(v) + 1, 1.0)]));
+            }
+        }
+        for (r, js) in rows {
+            for &(a, ja) in &js {
+                gc[a] += ja * r;
+                for &(c, jcv) in &js {
+                    hcc[(a, c)] += ja * jcv;
+                }
+            }
+        }
+    }
+    NormalEquations {
+        hcc,
+        gc,
+        hpc,
+        hpp,
+        gp,
+    }
+}
+
+/// The marginal covariance of each view's pose (the 6 parameters of `T · Iso(τ, ω)`, τ first)
+/// at the solution: the inverse of the Schur complement of the normal equations on the track
+/// depths (Gauss–Newton, Huber weights, residuals in units of their σ). `None` for view 0
+/// (it fixes the frame) or when the system is singular.
+fn pose_covariances(
+    tracks: &[Track],
+    intrinsics: &[Intrinsics],
+    s: &State,
+    lay: &Layout,
+    cfg: &RefineConfig,
+) -> Vec<Option<Matrix6<f64>>> {
+    let n = s.poses.len();
+    let ne = normal_equations(tracks, intrinsics, s, lay, cfg);
+    let mut schur = ne.hcc.clone();
+    for (c, &h) in ne.hpc.iter().zip(&ne.hpp) {
+        if h > 1e-12 {
+            schur -= c * c.transpose() / h;
+        }
+    }
+    let Some(inv) = schur.try_inverse() else {
+        return vec![None; n];
+    };
+    (0..n)
+        .map(|v| {
+            lay.pose(v)
+                .map(|o| Matrix6::from_fn(|r, c| inv[(o + r, o + c)]))
+        })
+        .collect()
+}
+
 /// Refines poses, per-view depth corrections and track depths jointly (see the module doc).
 /// `poses[0]` is kept fixed; tracks whose reference has no depth are ignored.
 pub fn refine(
@@ -492,77 +711,14 @@ pub fn refine(
     let mut iterations = 0;
     for _ in 0..cfg.max_iterations {
         iterations += 1;
-        let blocks = linearise(&tracks, intrinsics, &s, &lay, cfg);
+        let NormalEquations {
+            hcc,
+            gc,
+            hpc,
+            hpp,
+            gp,
+        } = normal_equations(&tracks, intrinsics, &s, &lay, cfg);
         let nt = tracks.len();
-        let mut hcc = DMatrix::<f64>::zeros(nc, nc);
-        let mut gc = DVector::<f64>::zeros(nc);
-        let mut hpc = vec![DVector::<f64>::zeros(nc); nt];
-        let mut hpp = vec![0.0; nt];
-        let mut gp = vec![0.0; nt];
-        for (t, b) in &blocks {
-            for row in 0..b.r.len() {
-                let (w, r, jp) = (b.w[row], b.r[row], b.jp[row]);
-                let jc = &b.jc[row];
-                for (a, &ia) in b.cams.iter().enumerate() {
-                    gc[ia] += w * jc[a] * r;
-                    hpc[*t][ia] += w * jp * jc[a];
-                    for (c, &ic) in b.cams.iter().enumerate() {
-                        hcc[(ia, ic)] += w * jc[a] * jc[c];
-                    }
-                }
-                hpp[*t] += w * jp * jp;
-                gp[*t] += w * jp * r;
-            }
-        }
-        // Priors (linear or nearly: exact Jacobians).
-        {
-            let pr = prior_residuals(&s, cfg);
-            let mut rows: Vec<(f64, Vec<(usize, f64)>)> = Vec::new();
-            if cfg.estimate_correction {
-                // The gauge row: ∂/∂ln a and ∂/∂b of 100·ln(a·m + b); the priors are linear.
-                let mut gauge_row = Vec::new();
-                for v in 0..n {
-                    let m = s.median_depth[v];
-                    let a_m = s.log_a[v].exp() * m;
-                    let corrected = a_m + s.b[v];
-                    let (d_log_a, d_b) = if corrected > 1e-3 {
-                        (100.0 * a_m / corrected, 100.0 / corrected)
-                    } else {
-                        (0.0, 0.0) // clamped in `log_depth`
-                    };
-                    gauge_row.push((lay.correction(v), d_log_a));
-                    gauge_row.push((lay.correction(v) + 1, d_b));
-                }
-                rows.push((pr[0], gauge_row));
-                for v in 0..n {
-                    rows.push((
-                        pr[1 + 2 * v],
-                        vec![(
-                            lay.correction(v) + 1,
-                            1.0 / (cfg.shift_sigma * s.median_depth[v]),
-                        )],
-                    ));
-                    rows.push((
-                        pr[2 + 2 * v],
-                        vec![(lay.correction(v), 1.0 / cfg.log_scale_sigma)],
-                    ));
-                }
-            } else {
-                // Keep the (unused) correction parameters well-posed.
-                for v in 0..n {
-                    rows.push((0.0, vec![(lay.correction(v), 1.0)]));
-                    rows.push((0.0, vec![(lay.correction(v) + 1, 1.0)]));
-                }
-            }
-            for (r, js) in rows {
-                for &(a, ja) in &js {
-                    gc[a] += ja * r;
-                    for &(c, jcv) in &js {
-                        hcc[(a, c)] += ja * jcv;
-                    }
-                }
-            }
-        }
         let mut improved = false;
         for _attempt in 0..10 {
             // Schur complement on the (scalar) track depths.
@@ -613,7 +769,9 @@ pub fn refine(
             break;
         }
     }
+    let pose_covariance = pose_covariances(&tracks, intrinsics, &s, &lay, cfg);
     RefineResult {
+        pose_covariance,
         poses: s.poses,
         corrections: s
             .log_a
@@ -631,20 +789,24 @@ pub fn refine(
     }
 }
 
+/// A synthetic three-view scene for the tests of this crate.
 #[cfg(test)]
-mod tests {
+pub(crate) mod testing {
     use super::*;
     use iternet_geometry::SplitMix64;
-    use iternet_geometry::rigid::pose_error;
     use nalgebra::{Translation3, UnitQuaternion};
 
-    fn uniform(rng: &mut SplitMix64, lo: f64, hi: f64) -> f64 {
+    pub(crate) fn uniform(rng: &mut SplitMix64, lo: f64, hi: f64) -> f64 {
         lo + (hi - lo) * (rng.next_u64() as f64 / u64::MAX as f64)
     }
 
     /// Three views of a random room-sized point set; each view's "predicted" depth is the
-    /// true depth under its own affine error (scales with geometric mean 1), plus 2 % noise.
-    fn scene(corrections: &[(f64, f64)]) -> (Vec<Track>, Vec<Intrinsics>, Vec<Pose>) {
+    /// true depth under its own affine error (scales with geometric mean 1), times
+    /// `1 + noise · U(−1, 1)`.
+    pub(crate) fn scene(
+        corrections: &[(f64, f64)],
+        noise: f64,
+    ) -> (Vec<Track>, Vec<Intrinsics>, Vec<Pose>) {
         let k = Intrinsics::from_horizontal_fov(320, 240, 60f64.to_radians());
         let truth = vec![
             Pose::identity(),
@@ -673,7 +835,7 @@ mod tests {
                     continue;
                 }
                 let (a, b) = corrections[v];
-                let noisy = p.z * (1.0 + 0.02 * uniform(&mut rng, -1.0, 1.0));
+                let noisy = p.z * (1.0 + noise * uniform(&mut rng, -1.0, 1.0));
                 // predicted = (true - b) / a, so that a·predicted + b = true.
                 obs.push(Observation {
                     view: v,
@@ -690,11 +852,18 @@ mod tests {
         }
         (tracks, vec![k; 3], truth)
     }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::testing::scene;
+    use super::*;
+    use iternet_geometry::rigid::pose_error;
 
     #[test]
     fn recovers_poses_and_depth_corrections() {
         let corrections = [(1.1, 0.0), (0.95, 0.1), (1.0 / (1.1 * 0.95), -0.1)];
-        let (tracks, k, truth) = scene(&corrections);
+        let (tracks, k, truth) = scene(&corrections, 0.02);
         // Start from poses 3° / 15 cm off.
         let start: Vec<Pose> = truth
             .iter()
@@ -728,6 +897,40 @@ mod tests {
                 "view {v}: shift {} vs {b}",
                 c.shift
             );
+        }
+    }
+
+    #[test]
+    fn depth_spread_measures_the_depth_error() {
+        let corrections = [(1.1, 0.0), (0.95, 0.1), (1.0 / (1.1 * 0.95), -0.1)];
+        // U(−e, e) has a standard deviation of e / √3.
+        for noise in [0.0, 0.03, 0.1] {
+            let (tracks, k, truth) = scene(&corrections, noise);
+            let r = refine(&tracks, &k, &truth, &RefineConfig::default());
+            let spread = depth_residual_spread(&tracks, &r, &k, 0.05, 20).expect("depths");
+            let expected = noise / 3f64.sqrt();
+            assert!(
+                (spread - expected).abs() < 0.3 * expected + 0.008,
+                "noise {noise}: spread {spread}, expected {expected}"
+            );
+        }
+    }
+
+    #[test]
+    fn covariance_admits_the_truth_and_refuses_a_slide() {
+        let corrections = [(1.1, 0.0), (0.95, 0.1), (1.0 / (1.1 * 0.95), -0.1)];
+        let (tracks, k, truth) = scene(&corrections, 0.02);
+        let r = refine(&tracks, &k, &truth, &RefineConfig::default());
+        assert!(r.pose_covariance[0].is_none(), "view 0 fixes the frame");
+        for (v, true_pose) in truth.iter().enumerate().skip(1) {
+            let cov = r.pose_covariance[v].expect("covariance");
+            let to_truth = move_mahalanobis(&r.poses[v], &cov, true_pose).unwrap();
+            assert!(to_truth < 25.0, "view {v}: truth at d² {to_truth}");
+            // What an ICP on warped depth does: 2° and 10 cm the matches do not allow.
+            let slide = r.poses[v]
+                * Isometry3::new(Vector3::new(0.1, 0.0, 0.0), Vector3::new(0.0, 0.0, 0.035));
+            let d2 = move_mahalanobis(&r.poses[v], &cov, &slide).unwrap();
+            assert!(d2 > 100.0, "view {v}: slide at d² {d2}");
         }
     }
 }

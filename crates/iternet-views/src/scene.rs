@@ -3,9 +3,12 @@
 //! paper's 7D global + per-label local registration (§III-C) as a guarded polish, and fusion.
 //!
 //! The guard ("never worse than the evidence"): an ICP update of a feature-placed view is kept
-//! only if it moves the pose by at most [`Guard::max_rotation_deg`] /
-//! [`Guard::max_translation`] and does not raise the median reprojection error of the view's
-//! verified matches. A view without feature evidence is placed by the depth-only path (FPFH +
+//! only if it does not contradict the feature geometry — its squared Mahalanobis distance
+//! under the refined pose's covariance is at most [`Guard::max_mahalanobis`], so a move along
+//! a direction the matches leave loose (the rotation–translation ambiguity of a narrow field
+//! of view) is allowed and a slide across well-constrained ones is not — it stays within the
+//! hard limits [`Guard::max_rotation_deg`] / [`Guard::max_translation`], and it does not raise
+//! the median reprojection error of the view's verified matches. A view without feature evidence is placed by the depth-only path (FPFH +
 //! RANSAC initialiser and 7D ICP against the views placed so far) only when that registration
 //! is convincing (fitness ≥ [`Guard::min_fallback_fitness`]); otherwise it is reported as
 //! unplaced with the reason, and left out of the fused cloud.
@@ -21,7 +24,7 @@ use iternet_register::fusion::{
     PipelineConfig, PipelineResult, ViewResult, apply_local, fuse, local_refine,
 };
 use iternet_register::global::{global_register, view_gravity};
-use iternet_register::icp::{Target, register_prepared};
+use iternet_register::icp::{RegistrationResult, Target, register_prepared};
 use serde::Serialize;
 use std::time::Instant;
 
@@ -94,25 +97,48 @@ pub fn view_cloud(
 /// Limits of the ICP polish and of the depth-only fallback.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Guard {
+    /// Largest squared Mahalanobis distance of a kept move from the feature pose. 25 (χ² with
+    /// 6 degrees of freedom, p ≈ 3·10⁻⁴): measured on the generated narrow rooms, ICP moves
+    /// that improved exact-depth poses scored 5–23, slides on predicted depth 42–29 000.
+    pub max_mahalanobis: f64,
+    /// Hard limits of a kept move, whatever the covariance says.
     pub max_rotation_deg: f64,
     pub max_translation: f64,
+    /// Limits of each label's move in the per-label local stage.
+    pub local_max_rotation_deg: f64,
+    pub local_max_translation: f64,
     /// The reprojection median may grow by this factor plus [`Guard::reprojection_slack_px`]
     /// at most.
     pub max_reprojection_growth: f64,
     /// Pixels the reprojection median may grow by. 0.25: measured on the generated narrow rooms
     /// with exact depth, 1 px placed 16/18 views within 5° / 10 cm and 0.25 px 17/18.
     pub reprojection_slack_px: f64,
+    /// A depth-only placement of a view without descriptor matches needs this fitness ...
     pub min_fallback_fitness: f64,
+    /// ... one with at least `min_matches_to_judge` descriptor matches to the placed views
+    /// needs `min_fallback_support` of them to agree with it (a wrong pose makes a match agree
+    /// within a few pixels by chance with probability ~10⁻⁴; at wide baselines a correct one
+    /// had 2–63 of 22–165 agreeing on the generated rooms with exact depth), and
+    /// [`Guard::min_supported_fitness`].
+    pub min_matches_to_judge: usize,
+    pub min_fallback_support: usize,
+    pub min_supported_fitness: f64,
 }
 
 impl Default for Guard {
     fn default() -> Self {
         Guard {
-            max_rotation_deg: 2.0,
-            max_translation: 0.05,
+            max_mahalanobis: 25.0,
+            max_rotation_deg: 5.0,
+            max_translation: 0.2,
+            local_max_rotation_deg: 2.0,
+            local_max_translation: 0.05,
             max_reprojection_growth: 1.0,
             reprojection_slack_px: 0.25,
             min_fallback_fitness: 0.6,
+            min_matches_to_judge: 10,
+            min_fallback_support: 2,
+            min_supported_fitness: 0.2,
         }
     }
 }
@@ -157,9 +183,12 @@ pub enum PlacedBy {
         inliers: usize,
         observations: usize,
     },
-    /// No feature evidence: depth-only registration (FPFH + RANSAC, 7D ICP).
+    /// No verified feature geometry: depth-only registration (FPFH + RANSAC, 7D ICP), with
+    /// the descriptor matches that agree with it out of those it has to the placed views.
     DepthRegistration {
         fitness: f64,
+        matches_agreeing: usize,
+        matches: usize,
     },
     Unplaced {
         reason: String,
@@ -175,6 +204,9 @@ pub struct PolishReport {
     pub fitness: f64,
     pub reprojection_before_px: Option<f64>,
     pub reprojection_after_px: Option<f64>,
+    /// Squared Mahalanobis distance of the move under the feature pose's covariance
+    /// ([`crate::place::FeaturePlacement::move_mahalanobis`]).
+    pub mahalanobis: Option<f64>,
     pub reason: String,
 }
 
@@ -206,6 +238,73 @@ pub struct SceneResult {
     pub seconds_fusion: f64,
 }
 
+/// The guard's decision on an ICP update `candidate` of view `view`, whose feature pose is
+/// `poses[view]` (see the module doc): kept only if its Mahalanobis distance under the pose's
+/// covariance, its size and the reprojection error of the view's verified matches allow it.
+pub fn judge_polish(
+    placement: &Placement,
+    poses: &[Option<Pose>],
+    view: usize,
+    candidate: &Pose,
+    fitness: f64,
+    guard: &Guard,
+) -> PolishReport {
+    let feature_pose = poses[view].unwrap_or_else(Pose::identity);
+    let (rot, tr) = pose_error(candidate, &feature_pose);
+    let mahalanobis = placement.views[view].move_mahalanobis(candidate);
+    let all = |poses: &[Option<Pose>]| -> Vec<Pose> {
+        poses
+            .iter()
+            .map(|p| p.unwrap_or_else(Pose::identity))
+            .collect()
+    };
+    let before = placement.view_reprojection(&all(poses), view);
+    let mut trial = poses.to_vec();
+    trial[view] = Some(*candidate);
+    let after = placement.view_reprojection(&all(&trial), view);
+    let reproj_ok = match (before, after) {
+        (Some(b), Some(a)) => a <= b * guard.max_reprojection_growth + guard.reprojection_slack_px,
+        _ => true,
+    };
+    let small = rot <= guard.max_rotation_deg && tr <= guard.max_translation;
+    let consistent = mahalanobis.is_none_or(|d| d <= guard.max_mahalanobis);
+    let accepted = small && consistent && reproj_ok;
+    let reason = if accepted {
+        "kept: consistent with the feature geometry, reprojection error did not grow".to_string()
+    } else if !consistent {
+        format!(
+            "rejected: contradicts the feature geometry (Mahalanobis² {:.0} > {}; moves \
+             {rot:.2}° / {:.1} cm)",
+            mahalanobis.unwrap_or(0.0),
+            guard.max_mahalanobis,
+            tr * 100.0
+        )
+    } else if !small {
+        format!(
+            "rejected: moves {rot:.2}° / {:.1} cm (limit {}° / {} cm)",
+            tr * 100.0,
+            guard.max_rotation_deg,
+            guard.max_translation * 100.0
+        )
+    } else {
+        format!(
+            "rejected: reprojection error {:.2} → {:.2} px",
+            before.unwrap_or(0.0),
+            after.unwrap_or(0.0)
+        )
+    };
+    PolishReport {
+        accepted,
+        moved_deg: rot,
+        moved_m: tr,
+        fitness,
+        reprojection_before_px: before,
+        reprojection_after_px: after,
+        mahalanobis,
+        reason,
+    }
+}
+
 /// Places, corrects, polishes and fuses `views` (see the module doc).
 pub fn place_and_fuse(
     views: &[ViewImage<'_>],
@@ -218,7 +317,10 @@ pub fn place_and_fuse(
     let t = Instant::now();
     // The local per-label stage obeys the guard's limits too.
     let reg = &PipelineConfig {
-        local_max_deviation: (cfg.guard.max_rotation_deg, cfg.guard.max_translation),
+        local_max_deviation: (
+            cfg.guard.local_max_rotation_deg,
+            cfg.guard.local_max_translation,
+        ),
         ..cfg.registration.clone()
     };
     let clouds: Vec<Option<PointCloud>> = views
@@ -260,12 +362,6 @@ pub fn place_and_fuse(
         median_reprojection_px: placement.views[0].median_reprojection_px,
         polish: None,
     });
-    let guard_poses = |poses: &[Option<Pose>]| -> Vec<Pose> {
-        poses
-            .iter()
-            .map(|p| p.unwrap_or_else(Pose::identity))
-            .collect()
-    };
     // Feature-placed views first (their poses are the evidence), then the rest.
     let order: Vec<usize> = (1..n)
         .filter(|&v| poses[v].is_some())
@@ -302,46 +398,10 @@ pub fn place_and_fuse(
                 match register_prepared(cloud, &target, &feature_pose, &reg.icp, reg.method) {
                     Ok(r) => {
                         let candidate = r.transformation;
-                        let (rot, tr) = pose_error(&candidate, &feature_pose);
-                        let before = placement.view_reprojection(&guard_poses(&poses), v);
-                        let mut trial = poses.clone();
-                        trial[v] = Some(candidate);
-                        let after = placement.view_reprojection(&guard_poses(&trial), v);
-                        let reproj_ok = match (before, after) {
-                            (Some(b), Some(a)) => {
-                                a <= b * cfg.guard.max_reprojection_growth
-                                    + cfg.guard.reprojection_slack_px
-                            }
-                            _ => true,
-                        };
-                        let small =
-                            rot <= cfg.guard.max_rotation_deg && tr <= cfg.guard.max_translation;
-                        let accepted = small && reproj_ok;
-                        let reason = if accepted {
-                            "kept: small move, reprojection error did not grow".to_string()
-                        } else if !small {
-                            format!(
-                                "rejected: moves {rot:.2}° / {:.1} cm (limit {}° / {} cm)",
-                                tr * 100.0,
-                                cfg.guard.max_rotation_deg,
-                                cfg.guard.max_translation * 100.0
-                            )
-                        } else {
-                            format!(
-                                "rejected: reprojection error {:.2} → {:.2} px",
-                                before.unwrap_or(0.0),
-                                after.unwrap_or(0.0)
-                            )
-                        };
-                        polish = Some(PolishReport {
-                            accepted,
-                            moved_deg: rot,
-                            moved_m: tr,
-                            fitness: r.fitness,
-                            reprojection_before_px: before,
-                            reprojection_after_px: after,
-                            reason,
-                        });
+                        let report =
+                            judge_polish(&placement, &poses, v, &candidate, r.fitness, &cfg.guard);
+                        let accepted = report.accepted;
+                        polish = Some(report);
                         if accepted {
                             pose = candidate;
                         }
@@ -355,6 +415,7 @@ pub fn place_and_fuse(
                             fitness: 0.0,
                             reprojection_before_px: None,
                             reprojection_after_px: None,
+                            mahalanobis: None,
                             reason: format!("ICP failed: {e}"),
                         })
                     }
@@ -379,21 +440,54 @@ pub fn place_and_fuse(
             if let Ok((p, _)) = global_register(cloud, &fused, Some(gravity), &gc) {
                 starts.push(p);
             }
-            let best = starts
+            let candidates: Vec<_> = starts
                 .iter()
                 .filter_map(|s| register_prepared(cloud, &target, s, &reg.icp, reg.method).ok())
-                .max_by(|a, b| a.fitness.total_cmp(&b.fitness));
+                .map(|r| {
+                    let support = placement.match_support(views, &poses, v, &r.transformation);
+                    (r, support)
+                })
+                .collect();
+            // A view with descriptor matches is judged by them, a textureless one by fitness.
+            let matched = candidates.first().map_or(0, |(_, (_, total))| *total);
+            let textured = matched >= cfg.guard.min_matches_to_judge;
+            let best = candidates.into_iter().max_by(|(a, (sa, _)), (b, (sb, _))| {
+                if textured {
+                    sa.cmp(sb).then(a.fitness.total_cmp(&b.fitness))
+                } else {
+                    a.fitness.total_cmp(&b.fitness)
+                }
+            });
+            let convincing = |r: &RegistrationResult, agreeing: usize| {
+                if textured {
+                    agreeing >= cfg.guard.min_fallback_support
+                        && r.fitness >= cfg.guard.min_supported_fitness
+                } else {
+                    r.fitness >= cfg.guard.min_fallback_fitness
+                }
+            };
             match best {
-                Some(r) if r.fitness >= cfg.guard.min_fallback_fitness => (
+                Some((r, (agreeing, total))) if convincing(&r, agreeing) => (
                     Some(r.transformation),
                     Some(r.clone()),
-                    PlacedBy::DepthRegistration { fitness: r.fitness },
+                    PlacedBy::DepthRegistration {
+                        fitness: r.fitness,
+                        matches_agreeing: agreeing,
+                        matches: total,
+                    },
                     None,
                     "low",
                 ),
                 other => {
+                    let rejected = other.as_ref().map(|(r, _)| r.clone());
                     let reason = match other {
-                        Some(r) => format!(
+                        Some((r, (agreeing, total))) if textured => format!(
+                            "no verified feature geometry, and depth-only registration \
+                             (fitness {:.2}) is not supported by the photo: {agreeing} of its \
+                             {total} descriptor matches agree (need {})",
+                            r.fitness, cfg.guard.min_fallback_support
+                        ),
+                        Some((r, _)) => format!(
                             "no verified feature matches to the other views, and depth-only \
                              registration is not convincing (fitness {:.2} < {})",
                             r.fitness, cfg.guard.min_fallback_fitness
@@ -401,7 +495,7 @@ pub fn place_and_fuse(
                         None => "no verified feature matches and depth-only registration failed"
                             .to_string(),
                     };
-                    (None, None, PlacedBy::Unplaced { reason }, None, "none")
+                    (None, rejected, PlacedBy::Unplaced { reason }, None, "none")
                 }
             }
         };
@@ -453,4 +547,73 @@ pub fn place_and_fuse(
         clouds,
         seconds_fusion: t.elapsed().as_secs_f64(),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::place::FeaturePlacement;
+    use crate::refine::testing::scene;
+    use crate::refine::{RefineConfig, refine};
+    use nalgebra::{Isometry3, Vector3};
+
+    /// A placement as `place_views` leaves it, from the refinement of a synthetic scene.
+    fn placement() -> (Placement, Vec<Pose>) {
+        let corrections = [(1.1, 0.0), (0.95, 0.1), (1.0 / (1.1 * 0.95), -0.1)];
+        let (tracks, k, truth) = scene(&corrections, 0.02);
+        let r = refine(&tracks, &k, &truth, &RefineConfig::default());
+        let views = (0..3)
+            .map(|v| FeaturePlacement {
+                pose: Some(r.poses[v]),
+                correction: r.corrections[v],
+                parent: (v > 0).then_some(0),
+                parent_inliers: 100,
+                observations: 100,
+                median_reprojection_px: None,
+                keypoints: 150,
+                pose_covariance: r.pose_covariance[v],
+            })
+            .collect();
+        let placement = Placement {
+            views,
+            pairs: vec![],
+            matches: vec![],
+            keypoints: vec![vec![]; 3],
+            support_threshold_px: 3.0,
+            tracks,
+            track_depths: r.track_depths.clone(),
+            intrinsics: k,
+            depth_sigma: 1.0,
+            seconds_features: 0.0,
+            seconds_geometry: 0.0,
+        };
+        (placement, truth)
+    }
+
+    #[test]
+    fn guard_keeps_the_feature_pose_when_icp_would_slide() {
+        let (placement, _) = placement();
+        let poses: Vec<Option<Pose>> = placement.views.iter().map(|v| v.pose).collect();
+        let guard = Guard::default();
+        // ICP on warped depth slides 1.5° / 4 cm — inside the hard limits.
+        let slide = poses[1].unwrap()
+            * Isometry3::new(Vector3::new(0.04, 0.0, 0.0), Vector3::new(0.0, 0.026, 0.0));
+        let report = judge_polish(&placement, &poses, 1, &slide, 0.9, &guard);
+        assert!(!report.accepted, "{report:?}");
+        assert!(
+            report.reason.contains("contradicts the feature geometry"),
+            "{}",
+            report.reason
+        );
+    }
+
+    #[test]
+    fn guard_takes_a_move_the_features_allow() {
+        let (placement, truth) = placement();
+        let poses: Vec<Option<Pose>> = placement.views.iter().map(|v| v.pose).collect();
+        // The truth is within the features' uncertainty of their pose.
+        let report = judge_polish(&placement, &poses, 2, &truth[2], 0.9, &Guard::default());
+        assert!(report.accepted, "{report:?}");
+        assert!(report.mahalanobis.is_some_and(|d| d < 25.0));
+    }
 }

@@ -31,7 +31,11 @@ pub struct TwoViewConfig {
     /// ... and this fraction of its matches.
     pub min_inlier_ratio: f64,
     /// The essential matrix's rotation and PnP's must agree within this (degrees) when E is
-    /// well conditioned.
+    /// well conditioned. 5: on the generated narrow rooms with predicted depth true pairs
+    /// disagreed by up to ~7° (PnP bent by the depth's warp, E by a short baseline), and 10°
+    /// placed one more of their 18 views within 5° / 10 cm — but on the wide rooms with exact
+    /// depth it let in two pairs of 20–24 inliers whose PnP was 5–9° wrong (14 of 18 placed
+    /// instead of 17): an unplaced view is better than a wrong one.
     pub max_rotation_disagreement_deg: f64,
     /// Homography inliers above this fraction of E's mark a planar / pure-rotation pair
     /// (COLMAP's rule), where E's rotation check is skipped.
