@@ -72,7 +72,8 @@ pub struct Placement {
     /// poses that the feature geometry did not produce ([`Placement::match_support`]).
     pub matches: Vec<PairMatches>,
     pub keypoints: Vec<Vec<[f64; 2]>>,
-    /// The pixel distance under which a match supports a pose (the PnP gate at this width).
+    /// The pixel distance under which a match supports a pose (the PnP gate at this width, at
+    /// least 3 px).
     pub support_threshold_px: f64,
     /// The tracks and their refined depths (for the guard of later stages).
     pub tracks: Vec<Track>,
@@ -444,7 +445,8 @@ pub fn place_views(views: &[ViewImage<'_>], cfg: &PlaceConfig) -> Placement {
         pairs: pairs.into_iter().map(|p| p.report).collect(),
         matches: raw,
         keypoints: features.into_iter().map(|f| f.pixels).collect(),
-        support_threshold_px: cfg.two_view.pnp_threshold_px * width_scale,
+        // At least 3 px: keypoints and sampled depth err by about a pixel at any image size.
+        support_threshold_px: (cfg.two_view.pnp_threshold_px * width_scale).max(3.0),
         tracks: tracks_full,
         track_depths: result.track_depths,
         intrinsics,
