@@ -335,6 +335,11 @@ pub fn place_and_fuse(
                 })
         })
         .collect();
+    tracing::debug!(
+        "clouds of {} views (corrected depth, plane filter): {:.2} s",
+        clouds.len(),
+        t.elapsed().as_secs_f64()
+    );
     let Some(first) = clouds[0].clone() else {
         return Err(SceneError::View {
             view: 0,
@@ -389,6 +394,7 @@ pub fn place_and_fuse(
             });
             continue;
         };
+        let started = Instant::now();
         let target = Target::new(&fused, reg.method);
         let (pose, global, placed_by, polish, confidence) = if let Some(feature_pose) = poses[v] {
             let mut pose = feature_pose;
@@ -500,6 +506,7 @@ pub fn place_and_fuse(
             }
         };
         drop(target);
+        let placed_s = started.elapsed().as_secs_f64();
         poses[v] = pose;
         let mut local = Vec::new();
         if let Some(pose) = pose {
@@ -508,7 +515,14 @@ pub fn place_and_fuse(
             }
             let mut registered = apply_local(cloud, &pose, &local);
             registered.set_view(v as u8);
+            let local_s = started.elapsed().as_secs_f64() - placed_s;
             fuse(&mut fused, &mut weights, &registered, reg.fusion_radius);
+            tracing::debug!(
+                "view {v}: placement / polish {placed_s:.2} s, local stage {local_s:.2} s, \
+                 fusion {:.2} s ({} points fused)",
+                started.elapsed().as_secs_f64() - placed_s - local_s,
+                fused.len()
+            );
         }
         let failure = match &placed_by {
             PlacedBy::Unplaced { reason } => Some(reason.clone()),
