@@ -160,6 +160,10 @@ impl IntrinsicsSource {
     }
 }
 
+/// The open range of `--fov` (degrees).
+pub const MIN_FOV_DEG: f64 = 10.0;
+pub const MAX_FOV_DEG: f64 = 170.0;
+
 /// DESIGN §1: `given` intrinsics, else a horizontal field of view `fov_deg`, else the photo's
 /// EXIF 35 mm focal length, else 60°.
 pub fn choose_intrinsics(
@@ -172,9 +176,12 @@ pub fn choose_intrinsics(
         return Ok((k, IntrinsicsSource::Flag));
     }
     if let Some(f) = fov_deg {
-        if !(f > 1.0 && f < 179.0) {
+        // Beyond these a pinhole model of a photo is meaningless (telephoto lenses reach ~10°,
+        // fisheyes are not pinhole); a typo here would silently give the wrong metric scale.
+        if !(f > MIN_FOV_DEG && f < MAX_FOV_DEG) {
             return Err(ReconError::Input(format!(
-                "--fov {f}: must be between 1 and 179 degrees"
+                "--fov {f}: a photo's horizontal field of view must be between {MIN_FOV_DEG}° \
+                 and {MAX_FOV_DEG}° (phone cameras: 60–80°)"
             )));
         }
         return Ok((
@@ -606,4 +613,33 @@ fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<(), ReconError> {
         path: path.to_path_buf(),
         cause: e.to_string(),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn photo(focal_35mm: Option<f64>) -> Photo {
+        Photo {
+            rgb: RgbImage::filled(64, 48, [0, 0, 0]),
+            focal_35mm,
+            orientation: 1,
+        }
+    }
+
+    #[test]
+    fn absurd_fields_of_view_are_refused_and_the_fallbacks_named() {
+        for fov in [0.0, 10.0, 170.0, 200.0, f64::NAN] {
+            let err = choose_intrinsics(&photo(None), None, Some(fov)).unwrap_err();
+            assert!(err.to_string().contains("--fov"), "{err}");
+        }
+        let (k, source) = choose_intrinsics(&photo(None), None, Some(70.0)).unwrap();
+        assert_eq!(source, IntrinsicsSource::FovFlag);
+        assert!((k.horizontal_fov().to_degrees() - 70.0).abs() < 1e-9);
+        let (_, source) = choose_intrinsics(&photo(Some(28.0)), None, None).unwrap();
+        assert_eq!(source, IntrinsicsSource::Exif);
+        let (k, source) = choose_intrinsics(&photo(None), None, None).unwrap();
+        assert_eq!(source, IntrinsicsSource::DefaultFov);
+        assert!((k.horizontal_fov().to_degrees() - 60.0).abs() < 1e-9);
+    }
 }

@@ -42,7 +42,7 @@ pub struct PredictArgs {
     /// Intrinsics fx,fy,cx,cy in pixels of the photo (default: EXIF, else 60° FOV).
     #[arg(long, conflicts_with = "fov")]
     intrinsics: Option<String>,
-    /// Horizontal field of view in degrees.
+    /// Horizontal field of view in degrees (between 10 and 170).
     #[arg(long)]
     fov: Option<f64>,
 }

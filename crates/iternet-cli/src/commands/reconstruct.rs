@@ -48,7 +48,7 @@ pub struct ReconstructArgs {
     /// K: segmentation → depth rounds of the alternating inference (1–20).
     #[arg(long, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..=20), default_value_t = 3)]
     iterations: usize,
-    /// Horizontal field of view of every photo, degrees.
+    /// Horizontal field of view of every photo, degrees (between 10 and 170).
     #[arg(long, conflicts_with = "intrinsics")]
     fov: Option<f64>,
     /// Intrinsics fx,fy,cx,cy in pixels (same for every photo).
