@@ -3,8 +3,10 @@
 //! `iternet eval registration`).
 //!
 //! `cargo run --release -p iternet-experiments --example place_views -- DATASET pred:DIR`
-//! (or `gt` / `corrupt` for the depth). Settings from the environment: `DEPTH_SIGMA`,
-//! `CONTRAST`, `RATIO`, `MIN_INLIERS`, `UPSAMPLE_BELOW`, `PNP_PX`, `MAX_FEATURES`.
+//! (or `gt` / `corrupt` for the depth). Settings from the environment: `DEPTH_SIGMA`, `ADAPT`,
+//! `CONTRAST`, `RATIO`, `MIN_INLIERS`, `UPSAMPLE_BELOW`, `PNP_PX`, `MAX_FEATURES`, `ROT_DIS`.
+//! `FULL=1` runs the whole pipeline (placement, guarded polish, fusion) and prints each view's
+//! feature pose, ICP candidate and guard decision; `INIT_GLOBAL=1` adds the FPFH initialiser.
 
 use iternet_core::dataset::Dataset;
 use iternet_experiments::scene::{DepthSource, LabelSource, load_scene};
@@ -26,8 +28,6 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut cfg = PlaceConfig::default();
     cfg.refine.depth_sigma = env("DEPTH_SIGMA", cfg.refine.depth_sigma);
     cfg.refine.adapt_depth_sigma = env("ADAPT", cfg.refine.adapt_depth_sigma);
-    cfg.refine.adapt_inflation = env("INFLATE", cfg.refine.adapt_inflation);
-    cfg.refine.adapt_max_sigma = env("ADAPT_MAX", cfg.refine.adapt_max_sigma);
     cfg.features.contrast_threshold = env("CONTRAST", cfg.features.contrast_threshold);
     cfg.features.ratio = env("RATIO", cfg.features.ratio);
     cfg.features.upsample_below_width = env("UPSAMPLE_BELOW", cfg.features.upsample_below_width);
@@ -46,34 +46,6 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             continue;
         }
         let p = place_views(&loaded.images(), &cfg);
-        if std::env::var("DIAG").is_ok() {
-            // Reprojection of the verified matches under the true poses and the sampled depth.
-            let (mut sx, mut sy, mut errs) = (0.0, 0.0, Vec::new());
-            for t in &p.tracks {
-                let Some(d) = t.reference.depth else { continue };
-                let x = iternet_views::refine::track_point(t, d, &truth, &p.intrinsics);
-                for o in &t.others {
-                    if let Some(q) = iternet_views::refine::project(
-                        &p.intrinsics[o.view],
-                        &(truth[o.view].inverse() * x),
-                    ) {
-                        let (dx, dy) = (q[0] - o.pixel[0], q[1] - o.pixel[1]);
-                        if dx.hypot(dy) < 5.0 {
-                            sx += dx;
-                            sy += dy;
-                        }
-                        errs.push(dx.hypot(dy));
-                    }
-                }
-            }
-            let n = errs.len() as f64;
-            println!(
-                "{scene} truth reprojection: median {:.2?} px, mean offset ({:.2}, {:.2}) px over {n}",
-                iternet_geometry::median(&errs),
-                sx / n,
-                sy / n
-            );
-        }
         println!("{scene} depth prior σ {:.3}", p.depth_sigma);
         for r in &p.pairs {
             println!(

@@ -6,8 +6,8 @@
 use crate::features::{FeatureConfig, Features, extract, match_features};
 use crate::graph::{Edge, spanning_tree_poses};
 use crate::refine::{
-    DepthCorrection, Observation, RefineConfig, Track, depth_residual_spread, refine,
-    reprojection_errors, view_reprojection_errors,
+    DepthCorrection, Observation, RefineConfig, Track, depth_residual_spread, pose_covariance,
+    project, ray_point, refine, reprojection_errors, view_reprojection_errors,
 };
 use crate::twoview::{PairGeometry, PairReport, TwoViewConfig, sample_depth, two_view};
 use iternet_core::{DepthMap, Intrinsics, LabelMap, Pose, RgbImage};
@@ -48,7 +48,7 @@ pub struct FeaturePlacement {
     /// Median reprojection error of those observations after refinement (pixels).
     pub median_reprojection_px: Option<f64>,
     pub keypoints: usize,
-    /// Covariance of the pose from the refinement (see [`crate::refine::RefineResult`]).
+    /// Covariance of the pose from the refinement ([`crate::refine::pose_covariance`]).
     #[serde(skip)]
     pub pose_covariance: Option<Matrix6<f64>>,
 }
@@ -61,6 +61,14 @@ impl FeaturePlacement {
     pub fn move_mahalanobis(&self, candidate: &Pose) -> Option<f64> {
         crate::refine::move_mahalanobis(&self.pose?, &self.pose_covariance?, candidate)
     }
+}
+
+/// The descriptor matches of views `i < j` (keypoint indices), before any verification.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PairMatches {
+    pub i: usize,
+    pub j: usize,
+    pub matches: Vec<(usize, usize)>,
 }
 
 /// The outcome of [`place_views`].
@@ -98,17 +106,7 @@ impl Placement {
             view,
         ))
     }
-}
 
-/// The descriptor matches of views `i < j` (keypoint indices), before any verification.
-#[derive(Debug, Clone, PartialEq)]
-pub struct PairMatches {
-    pub i: usize,
-    pub j: usize,
-    pub matches: Vec<(usize, usize)>,
-}
-
-impl Placement {
     /// How many of `view`'s descriptor matches with the views placed in `poses` agree with
     /// `candidate` as its pose, and how many there are: a match agrees when the point that one
     /// view's corrected depth gives at its keypoint reprojects within
@@ -125,12 +123,17 @@ impl Placement {
         let (mut agree, mut total) = (0, 0);
         let point = |v: usize, pixel: [f64; 2]| {
             sample_depth(views[v].depth, pixel).map(|d| {
-                crate::refine::ray_point(
+                ray_point(
                     &views[v].intrinsics,
                     pixel,
                     self.views[v].correction.apply(d),
                 )
             })
+        };
+        // Does the point `x` (in the frame `to` maps from) reproject within the gate of `px`?
+        let close = |x: Option<Point3<f64>>, to: &Pose, k: &Intrinsics, px: [f64; 2]| {
+            x.and_then(|x| project(k, &(to * x)))
+                .is_some_and(|q| (q[0] - px[0]).hypot(q[1] - px[1]) < self.support_threshold_px)
         };
         for pm in &self.matches {
             let other = match (pm.i == view, pm.j == view) {
@@ -142,27 +145,15 @@ impl Placement {
                 continue;
             };
             let view_from_other = candidate.inverse() * other_pose;
+            let other_from_view = view_from_other.inverse();
+            let (kv, ko) = (&views[view].intrinsics, &views[other].intrinsics);
             for &(a, b) in &pm.matches {
-                let (kv, ko) = if pm.i == view { (a, b) } else { (b, a) };
-                let (pv, po) = (self.keypoints[view][kv], self.keypoints[other][ko]);
+                let (iv, io) = if pm.i == view { (a, b) } else { (b, a) };
+                let (pv, po) = (self.keypoints[view][iv], self.keypoints[other][io]);
                 total += 1;
-                let close = |from: Option<Point3<f64>>, to: &Pose, k: &Intrinsics, px: [f64; 2]| {
-                    from.and_then(|x| crate::refine::project(k, &(to * x)))
-                        .is_some_and(|q| {
-                            (q[0] - px[0]).hypot(q[1] - px[1]) < self.support_threshold_px
-                        })
-                };
-                if close(
-                    point(other, po),
-                    &view_from_other,
-                    &views[view].intrinsics,
-                    pv,
-                ) || close(
-                    point(view, pv),
-                    &view_from_other.inverse(),
-                    &views[other].intrinsics,
-                    po,
-                ) {
+                if close(point(other, po), &view_from_other, kv, pv)
+                    || close(point(view, pv), &other_from_view, ko, po)
+                {
                     agree += 1;
                 }
             }
@@ -360,7 +351,7 @@ pub fn place_views(views: &[ViewImage<'_>], cfg: &PlaceConfig) -> Placement {
                 .iter()
                 .filter(|o| {
                     let p = result.poses[o.view].inverse() * x;
-                    crate::refine::project(&sub_k[o.view], &p)
+                    project(&sub_k[o.view], &p)
                         .is_some_and(|q| (q[0] - o.pixel[0]).hypot(q[1] - o.pixel[1]) < threshold)
                 })
                 .copied()
@@ -381,16 +372,9 @@ pub fn place_views(views: &[ViewImage<'_>], cfg: &PlaceConfig) -> Placement {
     };
     let mut depth_sigma = cfg.refine.depth_sigma;
     if cfg.refine.adapt_depth_sigma
-        && let Some(spread) = depth_residual_spread(
-            &tracks,
-            &result,
-            &sub_k,
-            cfg.refine.adapt_max_triangulation_error,
-            cfg.refine.adapt_min_tracks,
-        )
+        && let Some(spread) = depth_residual_spread(&tracks, &result, &sub_k, &cfg.refine)
     {
-        let sigma = (spread * cfg.refine.adapt_inflation)
-            .clamp(cfg.refine.min_depth_sigma, cfg.refine.depth_sigma);
+        let sigma = spread.clamp(cfg.refine.min_depth_sigma, cfg.refine.depth_sigma);
         if spread <= cfg.refine.adapt_max_sigma && sigma < cfg.refine.depth_sigma {
             let adapted = RefineConfig {
                 depth_sigma: sigma,
@@ -400,6 +384,16 @@ pub fn place_views(views: &[ViewImage<'_>], cfg: &PlaceConfig) -> Placement {
             depth_sigma = sigma;
         }
     }
+    // The covariance of the final solution only (the guard's evidence).
+    let covariance = pose_covariance(
+        &tracks,
+        &sub_k,
+        &result,
+        &RefineConfig {
+            depth_sigma,
+            ..cfg.refine.clone()
+        },
+    );
     tracing::debug!("depth prior σ {depth_sigma:.3} (log depth)");
     let errors = reprojection_errors(&tracks, &result.track_depths, &result.poses, &sub_k);
     let views_out = (0..n)
@@ -418,11 +412,7 @@ pub fn place_views(views: &[ViewImage<'_>], cfg: &PlaceConfig) -> Placement {
                 observations: if placed { errors[k].len() } else { 0 },
                 median_reprojection_px: if placed { median(&errors[k]) } else { None },
                 keypoints: features[v].len(),
-                pose_covariance: if placed {
-                    result.pose_covariance[k]
-                } else {
-                    None
-                },
+                pose_covariance: if placed { covariance[k] } else { None },
             }
         })
         .collect();

@@ -18,7 +18,7 @@
 //! track depths (each is one scalar, so the point block is diagonal); Jacobians are central
 //! differences of the residual blocks (≤ 17 parameters each). Poses are updated on the
 //! manifold: `T ← T · Iso(τ, ω)`. At the solution the inverse of the same Schur complement
-//! gives each pose's marginal covariance ([`RefineResult::pose_covariance`]), by which the
+//! gives each pose's marginal covariance ([`pose_covariance`]), by which the
 //! guard of [`crate::scene`] tells a move the matches allow from one they contradict
 //! ([`move_mahalanobis`]).
 
@@ -100,8 +100,6 @@ pub struct RefineConfig {
     /// Redwood photos: an estimate of 0.56 refitted gave 0.23° / 3.2 cm and 0.51° / 6.8 cm off
     /// `trajectory.log`, σ = 1 gives 0.07° / 2.4 cm and 0.18° / 5.1 cm).
     pub adapt_max_sigma: f64,
-    /// The refit's σ is the estimate times this.
-    pub adapt_inflation: f64,
     pub max_iterations: usize,
 }
 
@@ -120,7 +118,6 @@ impl Default for RefineConfig {
             adapt_max_triangulation_error: 0.05,
             adapt_min_tracks: 20,
             adapt_max_sigma: 0.25,
-            adapt_inflation: 1.0,
             max_iterations: 60,
         }
     }
@@ -134,9 +131,6 @@ pub struct RefineResult {
     pub corrections: Vec<DepthCorrection>,
     /// Depth of each track along its reference ray (m).
     pub track_depths: Vec<f64>,
-    /// Marginal covariance of each view's pose update `T · Iso(τ, ω)` (τ in m, ω in rad),
-    /// with residuals in units of their σ; `None` for view 0.
-    pub pose_covariance: Vec<Option<Matrix6<f64>>>,
     /// Robust cost before and after.
     pub initial_cost: f64,
     pub final_cost: f64,
@@ -224,19 +218,19 @@ fn each_reprojection(
 /// refinement under a weak depth prior (variance-component estimation, one component).
 ///
 /// Only tracks whose rays meet at an angle `α` that determines their depth to better than
-/// `max_triangulation_error` in log depth (`σ_px / (f·α)`, with σ = one pixel) take part:
-/// their refined depth is mostly triangulation, so `ln z − ln d'` (the corrected prediction
-/// of the reference view) measures the prediction's error. Returns the robust spread
-/// `1.4826 · median |ln z − ln d'|` with the median triangulation error removed in quadrature,
-/// or `None` with fewer than `min_tracks` such tracks — short baselines (hand-held photos a
+/// [`RefineConfig::adapt_max_triangulation_error`] in log depth (`σ_px / (f·α)`, with σ = one
+/// pixel) take part: their refined depth is mostly triangulation, so `ln z − ln d'` (the
+/// corrected prediction of the reference view) measures the prediction's error (plus a little
+/// triangulation noise: the estimate errs on the weak side). Returns the robust spread
+/// `1.4826 · median |ln z − ln d'|`, or `None` with fewer than
+/// [`RefineConfig::adapt_min_tracks`] such tracks — short baselines (hand-held photos a
 /// few centimetres apart) cannot tell, and comparing the views' predictions with each other
 /// instead would see the network's error, which nearby views share, as agreement.
 pub fn depth_residual_spread(
     tracks: &[Track],
     result: &RefineResult,
     k: &[Intrinsics],
-    max_triangulation_error: f64,
-    min_tracks: usize,
+    cfg: &RefineConfig,
 ) -> Option<f64> {
     let mut abs = Vec::new();
     for (t, &d) in tracks.iter().zip(&result.track_depths) {
@@ -257,18 +251,18 @@ pub fn depth_residual_spread(
             .map(|o| from_reference.angle(&ray(o.view)))
             .fold(0.0, f64::max);
         let error = 1.0 / (k[r.view].fx * angle.max(1e-9));
-        if error <= max_triangulation_error && d > 1e-3 {
+        if error <= cfg.adapt_max_triangulation_error && d > 1e-3 {
             abs.push((d.ln() - pred.ln()).abs());
         }
     }
-    if abs.len() < min_tracks.max(1) {
+    if abs.len() < cfg.adapt_min_tracks.max(1) {
         return None;
     }
     iternet_geometry::median(&abs).map(|m| 1.4826 * m)
 }
 
 /// Squared Mahalanobis distance of `candidate` from `pose` under `covariance` (of the update
-/// `pose · Iso(τ, ω)`, as [`RefineResult::pose_covariance`]); `None` if it is singular.
+/// `pose · Iso(τ, ω)`, as [`pose_covariance`]); `None` if it is singular.
 pub fn move_mahalanobis(pose: &Pose, covariance: &Matrix6<f64>, candidate: &Pose) -> Option<f64> {
     let delta = pose.inverse() * candidate;
     let w = delta.rotation.scaled_axis();
@@ -638,19 +632,52 @@ fn normal_equations(
     }
 }
 
-/// The marginal covariance of each view's pose (the 6 parameters of `T · Iso(τ, ω)`, τ first)
-/// at the solution: the inverse of the Schur complement of the normal equations on the track
-/// depths (Gauss–Newton, Huber weights, residuals in units of their σ). `None` for view 0
-/// (it fixes the frame) or when the system is singular.
-fn pose_covariances(
+/// The tracks [`refine`] uses: those whose reference observation has a depth.
+fn usable_tracks(tracks: &[Track]) -> Vec<Track> {
+    tracks
+        .iter()
+        .filter(|t| t.reference.depth.is_some_and(|d| d > 0.0))
+        .cloned()
+        .collect()
+}
+
+/// Median predicted depth of each view's observations (m), at least 0.1.
+fn median_depths(tracks: &[Track], n: usize) -> Vec<f64> {
+    (0..n)
+        .map(|v| {
+            let d: Vec<f64> = tracks
+                .iter()
+                .flat_map(|t| std::iter::once(&t.reference).chain(&t.others))
+                .filter(|o| o.view == v)
+                .filter_map(|o| o.depth)
+                .collect();
+            iternet_geometry::median(&d).unwrap_or(1.0).max(0.1)
+        })
+        .collect()
+}
+
+/// The marginal covariance of each view's pose update `T · Iso(τ, ω)` (τ in m, ω in rad) at
+/// the solution `result` of [`refine`] on the same `tracks` and `cfg`: the inverse of the Schur
+/// complement of the normal equations on the track depths (Gauss–Newton, Huber weights,
+/// residuals in units of their σ). `None` for view 0 (it fixes the frame) or when the system
+/// is singular.
+pub fn pose_covariance(
     tracks: &[Track],
     intrinsics: &[Intrinsics],
-    s: &State,
-    lay: &Layout,
+    result: &RefineResult,
     cfg: &RefineConfig,
 ) -> Vec<Option<Matrix6<f64>>> {
-    let n = s.poses.len();
-    let ne = normal_equations(tracks, intrinsics, s, lay, cfg);
+    let tracks = usable_tracks(tracks);
+    let n = result.poses.len();
+    let lay = Layout { n };
+    let s = State {
+        poses: result.poses.clone(),
+        log_a: result.corrections.iter().map(|c| c.scale.ln()).collect(),
+        b: result.corrections.iter().map(|c| c.shift).collect(),
+        rho: result.track_depths.iter().map(|d| d.ln()).collect(),
+        median_depth: median_depths(&tracks, n),
+    };
+    let ne = normal_equations(&tracks, intrinsics, &s, &lay, cfg);
     let mut schur = ne.hcc.clone();
     for (c, &h) in ne.hpc.iter().zip(&ne.hpp) {
         if h > 1e-12 {
@@ -677,11 +704,7 @@ pub fn refine(
     cfg: &RefineConfig,
 ) -> RefineResult {
     let n = initial_poses.len();
-    let tracks: Vec<Track> = tracks
-        .iter()
-        .filter(|t| t.reference.depth.is_some_and(|d| d > 0.0))
-        .cloned()
-        .collect();
+    let tracks = usable_tracks(tracks);
     let lay = Layout { n };
     let nc = lay.cameras();
     let mut s = State {
@@ -692,18 +715,7 @@ pub fn refine(
             .iter()
             .map(|t| t.reference.depth.unwrap_or(1.0).ln())
             .collect(),
-        median_depth: (0..n)
-            .map(|v| {
-                let mut d: Vec<f64> = tracks
-                    .iter()
-                    .flat_map(|t| std::iter::once(&t.reference).chain(&t.others))
-                    .filter(|o| o.view == v)
-                    .filter_map(|o| o.depth)
-                    .collect();
-                d.sort_by(f64::total_cmp);
-                d.get(d.len() / 2).copied().unwrap_or(1.0).max(0.1)
-            })
-            .collect(),
+        median_depth: median_depths(&tracks, n),
     };
     let initial_cost = total_cost(&tracks, intrinsics, &s, cfg);
     let mut cost = initial_cost;
@@ -769,9 +781,7 @@ pub fn refine(
             break;
         }
     }
-    let pose_covariance = pose_covariances(&tracks, intrinsics, &s, &lay, cfg);
     RefineResult {
-        pose_covariance,
         poses: s.poses,
         corrections: s
             .log_a
@@ -907,7 +917,8 @@ mod tests {
         for noise in [0.0, 0.03, 0.1] {
             let (tracks, k, truth) = scene(&corrections, noise);
             let r = refine(&tracks, &k, &truth, &RefineConfig::default());
-            let spread = depth_residual_spread(&tracks, &r, &k, 0.05, 20).expect("depths");
+            let spread =
+                depth_residual_spread(&tracks, &r, &k, &RefineConfig::default()).expect("depths");
             let expected = noise / 3f64.sqrt();
             assert!(
                 (spread - expected).abs() < 0.3 * expected + 0.008,
@@ -921,9 +932,10 @@ mod tests {
         let corrections = [(1.1, 0.0), (0.95, 0.1), (1.0 / (1.1 * 0.95), -0.1)];
         let (tracks, k, truth) = scene(&corrections, 0.02);
         let r = refine(&tracks, &k, &truth, &RefineConfig::default());
-        assert!(r.pose_covariance[0].is_none(), "view 0 fixes the frame");
+        let covariance = pose_covariance(&tracks, &k, &r, &RefineConfig::default());
+        assert!(covariance[0].is_none(), "view 0 fixes the frame");
         for (v, true_pose) in truth.iter().enumerate().skip(1) {
-            let cov = r.pose_covariance[v].expect("covariance");
+            let cov = covariance[v].expect("covariance");
             let to_truth = move_mahalanobis(&r.poses[v], &cov, true_pose).unwrap();
             assert!(to_truth < 25.0, "view {v}: truth at d² {to_truth}");
             // What an ICP on warped depth does: 2° and 10 cm the matches do not allow.

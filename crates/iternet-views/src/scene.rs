@@ -305,6 +305,83 @@ pub fn judge_polish(
     }
 }
 
+/// Places view `v`, which has no verified feature geometry, by the depth-only path (FPFH +
+/// RANSAC initialiser and 7D ICP against the fused views, see the module doc): the pose, the
+/// registration tried (also when refused), how it was placed and the confidence.
+#[allow(clippy::too_many_arguments)]
+fn depth_only_placement(
+    cloud: &PointCloud,
+    fused: &PointCloud,
+    target: &Target,
+    placement: &Placement,
+    views: &[ViewImage<'_>],
+    poses: &[Option<Pose>],
+    v: usize,
+    cfg: &SceneConfig,
+) -> (
+    Option<Pose>,
+    Option<RegistrationResult>,
+    PlacedBy,
+    &'static str,
+) {
+    let reg = &cfg.registration;
+    let mut starts = vec![Pose::identity()];
+    let gc = reg.global_init.clone().unwrap_or_default();
+    let gravity = (view_gravity(cloud), view_gravity(fused));
+    if let Ok((p, _)) = global_register(cloud, fused, Some(gravity), &gc) {
+        starts.push(p);
+    }
+    let candidates: Vec<_> = starts
+        .iter()
+        .filter_map(|s| register_prepared(cloud, target, s, &reg.icp, reg.method).ok())
+        .map(|r| {
+            let support = placement.match_support(views, poses, v, &r.transformation);
+            (r, support)
+        })
+        .collect();
+    // A view with descriptor matches is judged by them, a textureless one by fitness.
+    let matched = candidates.first().map_or(0, |(_, (_, total))| *total);
+    let textured = matched >= cfg.guard.min_matches_to_judge;
+    let best = candidates.into_iter().max_by(|(a, (sa, _)), (b, (sb, _))| {
+        if textured {
+            sa.cmp(sb).then(a.fitness.total_cmp(&b.fitness))
+        } else {
+            a.fitness.total_cmp(&b.fitness)
+        }
+    });
+    let Some((r, (agreeing, total))) = best else {
+        let reason = "no verified feature matches and depth-only registration failed".into();
+        return (None, None, PlacedBy::Unplaced { reason }, "none");
+    };
+    let convincing = if textured {
+        agreeing >= cfg.guard.min_fallback_support && r.fitness >= cfg.guard.min_supported_fitness
+    } else {
+        r.fitness >= cfg.guard.min_fallback_fitness
+    };
+    if convincing {
+        let placed_by = PlacedBy::DepthRegistration {
+            fitness: r.fitness,
+            matches_agreeing: agreeing,
+            matches: total,
+        };
+        return (Some(r.transformation), Some(r), placed_by, "low");
+    }
+    let reason = if textured {
+        format!(
+            "no verified feature geometry, and depth-only registration (fitness {:.2}) is not \
+             supported by the photo: {agreeing} of its {total} descriptor matches agree (need {})",
+            r.fitness, cfg.guard.min_fallback_support
+        )
+    } else {
+        format!(
+            "no verified feature matches to the other views, and depth-only registration is not \
+             convincing (fitness {:.2} < {})",
+            r.fitness, cfg.guard.min_fallback_fitness
+        )
+    };
+    (None, Some(r), PlacedBy::Unplaced { reason }, "none")
+}
+
 /// Places, corrects, polishes and fuses `views` (see the module doc).
 pub fn place_and_fuse(
     views: &[ViewImage<'_>],
@@ -440,70 +517,9 @@ pub fn place_and_fuse(
             (Some(pose), global, placed_by, polish, confidence)
         } else {
             // No feature evidence: the depth-only path, kept only when convincing.
-            let mut starts = vec![Pose::identity()];
-            let gc = reg.global_init.clone().unwrap_or_default();
-            let gravity = (view_gravity(cloud), view_gravity(&fused));
-            if let Ok((p, _)) = global_register(cloud, &fused, Some(gravity), &gc) {
-                starts.push(p);
-            }
-            let candidates: Vec<_> = starts
-                .iter()
-                .filter_map(|s| register_prepared(cloud, &target, s, &reg.icp, reg.method).ok())
-                .map(|r| {
-                    let support = placement.match_support(views, &poses, v, &r.transformation);
-                    (r, support)
-                })
-                .collect();
-            // A view with descriptor matches is judged by them, a textureless one by fitness.
-            let matched = candidates.first().map_or(0, |(_, (_, total))| *total);
-            let textured = matched >= cfg.guard.min_matches_to_judge;
-            let best = candidates.into_iter().max_by(|(a, (sa, _)), (b, (sb, _))| {
-                if textured {
-                    sa.cmp(sb).then(a.fitness.total_cmp(&b.fitness))
-                } else {
-                    a.fitness.total_cmp(&b.fitness)
-                }
-            });
-            let convincing = |r: &RegistrationResult, agreeing: usize| {
-                if textured {
-                    agreeing >= cfg.guard.min_fallback_support
-                        && r.fitness >= cfg.guard.min_supported_fitness
-                } else {
-                    r.fitness >= cfg.guard.min_fallback_fitness
-                }
-            };
-            match best {
-                Some((r, (agreeing, total))) if convincing(&r, agreeing) => (
-                    Some(r.transformation),
-                    Some(r.clone()),
-                    PlacedBy::DepthRegistration {
-                        fitness: r.fitness,
-                        matches_agreeing: agreeing,
-                        matches: total,
-                    },
-                    None,
-                    "low",
-                ),
-                other => {
-                    let rejected = other.as_ref().map(|(r, _)| r.clone());
-                    let reason = match other {
-                        Some((r, (agreeing, total))) if textured => format!(
-                            "no verified feature geometry, and depth-only registration \
-                             (fitness {:.2}) is not supported by the photo: {agreeing} of its \
-                             {total} descriptor matches agree (need {})",
-                            r.fitness, cfg.guard.min_fallback_support
-                        ),
-                        Some((r, _)) => format!(
-                            "no verified feature matches to the other views, and depth-only \
-                             registration is not convincing (fitness {:.2} < {})",
-                            r.fitness, cfg.guard.min_fallback_fitness
-                        ),
-                        None => "no verified feature matches and depth-only registration failed"
-                            .to_string(),
-                    };
-                    (None, rejected, PlacedBy::Unplaced { reason }, None, "none")
-                }
-            }
+            let (pose, global, placed_by, confidence) =
+                depth_only_placement(cloud, &fused, &target, &placement, views, &poses, v, cfg);
+            (pose, global, placed_by, None, confidence)
         };
         drop(target);
         let placed_s = started.elapsed().as_secs_f64();
@@ -568,7 +584,7 @@ mod tests {
     use super::*;
     use crate::place::FeaturePlacement;
     use crate::refine::testing::scene;
-    use crate::refine::{RefineConfig, refine};
+    use crate::refine::{RefineConfig, pose_covariance, refine};
     use nalgebra::{Isometry3, Vector3};
 
     /// A placement as `place_views` leaves it, from the refinement of a synthetic scene.
@@ -576,6 +592,7 @@ mod tests {
         let corrections = [(1.1, 0.0), (0.95, 0.1), (1.0 / (1.1 * 0.95), -0.1)];
         let (tracks, k, truth) = scene(&corrections, 0.02);
         let r = refine(&tracks, &k, &truth, &RefineConfig::default());
+        let covariance = pose_covariance(&tracks, &k, &r, &RefineConfig::default());
         let views = (0..3)
             .map(|v| FeaturePlacement {
                 pose: Some(r.poses[v]),
@@ -585,7 +602,7 @@ mod tests {
                 observations: 100,
                 median_reprojection_px: None,
                 keypoints: 150,
-                pose_covariance: r.pose_covariance[v],
+                pose_covariance: covariance[v],
             })
             .collect();
         let placement = Placement {
