@@ -128,6 +128,23 @@ pub fn is_valid_pair(pred: f32, gt: f32) -> bool {
     gt > 1e-3 && gt < 10.0 && pred.is_finite() && pred > 0.0
 }
 
+/// `median(gt) / median(pred)` over the valid pixel pairs (DESIGN §7's validity rule): the
+/// factor of the median scaling of monocular depth of unknown scale; `None` without a valid
+/// pair.
+pub fn median_scale(pred: &DepthMap, gt: &DepthMap) -> Option<f64> {
+    if pred.size() != gt.size() {
+        return None;
+    }
+    let (p, g): (Vec<f64>, Vec<f64>) = pred
+        .data
+        .iter()
+        .zip(&gt.data)
+        .filter(|(d, t)| is_valid_pair(**d, **t))
+        .map(|(&d, &t)| (d as f64, t as f64))
+        .unzip();
+    Some(iternet_geometry::median(&g)? / iternet_geometry::median(&p)?)
+}
+
 /// Metrics of one image; `None` when it has no valid pixel.
 pub fn image_metrics(
     pred: &DepthMap,
@@ -257,6 +274,16 @@ impl DepthEvaluator {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn median_scale_is_the_ratio_of_medians_over_valid_pairs() {
+        let gt = DepthMap::from_vec(4, 1, vec![1.0, 2.0, 3.0, 0.0]).unwrap();
+        // The invalid ground-truth pixel's huge prediction must not count.
+        let pred = DepthMap::from_vec(4, 1, vec![0.5, 1.0, 1.5, 100.0]).unwrap();
+        assert_eq!(median_scale(&pred, &gt), Some(2.0));
+        let empty = DepthMap::from_vec(4, 1, vec![0.0; 4]).unwrap();
+        assert_eq!(median_scale(&pred, &empty), None);
+    }
 
     #[test]
     fn hand_computed_values_with_invalid_pixels() {

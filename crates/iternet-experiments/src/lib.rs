@@ -13,9 +13,12 @@
 //!   paper's Table VI): pose errors and the success rule of [`iternet_eval::registration`], in
 //!   which every view counts, and reconstruction metrics averaged over the same scenes for
 //!   every method.
+//! - [`real`]: the real RGB-D frames of `../shared/data/rgbd-frames` and the scores of a
+//!   predicted depth map against their sensor depth (metric, median-scaled, scale ratio).
 //!
 //! Datasets are read through `iternet-core` only; metrics come from `iternet-eval`.
 
+pub mod real;
 pub mod registration;
 pub mod scene;
 

@@ -88,9 +88,11 @@ pub fn load_split(
 
 /// Random augmentation of one training sample, reproducible from `seed`:
 /// horizontal flip (p = ½), a crop of scale s ∈ [1, 1.25] resized back to the input size
-/// (depth divided by s, as Eigen et al. do, since the zoom makes everything look s× closer),
-/// and brightness / contrast / saturation jitter of ±20 %.
-pub fn augment(sample: &Sample, seed: u64) -> Sample {
+/// (the depth stays metric and the intrinsics follow the crop: the focal length grows by s,
+/// so the canonical-camera target of [`crate::camera`] shrinks by s, as Eigen et al. divide
+/// depth by s), brightness / contrast / saturation jitter of ±20 %, and with
+/// `camera_effects` the effects of real photos ([`crate::photo::camera_effects`]).
+pub fn augment(sample: &Sample, seed: u64, camera_effects: bool) -> Sample {
     let mut rng = SplitMix64::new(seed);
     let (w, h) = sample.rgb.size();
     let s = 1.0 + 0.25 * rng.unit() as f32;
@@ -103,7 +105,8 @@ pub fn augment(sample: &Sample, seed: u64) -> Sample {
     let mut depth = sample
         .depth
         .crop_resize_nearest(window, w, h)
-        .map(|&d| if is_valid_depth(d) { d / s } else { 0.0 });
+        .map(|&d| if is_valid_depth(d) { d } else { 0.0 });
+    let mut intrinsics = crop_intrinsics(&sample.intrinsics, window, w, h);
     let mut labels = sample.labels.crop_resize_nearest(window, w, h);
     let mut hha = sample.hha.as_ref().map(|x| x.crop_resize(window, w, h));
     let mut hha_predicted = sample
@@ -116,6 +119,7 @@ pub fn augment(sample: &Sample, seed: u64) -> Sample {
         labels = labels.flipped_horizontal();
         hha = hha.map(|x| x.flipped_horizontal());
         hha_predicted = hha_predicted.map(|x| x.flipped_horizontal());
+        intrinsics.cx = (w as f64 - 1.0) - intrinsics.cx;
     }
     let brightness = 0.8 + 0.4 * rng.unit() as f32;
     let contrast = 0.8 + 0.4 * rng.unit() as f32;
@@ -129,6 +133,9 @@ pub fn augment(sample: &Sample, seed: u64) -> Sample {
             *c = (v * brightness).round().clamp(0.0, 255.0) as u8;
         }
     }
+    if camera_effects {
+        rgb = crate::photo::camera_effects(&rgb, &mut SplitMix64::new(seed ^ 0x00ca_3e2a_effe_c75e));
+    }
     Sample {
         id: sample.id.clone(),
         rgb,
@@ -136,7 +143,22 @@ pub fn augment(sample: &Sample, seed: u64) -> Sample {
         labels,
         hha,
         hha_predicted,
-        intrinsics: sample.intrinsics,
+        intrinsics,
+    }
+}
+
+/// The intrinsics of the window `[x0, y0, w, h]` of an image (pixel centres at integer
+/// coordinates, as `crop_resize` samples) resized to `out_w × out_h`.
+pub fn crop_intrinsics(k: &Intrinsics, window: [f32; 4], out_w: usize, out_h: usize) -> Intrinsics {
+    let [x0, y0, cw, ch] = window.map(f64::from);
+    let (sx, sy) = (out_w as f64 / cw, out_h as f64 / ch);
+    Intrinsics {
+        fx: k.fx * sx,
+        fy: k.fy * sy,
+        cx: (k.cx + 0.5 - x0) * sx - 0.5,
+        cy: (k.cy + 0.5 - y0) * sy - 0.5,
+        width: out_w,
+        height: out_h,
     }
 }
 

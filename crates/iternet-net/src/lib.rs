@@ -5,7 +5,8 @@
 //! a cascade of continuous-CRF mean-field blocks and the semantic branch), [`seg::SegNet`]
 //! (dilated RGB branch, HHA branch, parallel bidirectional-LSTM context, ASPP), the alternating
 //! inference of [`model::IterNet::infer`], the presets, the model file format, training stages
-//! with checkpoints ([`train`]) and the ablation evaluation ([`ablation`]).
+//! with checkpoints ([`train`]), the canonical camera that makes depth metric for any focal
+//! length ([`camera`]) and the ablation evaluation ([`ablation`]).
 //!
 //! The code is generic over the burn device: it runs on `Device::flex()` (CPU) here and on any
 //! other burn backend that is switched on.
@@ -13,10 +14,13 @@
 pub mod ablation;
 pub mod bench;
 pub mod blocks;
+pub mod camera;
 pub mod crf;
 pub mod data;
 pub mod depth;
+pub mod loss;
 pub mod model;
+pub mod photo;
 pub mod preset;
 pub mod seg;
 pub mod tensors;

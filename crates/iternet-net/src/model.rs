@@ -12,6 +12,7 @@ use iternet_geometry::hha::{self, HhaConfig};
 
 use crate::NetError;
 use crate::blocks::resize_bilinear;
+use crate::camera::CanonicalCamera;
 use crate::depth::DepthNet;
 use crate::preset::{NetConfig, Preset};
 use crate::seg::SegNet;
@@ -26,6 +27,9 @@ pub struct IterNet {
     pub seg: SegNet,
     #[module(skip)]
     pub config: NetConfig,
+    /// The camera DepthNet's output refers to (see [`crate::camera`]).
+    #[module(skip)]
+    pub canonical: CanonicalCamera,
 }
 
 /// What an IterNet run gives for one image, at the image's own size.
@@ -64,6 +68,7 @@ impl IterNet {
             depth: DepthNet::new(config, device),
             seg: SegNet::new(config, device),
             config: config.clone(),
+            canonical: CanonicalCamera::default(),
         }
     }
 
@@ -86,6 +91,13 @@ impl IterNet {
         model
     }
 
+    /// `f / f_c` for a photo with `intrinsics` (any size): DepthNet's canonical depth times
+    /// this is metric depth.
+    pub fn metric_factor(&self, intrinsics: &Intrinsics) -> f32 {
+        self.canonical
+            .metric_factor(intrinsics, self.config.depth_size)
+    }
+
     /// Number of scalar parameters.
     pub fn parameter_count(&self) -> usize {
         self.num_params()
@@ -101,7 +113,11 @@ impl IterNet {
             .overwrite(true)
             .metadata("iternet.format", MODEL_FORMAT)
             .metadata("iternet.preset", self.config.preset.name())
-            .metadata("iternet.config", config);
+            .metadata("iternet.config", config)
+            .metadata(
+                "iternet.canonical_hfov_deg",
+                self.canonical.hfov_deg.to_string(),
+            );
         self.save_into(&mut store).map_err(|e| NetError::Model {
             path: path.to_path_buf(),
             cause: e.to_string(),
@@ -154,7 +170,23 @@ impl IterNet {
                 config.preset.name()
             )));
         }
+        let canonical = match meta.get("iternet.canonical_hfov_deg") {
+            Some(text) => text
+                .parse::<f64>()
+                .map_err(|e| e.to_string())
+                .and_then(CanonicalCamera::new)
+                .map_err(|e| err(format!("bad iternet.canonical_hfov_deg `{text}`: {e}")))?,
+            None => {
+                tracing::info!(
+                    "{}: no canonical camera recorded; using the {}° of the renders it was trained on",
+                    origin.display(),
+                    crate::camera::CANONICAL_HFOV_DEG
+                );
+                CanonicalCamera::default()
+            }
+        };
         let mut model = IterNet::new(&config, device);
+        model.canonical = canonical;
         let mut store = BurnpackStore::from_bytes(Some(bytes));
         let result = model
             .load_from(&mut store)
@@ -217,8 +249,9 @@ impl IterNet {
         Ok(tensors::to_label_maps(scores).remove(0))
     }
 
-    /// The alternating inference on one image; `intrinsics` are those of `rgb` (any size).
-    /// Returns iterations 0..=K at the image's size.
+    /// The alternating inference on one image; `intrinsics` are those of `rgb` (any size) and
+    /// set the metric scale of the depth ([`crate::camera`]). Returns iterations 0..=K at the
+    /// image's size.
     pub fn infer(
         &self,
         rgb: &RgbImage,
@@ -236,8 +269,13 @@ impl IterNet {
         let (w, h) = rgb.size();
         let [dh, dw] = self.config.depth_size;
         // Work at the preset size; bring outputs back to the input size at the end.
-        let to_input = |t: Tensor<4>| tensors::to_depth_maps(resize_bilinear(t, [h, w])).remove(0);
-        let to_preset = |t: Tensor<4>| tensors::to_depth_maps(t).remove(0);
+        // DepthNet works in the canonical camera; every depth that leaves it (the outputs and
+        // the HHA input of SegNet) is metric.
+        let factor = self.metric_factor(intrinsics);
+        let to_input = |t: Tensor<4>| {
+            tensors::to_depth_maps(resize_bilinear(t.mul_scalar(factor), [h, w])).remove(0)
+        };
+        let to_preset = |t: Tensor<4>| tensors::to_depth_maps(t.mul_scalar(factor)).remove(0);
         let k_depth = intrinsics.scaled_to(dw, dh);
         // The cascade does not depend on the labels: compute it once, refine it per iteration.
         let cascade = self.depth_pass(rgb, &device);

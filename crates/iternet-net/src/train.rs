@@ -16,7 +16,6 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
 use burn::module::Module;
-use burn::nn::loss::CrossEntropyLossConfig;
 use burn::optim::momentum::MomentumConfig;
 use burn::optim::{GradientsParams, ModuleOptimizer, SgdConfig, decay::WeightDecayConfig};
 use burn::tensor::{Device, Int, Tensor};
@@ -27,6 +26,8 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::NetError;
+use crate::camera::CanonicalCamera;
+pub use crate::loss::{DepthLoss, masked_l1, seg_loss};
 use crate::data::{Sample, augment, load_split, shuffled};
 use crate::model::IterNet;
 use crate::preset::Preset;
@@ -160,6 +161,13 @@ pub struct TrainOptions {
     /// initialisation.
     #[serde(default)]
     pub init: Option<PathBuf>,
+    /// Weights of the depth loss terms (runs written before it existed used the paper's L1).
+    #[serde(default)]
+    pub depth_loss: DepthLoss,
+    /// Apply the camera effects of real photos to training images (runs written before it
+    /// existed had none).
+    #[serde(default)]
+    pub camera_effects: bool,
 }
 
 impl TrainOptions {
@@ -176,6 +184,8 @@ impl TrainOptions {
             val_split: "val".into(),
             max_train_frames: None,
             init: None,
+            depth_loss: DepthLoss::default(),
+            camera_effects: true,
         }
     }
 
@@ -313,14 +323,29 @@ struct Batch {
     hha: Tensor<4>,
 }
 
+/// The canonical-camera depth targets of `samples` ([`crate::camera`]): metric depth divided
+/// by each sample's `f / f_c`.
+fn canonical_targets(samples: &[Sample], canonical: &CanonicalCamera) -> Vec<iternet_core::DepthMap> {
+    samples
+        .iter()
+        .map(|s| {
+            let (w, h) = s.depth.size();
+            let inv = 1.0 / canonical.metric_factor(&s.intrinsics, [h, w]);
+            s.depth.map(|&d| d * inv)
+        })
+        .collect()
+}
+
 fn make_batch(
     samples: &[Sample],
     stage: Stage,
+    canonical: &CanonicalCamera,
     dropout_seed: Option<u64>,
     device: &Device,
 ) -> Batch {
     let rgb: Vec<_> = samples.iter().map(|s| &s.rgb).collect();
-    let depth: Vec<_> = samples.iter().map(|s| &s.depth).collect();
+    let targets = canonical_targets(samples, canonical);
+    let depth: Vec<_> = targets.iter().collect();
     let labels: Vec<_> = samples.iter().map(|s| &s.labels).collect();
     let (depth, mask) = tensors::depth_target(&depth, device);
     let [b, _, h, w] = depth.dims();
@@ -362,25 +387,8 @@ fn make_batch(
     }
 }
 
-/// Mean absolute error over valid pixels (L1 depth loss).
-pub fn masked_l1(pred: Tensor<4>, gt: Tensor<4>, mask: Tensor<4>) -> Tensor<1> {
-    let n = mask.clone().sum().clamp_min(1.0);
-    ((pred - gt).abs() * mask).sum() / n
-}
-
-/// Cross-entropy over classes 1..40, void (0) ignored.
-pub fn seg_loss(scores: Tensor<4>, labels: Tensor<3, Int>) -> Tensor<1> {
-    let [b, c, h, w] = scores.dims();
-    let logits = scores.permute([0, 2, 3, 1]).reshape([b * h * w, c]);
-    let targets = labels.reshape([b * h * w]);
-    CrossEntropyLossConfig::new()
-        .with_pad_tokens(Some(vec![0]))
-        .init(&logits.device())
-        .forward(logits, targets)
-}
-
 /// The loss a stage minimises.
-fn stage_loss(model: &IterNet, stage: Stage, batch: Batch) -> Tensor<1> {
+fn stage_loss(model: &IterNet, stage: Stage, loss: &DepthLoss, batch: Batch) -> Tensor<1> {
     let Batch {
         rgb,
         colour,
@@ -393,23 +401,23 @@ fn stage_loss(model: &IterNet, stage: Stage, batch: Batch) -> Tensor<1> {
         Stage::DepthRgb => {
             let out = model.depth.forward(rgb, colour, None);
             let sides = out.sides.len() as f32;
-            let mut loss = masked_l1(out.cascade, depth.clone(), mask.clone());
+            let mut total = loss.of(out.cascade, depth.clone(), mask.clone());
             for side in out.sides {
-                loss = loss + masked_l1(side, depth.clone(), mask.clone()).div_scalar(sides);
+                total = total + loss.of(side, depth.clone(), mask.clone()).div_scalar(sides);
             }
-            loss
+            total
         }
         Stage::DepthSem => {
             // The branch learns its correction on top of the (fixed) RGB cascade.
             let cascade = model.depth.forward(rgb, colour, None).cascade.detach();
             let observation = cascade + model.depth.semantic_correction(tensors::one_hot(labels));
-            masked_l1(observation, depth, mask)
+            loss.of(observation, depth, mask)
         }
         Stage::DepthFt => {
             // The cascade stays supervised so that the semantic-branch-off model (F-S) remains
             // a valid estimator; the final CRF5 output is what the stage fine-tunes.
             let out = model.depth.forward(rgb, colour, Some(labels));
-            masked_l1(out.depth, depth.clone(), mask.clone()) + masked_l1(out.cascade, depth, mask)
+            loss.of(out.depth, depth.clone(), mask.clone()) + loss.of(out.cascade, depth, mask)
         }
         Stage::SegHha => seg_loss(model.seg.forward_branches(None, hha), labels),
         Stage::SegRgb | Stage::SegFt => seg_loss(model.seg.forward(rgb, hha), labels),
@@ -428,7 +436,7 @@ pub fn validate(
         Network::Depth => {
             let mut eval = DepthEvaluator::new(Crop::None);
             for chunk in samples.chunks(8) {
-                let batch = make_batch(chunk, stage, None, device);
+                let batch = make_batch(chunk, stage, &model.canonical, None, device);
                 let pred = match stage {
                     Stage::DepthRgb => model.depth.forward(batch.rgb, batch.colour, None).depth,
                     Stage::DepthSem => {
@@ -445,7 +453,9 @@ pub fn validate(
                     }
                 };
                 for (p, s) in tensors::to_depth_maps(pred).iter().zip(chunk) {
-                    eval.add(p, &s.depth)
+                    let (w, h) = s.depth.size();
+                    let factor = model.canonical.metric_factor(&s.intrinsics, [h, w]);
+                    eval.add(&p.map(|&d| d * factor), &s.depth)
                         .map_err(|e| NetError::Input(e.to_string()))?;
                 }
             }
@@ -456,7 +466,7 @@ pub fn validate(
         Network::Seg => {
             let mut eval = SegEvaluator::new(ClassSet::Nyu40);
             for chunk in samples.chunks(8) {
-                let batch = make_batch(chunk, stage, None, device);
+                let batch = make_batch(chunk, stage, &model.canonical, None, device);
                 let rgb = (stage != Stage::SegHha).then_some(batch.rgb);
                 let scores = model.seg.forward_branches(rgb, batch.hha);
                 for (p, s) in tensors::to_label_maps(scores).iter().zip(chunk) {
@@ -491,7 +501,8 @@ fn add_predicted_hha(model: &IterNet, samples: &mut [Sample]) -> Result<(), NetE
             .zip(depths.par_iter())
             .map(|(s, d)| {
                 let (w, h) = s.rgb.size();
-                crate::model::hha_of(&d.resize_nearest(w, h), &s.intrinsics)
+                let factor = model.metric_factor(&s.intrinsics);
+                crate::model::hha_of(&d.resize_nearest(w, h).map(|&x| x * factor), &s.intrinsics)
             })
             .collect::<Result<_, _>>()?;
         for (s, hha) in chunk.iter_mut().zip(hhas) {
@@ -646,15 +657,20 @@ pub fn train(
             for (bi, chunk) in order.chunks_exact(batch).enumerate() {
                 let samples: Vec<Sample> = chunk
                     .par_iter()
-                    .map(|&i| augment(&train_set[i], stage_seed.wrapping_add(i as u64 * 7919)))
+                    .map(|&i| augment(
+                            &train_set[i],
+                            stage_seed.wrapping_add(i as u64 * 7919),
+                            options.camera_effects,
+                        ))
                     .collect();
                 let b = make_batch(
                     &samples,
                     stage,
+                    &model.canonical,
                     Some(stage_seed.wrapping_add(bi as u64)),
                     &device,
                 );
-                let loss = stage_loss(&model, stage, b);
+                let loss = stage_loss(&model, stage, &options.depth_loss, b);
                 let value = loss.clone().into_scalar::<f32>() as f64;
                 if !value.is_finite() {
                     return Err(NetError::Config(format!(

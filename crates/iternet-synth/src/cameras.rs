@@ -3,6 +3,11 @@
 //! after the first is drawn within the baseline limits of its predecessor (`narrow`: ≤ 15° and
 //! ≤ 0.3 m, as the paper sampled NYUv2; `wide`: ≤ 60° and ≤ 1.5 m) until the fraction of its
 //! predecessor's pixels it also sees lies in the overlap band.
+//!
+//! [`CameraStyle::Handheld`] widens the placements to the photos people take with a phone:
+//! 0.8–1.8 m high, pitch from 10° up to 35° down, and in about a third of the rooms a first
+//! view that is a close-up of a piece of furniture 0.7–2 m away rather than a view across the
+//! room (the views after it follow the baseline rules as before).
 
 use crate::bvh::Ray;
 use crate::layout::{GRID, Layout};
@@ -33,6 +38,52 @@ impl Baseline {
         match self {
             Baseline::Narrow => "narrow",
             Baseline::Wide => "wide",
+        }
+    }
+}
+
+/// Where cameras stand and look.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CameraStyle {
+    /// The paper's NYUv2-like views: 1.2–1.8 m high, 5–20° down, across the room.
+    Room,
+    /// Handheld photos: 0.8–1.8 m, 10° up to 35° down, close-ups of furniture as well.
+    Handheld,
+}
+
+impl CameraStyle {
+    pub fn parse(text: &str) -> Option<Self> {
+        match text {
+            "room" => Some(CameraStyle::Room),
+            "handheld" => Some(CameraStyle::Handheld),
+            _ => None,
+        }
+    }
+    pub fn name(self) -> &'static str {
+        match self {
+            CameraStyle::Room => "room",
+            CameraStyle::Handheld => "handheld",
+        }
+    }
+    /// Camera height range (m).
+    fn heights(self) -> (f64, f64) {
+        match self {
+            CameraStyle::Room => (1.2, 1.8),
+            CameraStyle::Handheld => (0.8, 1.8),
+        }
+    }
+    /// A downward pitch (radians) drawn from this style's range.
+    fn pitch(self, rng: &mut SplitMix64) -> f64 {
+        match self {
+            CameraStyle::Room => (5.0 + 15.0 * rng.unit()).to_radians(),
+            CameraStyle::Handheld => (-10.0 + 45.0 * rng.unit()).to_radians(),
+        }
+    }
+    /// `(5th-percentile depth, median depth)` a usable view must exceed (m).
+    fn min_depths(self) -> (f32, f32) {
+        match self {
+            CameraStyle::Room => (0.6, 1.3),
+            CameraStyle::Handheld => (0.3, 0.6),
         }
     }
 }
@@ -123,13 +174,26 @@ fn rotation_angle_deg(a: &Pose, b: &Pose) -> f64 {
     (a.rotation.inverse() * b.rotation).angle().to_degrees()
 }
 
-/// Chooses `n` views in `layout` (deterministic for `seed`).
+/// Chooses `n` views in `layout` (deterministic for `seed`) in the paper's [`CameraStyle::Room`].
 pub fn choose_views(
     layout: &Layout,
     scene: &RenderScene,
     k: &Intrinsics,
     n: usize,
     baseline: Baseline,
+    seed: u64,
+) -> ViewSet {
+    choose_styled_views(layout, scene, k, n, baseline, CameraStyle::Room, seed)
+}
+
+/// Chooses `n` views in `layout` (deterministic for `seed`) placed as `style` says.
+pub fn choose_styled_views(
+    layout: &Layout,
+    scene: &RenderScene,
+    k: &Intrinsics,
+    n: usize,
+    baseline: Baseline,
+    style: CameraStyle,
     seed: u64,
 ) -> ViewSet {
     let mut rng = SplitMix64::new(seed ^ 0xca3e_7a5e);
@@ -165,7 +229,8 @@ pub fn choose_views(
             return None;
         }
         d.sort_by(f32::total_cmp);
-        if d[d.len() / 20] <= 0.6 || d[d.len() / 2] <= 1.3 {
+        let (min_near, min_median) = style.min_depths();
+        if d[d.len() / 20] <= min_near || d[d.len() / 2] <= min_median {
             return None;
         }
         let rot: Matrix3<f32> = pose.rotation.to_rotation_matrix().matrix().cast();
@@ -184,8 +249,20 @@ pub fn choose_views(
                 }
             }
         }
-        Some(d[d.len() / 2] as f64 + 0.15 * instances.len() as f64)
+        Some(match style {
+            CameraStyle::Room => d[d.len() / 2] as f64 + 0.15 * instances.len() as f64,
+            // Handheld photos are not chosen for seeing far: only for seeing things.
+            CameraStyle::Handheld => 0.15 * instances.len() as f64,
+        })
     };
+    let (z_min, z_max) = style.heights();
+    // Handheld close-ups: the first view looks at a piece of furniture from 0.7–2 m.
+    let close_up = style == CameraStyle::Handheld && rng.unit() < 0.35;
+    let furniture: Vec<&iternet_core::dataset::SceneObject> = layout
+        .objects
+        .iter()
+        .filter(|o| o.obb.half_extents.iter().all(|&e| e > 0.1))
+        .collect();
     // First view: the best-scoring of up to 30 usable candidates.
     let mut first: Option<(f64, Pose, f64)> = None;
     let mut fallback = None;
@@ -194,14 +271,32 @@ pub fn choose_views(
         if free.is_empty() || found >= 30 {
             break;
         }
-        let c = free[rng.below(free.len())];
-        let [x, y] = cell_pos(c, &mut rng);
-        let z = 1.2 + 0.6 * rng.unit();
-        let to_centre = (centroid[1] - y).atan2(centroid[0] - x);
-        let yaw = to_centre + (rng.unit() - 0.5) * 80f64.to_radians();
-        let pitch = (5.0 + 15.0 * rng.unit()).to_radians();
-        let roll = (rng.unit() - 0.5) * 6f64.to_radians();
-        let pose = look_pose([x, y, z], yaw, pitch, roll);
+        let (pose, yaw) = if close_up && !furniture.is_empty() {
+            let target = furniture[rng.below(furniture.len())].obb.center;
+            let r = 0.7 + 1.3 * rng.unit();
+            let a = rng.unit() * std::f64::consts::TAU;
+            let (x, y) = (target[0] + r * a.cos(), target[1] + r * a.sin());
+            if !is_free(x, y) {
+                continue;
+            }
+            let z = z_min + (z_max - z_min) * rng.unit();
+            let yaw =
+                (target[1] - y).atan2(target[0] - x) + (rng.unit() - 0.5) * 20f64.to_radians();
+            let pitch = ((z - target[2]).atan2(r) + (rng.unit() - 0.5) * 10f64.to_radians())
+                .clamp(-10f64.to_radians(), 35f64.to_radians());
+            let roll = (rng.unit() - 0.5) * 6f64.to_radians();
+            (look_pose([x, y, z], yaw, pitch, roll), yaw)
+        } else {
+            // (The draws in the order of the original room-style placement.)
+            let c = free[rng.below(free.len())];
+            let [x, y] = cell_pos(c, &mut rng);
+            let z = z_min + (z_max - z_min) * rng.unit();
+            let to_centre = (centroid[1] - y).atan2(centroid[0] - x);
+            let yaw = to_centre + (rng.unit() - 0.5) * 80f64.to_radians();
+            let pitch = style.pitch(&mut rng);
+            let roll = (rng.unit() - 0.5) * 6f64.to_radians();
+            (look_pose([x, y, z], yaw, pitch, roll), yaw)
+        };
         if fallback.is_none() {
             fallback = Some((pose, yaw));
         }
@@ -236,10 +331,10 @@ pub fn choose_views(
             if !is_free(x, y) {
                 continue;
             }
-            let z = (t.z + (rng.unit() - 0.5) * 0.2).clamp(1.2, 1.8);
+            let z = (t.z + (rng.unit() - 0.5) * 0.2).clamp(z_min, z_max);
             let dyaw = sweep * (0.3 + 0.7 * rng.unit()) * (max_rot - 3.0).to_radians();
             let new_yaw = yaw + if attempt % 3 == 2 { -dyaw } else { dyaw };
-            let pitch = (5.0 + 15.0 * rng.unit()).to_radians();
+            let pitch = style.pitch(&mut rng);
             let roll = (rng.unit() - 0.5) * 6f64.to_radians();
             let candidate = look_pose([x, y, z], new_yaw, pitch, roll);
             if rotation_angle_deg(&pose, &candidate) > max_rot {

@@ -8,7 +8,7 @@
 //! most the views in flight.
 
 use crate::SynthError;
-use crate::cameras::{Baseline, choose_views};
+use crate::cameras::{Baseline, CameraStyle, choose_styled_views};
 use crate::denoise::{DenoiseSettings, auto_exposure, denoise, tonemap};
 use crate::gt::sample_surfaces;
 use crate::layout::{RoomType, generate as generate_layout};
@@ -36,7 +36,16 @@ pub struct SynthConfig {
     pub seed: u64,
     pub denoise: bool,
     pub baseline: String,
+    /// Horizontal field of view (degrees); with `hfov_max_deg` the lower end of the range each
+    /// scene draws its own from.
     pub hfov_deg: f64,
+    /// Upper end of the per-scene field-of-view range (none: every scene uses `hfov_deg`).
+    /// Omitted from `dataset.json` when unset, so datasets made before it keep their settings.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub hfov_max_deg: Option<f64>,
+    /// Camera placement style: `room` (the paper's) or `handheld` (see [`CameraStyle`]).
+    #[serde(default = "room_style", skip_serializing_if = "is_room_style")]
+    pub cameras: String,
     /// Grid spacing of `gt_points.ply` (m).
     pub gt_spacing: f32,
     pub export_obj: bool,
@@ -55,10 +64,20 @@ impl Default for SynthConfig {
             denoise: true,
             baseline: "wide".into(),
             hfov_deg: 60.0,
+            hfov_max_deg: None,
+            cameras: room_style(),
             gt_spacing: 0.012,
             export_obj: false,
         }
     }
+}
+
+fn room_style() -> String {
+    CameraStyle::Room.name().into()
+}
+
+fn is_room_style(s: &str) -> bool {
+    s == CameraStyle::Room.name()
 }
 
 impl SynthConfig {
@@ -92,6 +111,15 @@ impl SynthConfig {
                 self.hfov_deg
             ));
         }
+        if let Some(max) = self.hfov_max_deg
+            && !(max >= self.hfov_deg && max <= 120.0)
+        {
+            return bad(format!(
+                "field-of-view range {}–{max}° must be increasing and within 20–120°",
+                self.hfov_deg
+            ));
+        }
+        self.camera_style()?;
         if !(0.002..=0.05).contains(&self.gt_spacing) {
             return bad(format!(
                 "ground-truth spacing must be 0.002–0.05 m, got {}",
@@ -112,8 +140,31 @@ impl SynthConfig {
         }
     }
 
+    pub fn camera_style(&self) -> Result<CameraStyle, SynthError> {
+        CameraStyle::parse(&self.cameras).ok_or_else(|| {
+            SynthError::Settings(format!(
+                "--cameras must be room or handheld, got '{}'",
+                self.cameras
+            ))
+        })
+    }
+
+    /// The intrinsics at `hfov_deg` (the fixed field of view, or the lower end of the range).
     pub fn intrinsics(&self) -> Intrinsics {
         Intrinsics::from_horizontal_fov(self.width, self.height, self.hfov_deg.to_radians())
+    }
+
+    /// The intrinsics of the scene with seed `scene_seed`: its field of view drawn uniformly
+    /// from `hfov_deg..=hfov_max_deg` (one lens per room, like one phone), or the fixed one.
+    pub fn scene_intrinsics(&self, scene_seed: u64) -> Intrinsics {
+        let hfov = match self.hfov_max_deg {
+            Some(max) => {
+                let u = SplitMix64::new(scene_seed ^ 0x0f0f_1e45).unit();
+                self.hfov_deg + (max - self.hfov_deg) * u
+            }
+            None => self.hfov_deg,
+        };
+        Intrinsics::from_horizontal_fov(self.width, self.height, hfov.to_radians())
     }
 }
 
@@ -238,13 +289,14 @@ pub fn generate_scene(
     let (seed, room) = scene_seed(config.seed, k);
     let layout = generate_layout(seed, room);
     let scene = RenderScene::new(&layout.geometry);
-    let kmat = config.intrinsics();
-    let views = choose_views(
+    let kmat = config.scene_intrinsics(seed);
+    let views = choose_styled_views(
         &layout,
         &scene,
         &kmat,
         config.views,
         config.baseline_kind()?,
+        config.camera_style()?,
         seed,
     );
     // Exposure from a quick low-resolution preview of the first view, shared by all views.

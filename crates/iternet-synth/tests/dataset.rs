@@ -259,3 +259,57 @@ fn bad_settings_are_rejected_and_nothing_is_overwritten() {
         .to_string();
     assert!(err.contains("not empty"), "{err}");
 }
+
+/// Handheld cameras (issue #11): heights 0.8–1.8 m and pitch from 10° up to 35° down, with
+/// close-ups nearer than the room style allows; a field-of-view range gives each room its own
+/// lens, reproducibly, within the range.
+#[test]
+fn handheld_cameras_and_per_room_fields_of_view_stay_in_their_ranges() {
+    use iternet_synth::cameras::{Baseline, CameraStyle, choose_styled_views};
+    use iternet_synth::generate::scene_seed;
+    use iternet_synth::render::RenderScene;
+    let config = SynthConfig {
+        hfov_deg: 45.0,
+        hfov_max_deg: Some(80.0),
+        cameras: "handheld".into(),
+        ..config()
+    };
+    config.validate().unwrap();
+    let mut fovs = Vec::new();
+    let (mut lowest, mut highest, mut min_pitch, mut max_pitch) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
+    for k in 0..12 {
+        let (seed, room) = scene_seed(config.seed, k);
+        let kmat = config.scene_intrinsics(seed);
+        assert_eq!(kmat, config.scene_intrinsics(seed), "reproducible");
+        let fov = kmat.horizontal_fov().to_degrees();
+        assert!((45.0..=80.0).contains(&fov), "{fov}");
+        fovs.push(fov);
+        let layout = iternet_synth::layout::generate(seed, room);
+        let scene = RenderScene::new(&layout.geometry);
+        let views = choose_styled_views(&layout, &scene, &kmat, 3, Baseline::Narrow, CameraStyle::Handheld, seed);
+        for p in &views.poses {
+            let z = p.translation.vector.z;
+            let forward = p.rotation * nalgebra::Vector3::z();
+            let pitch_down = (-forward.z).asin().to_degrees();
+            assert!((0.79..=1.81).contains(&z), "scene {k}: height {z}");
+            // Roll of ±3° tilts the forward axis by at most that much more.
+            assert!((-13.0..=38.0).contains(&pitch_down), "scene {k}: pitch {pitch_down}");
+            lowest = lowest.min(z);
+            highest = highest.max(z);
+            min_pitch = min_pitch.min(pitch_down);
+            max_pitch = max_pitch.max(pitch_down);
+        }
+    }
+    // The ranges are used, not just allowed: low and high cameras, upward and steep views.
+    assert!(lowest < 1.1 && highest > 1.5, "heights {lowest}..{highest}");
+    assert!(min_pitch < 0.0 && max_pitch > 25.0, "pitch {min_pitch}..{max_pitch}");
+    let spread = fovs.iter().cloned().fold(f64::MIN, f64::max) - fovs.iter().cloned().fold(f64::MAX, f64::min);
+    assert!(spread > 15.0, "fields of view {fovs:?}");
+    // A decreasing range and an unknown style are refused.
+    for bad in [
+        SynthConfig { hfov_max_deg: Some(40.0), ..config.clone() },
+        SynthConfig { cameras: "drone".into(), ..config.clone() },
+    ] {
+        assert!(bad.validate().is_err());
+    }
+}

@@ -33,6 +33,29 @@ pub enum EvalCommand {
     /// metrics after each iteration of the alternating inference, as tables, JSON and a
     /// convergence plot (PNG).
     Ablation(AblationArgs),
+    /// Depth of a model on the real RGB-D frames of ../shared/data/rgbd-frames (Redwood
+    /// 00000–00004, TUM, SUN RGB-D, NYU Depth v2) against their sensor depth: rel, rms and
+    /// δ<1.25 of the metric prediction and after median scaling, and the scale ratio
+    /// median(sensor) / median(prediction) per frame; a picture per frame (photo | sensor depth
+    /// | predicted depth, one colour scale), real.json and real.md in --out.
+    Real(RealArgs),
+}
+
+#[derive(Args, Debug)]
+pub struct RealArgs {
+    /// Model file or training run directory (default: the bundled model).
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// The rgbd-frames directory (default: $ITERNET_SHARED_DATA/rgbd-frames or
+    /// ../shared/data/rgbd-frames).
+    #[arg(long)]
+    data: Option<PathBuf>,
+    /// Output directory for the pictures, real.json and real.md (created if missing).
+    #[arg(long)]
+    out: PathBuf,
+    /// Rounds K of the alternating inference (the last one is scored).
+    #[arg(long, default_value_t = 3, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(0..=10))]
+    iterations: usize,
 }
 
 #[derive(Args, Debug)]
@@ -142,6 +165,7 @@ pub fn run(cmd: EvalCommand) -> Result<()> {
         EvalCommand::Recon(a) => recon_cmd(a),
         EvalCommand::Registration(a) => registration(a),
         EvalCommand::Ablation(a) => ablation(a),
+        EvalCommand::Real(a) => real(a),
     }
 }
 
@@ -466,5 +490,94 @@ fn ablation(a: AblationArgs) -> Result<()> {
         iternet_core::io::write_rgb_png(p, &png)?;
         tracing::info!("convergence plot: {}", p.display());
     }
+    Ok(())
+}
+
+fn real(args: RealArgs) -> Result<()> {
+    use iternet_core::io::{colorize_depth, write_rgb_png};
+    use iternet_experiments::real::{load_real_frames, score_real};
+    let data = match &args.data {
+        Some(d) => d.clone(),
+        None => iternet_core::reference::shared_data_dir()
+            .map_err(anyhow::Error::msg)?
+            .join("rgbd-frames"),
+    };
+    let frames = load_real_frames(&data)
+        .with_context(|| format!("loading the real frames of {}", data.display()))?;
+    let (model, description) = super::netio::load_model(args.model.as_deref())?;
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
+    let options = iternet_net::InferenceOptions {
+        iterations: args.iterations,
+        ..Default::default()
+    };
+    let pb = progress::bar(frames.len() as u64, "real frames");
+    let mut scores = Vec::new();
+    for frame in &frames {
+        let its = model
+            .infer(&frame.rgb, &frame.intrinsics, options)
+            .with_context(|| format!("running the model on {}", frame.name))?;
+        let pred = &its.last().expect("iteration 0 exists").depth;
+        let score = score_real(frame, pred)?;
+        // photo | sensor depth | prediction, on the sensor's colour scale.
+        let (w, h) = (320, 240);
+        let range = iternet_recon::report::depth_range(&frame.depth);
+        let row = [
+            frame.rgb.resized(w, h),
+            colorize_depth(&frame.depth, Some(range)).resized(w, h),
+            colorize_depth(pred, Some(range)).resized(w, h),
+        ];
+        let mut sheet = iternet_core::RgbImage::filled(3 * w + 8, h, [255, 255, 255]);
+        for (c, img) in row.iter().enumerate() {
+            for y in 0..h {
+                for x in 0..w {
+                    *sheet.get_mut(c * (w + 4) + x, y) = *img.get(x, y);
+                }
+            }
+        }
+        let path = args.out.join(format!("{}.png", frame.name));
+        write_rgb_png(&path, &sheet).with_context(|| format!("writing {}", path.display()))?;
+        scores.push(score);
+        pb.inc(1);
+    }
+    pb.finish_and_clear();
+    let header = [
+        "frame",
+        "rel",
+        "rms",
+        "δ<1.25",
+        "rel (median-scaled)",
+        "rms (median-scaled)",
+        "δ<1.25 (median-scaled)",
+        "scale ratio",
+    ];
+    let rows: Vec<Vec<String>> = scores
+        .iter()
+        .map(|s| {
+            vec![
+                s.name.clone(),
+                format!("{:.3}", s.metric.rel),
+                format!("{:.3}", s.metric.rms),
+                format!("{:.3}", s.metric.delta1),
+                format!("{:.3}", s.median_scaled.rel),
+                format!("{:.3}", s.median_scaled.rms),
+                format!("{:.3}", s.median_scaled.delta1),
+                format!("{:.2}", s.scale_ratio),
+            ]
+        })
+        .collect();
+    let text = iternet_eval::table::render(&header, &rows);
+    println!("model: {description}\n{text}");
+    let mut md = format!("model: {description}\n\n| {} |\n|{}\n", header.join(" | "), "---|".repeat(header.len()));
+    for r in &rows {
+        md += &format!("| {} |\n", r.join(" | "));
+    }
+    iternet_core::atomic::write_bytes_atomic(&args.out.join("real.md"), md.as_bytes())
+        .with_context(|| format!("writing {}", args.out.join("real.md").display()))?;
+    write_json(
+        &args.out.join("real.json"),
+        &serde_json::json!({ "model": description, "frames": scores }),
+    )?;
+    tracing::info!("wrote {}", args.out.display());
     Ok(())
 }

@@ -44,9 +44,14 @@ pub struct SynthArgs {
     /// Baseline between consecutive views: narrow (≤ 15°, ≤ 0.3 m) or wide (≤ 60°, ≤ 1.5 m).
     #[arg(long, value_enum, default_value_t = BaselineArg::Wide)]
     baseline: BaselineArg,
-    /// Horizontal field of view in degrees.
-    #[arg(long, default_value_t = 60.0)]
-    fov: f64,
+    /// Horizontal field of view in degrees, or a range `MIN-MAX` from which each room draws
+    /// its own (one lens per room), e.g. 45-80 for training data that covers phone cameras.
+    #[arg(long, default_value = "60")]
+    fov: String,
+    /// Camera placement: room (the paper's views across the room, 1.2–1.8 m, 5–20° down) or
+    /// handheld (0.8–1.8 m, 10° up to 35° down, close-ups of furniture in a third of the rooms).
+    #[arg(long, default_value = "room", value_parser = ["room", "handheld"])]
+    cameras: String,
     /// Keep the raw path-traced image (no à-trous denoising).
     #[arg(long)]
     no_denoise: bool,
@@ -111,8 +116,22 @@ fn resolve_shard(args: &SynthArgs) -> Result<Shard> {
     }
 }
 
+/// `--fov 60` or `--fov 45-80`.
+fn parse_fov(text: &str) -> Result<(f64, Option<f64>)> {
+    let num = |t: &str| -> Result<f64> {
+        t.trim()
+            .parse::<f64>()
+            .with_context(|| format!("--fov {text}: `{t}` is not a number of degrees"))
+    };
+    match text.split_once('-') {
+        Some((a, b)) => Ok((num(a)?, Some(num(b)?))),
+        None => Ok((num(text)?, None)),
+    }
+}
+
 pub fn run(args: SynthArgs) -> Result<()> {
     let shard = resolve_shard(&args)?;
+    let (fov_min, fov_max) = parse_fov(&args.fov)?;
     let config = SynthConfig {
         scenes: args.scenes,
         views: args.views,
@@ -126,7 +145,9 @@ pub fn run(args: SynthArgs) -> Result<()> {
             BaselineArg::Narrow => "narrow".into(),
             BaselineArg::Wide => "wide".into(),
         },
-        hfov_deg: args.fov,
+        hfov_deg: fov_min,
+        hfov_max_deg: fov_max,
+        cameras: args.cameras.clone(),
         gt_spacing: 0.012,
         export_obj: args.export_obj,
     };

@@ -58,6 +58,15 @@ pub struct TrainArgs {
     /// initialisation, e.g. to run later stages on a model trained earlier.
     #[arg(long)]
     init: Option<PathBuf>,
+    /// Depth loss: `paper` (L1 on every output), `sharp` (L1 + 2 × scale-invariant log +
+    /// 1 × multi-scale gradient matching, the edge-aware losses of modern monocular depth), or
+    /// weights such as `l1=1,silog=2,gradient=1`.
+    #[arg(long, default_value = "paper")]
+    depth_loss: String,
+    /// Train on the clean renders only (no exposure, white balance, vignetting, blur, sensor
+    /// noise or JPEG effects of real photos).
+    #[arg(long)]
+    no_camera_effects: bool,
     /// Continue the run in --out from its last checkpoint (options come from its state.json).
     #[arg(long)]
     resume: bool,
@@ -79,6 +88,9 @@ pub fn run(args: TrainArgs) -> Result<()> {
     }
     options.seed = args.seed;
     options.init = args.init.clone();
+    options.camera_effects = !args.no_camera_effects;
+    options.depth_loss = train::DepthLoss::parse(&args.depth_loss)
+        .map_err(|e| anyhow::anyhow!("--depth-loss: {e}"))?;
     let cancel = AtomicBool::new(false);
     let mut bar: Option<indicatif::ProgressBar> = None;
     let mut observer = |event: TrainEvent<'_>| match event {
