@@ -219,10 +219,11 @@ impl Dataset {
         }
     }
 
-    /// Scene ids of a split (`None` = all scenes). For the plain layout, one pseudo-scene `""`.
+    /// Scene ids of a split (`None` or `"all"` = all scenes). For the plain layout, one pseudo-scene `""`.
     pub fn scenes(&self, split: Option<&str>) -> Result<Vec<String>> {
         match self {
-            Dataset::Rgbd { root, info } => match split {
+            // `all` (no such split is ever written) means every scene, as `None` does.
+            Dataset::Rgbd { root, info } => match split.filter(|&s| s != "all") {
                 Some(s) => info.splits.get(s).cloned().ok_or_else(|| {
                     CoreError::invalid(
                         &root.join("dataset.json"),

@@ -12,8 +12,11 @@
 //! depth change.
 //!
 //! The network input is the photo stretched to the preset's size, so horizontal and vertical
-//! focal lengths scale differently when the photo's aspect ratio differs; the focal used is
-//! their geometric mean in input pixels.
+//! focal lengths scale differently when the photo's aspect ratio differs from the input's; the
+//! focal used is their geometric mean in input pixels, and the canonical camera is a 4:3 photo
+//! of the canonical horizontal field of view stretched the same way (so every 4:3 photo of that
+//! field of view has factor 1 on every preset, as all models trained before this existed
+//! assumed).
 
 use iternet_core::Intrinsics;
 
@@ -22,8 +25,8 @@ use iternet_core::Intrinsics;
 /// 60° before randomised fields of view).
 pub const CANONICAL_HFOV_DEG: f64 = 60.0;
 
-/// The canonical camera of a model: its horizontal field of view at the network's input aspect
-/// (square pixels).
+/// The canonical camera of a model: a 4:3 photo with square pixels and this horizontal field of
+/// view.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CanonicalCamera {
     pub hfov_deg: f64,
@@ -48,9 +51,14 @@ impl CanonicalCamera {
         Ok(CanonicalCamera { hfov_deg })
     }
 
-    /// The canonical focal length in pixels of an input `input_width` wide.
-    pub fn focal_px(&self, input_width: usize) -> f64 {
-        input_width as f64 / 2.0 / (self.hfov_deg.to_radians() / 2.0).tan()
+    /// The canonical focal length in pixels of a network input of `[height, width]`: the
+    /// geometric mean of the canonical 4:3 photo's focal lengths after stretching to the input.
+    pub fn focal_px(&self, input: [usize; 2]) -> f64 {
+        let [h, w] = input;
+        let t = (self.hfov_deg.to_radians() / 2.0).tan();
+        let fx = w as f64 / 2.0 / t;
+        let fy = h as f64 / 2.0 / (0.75 * t);
+        (fx * fy).sqrt()
     }
 
     /// `f / f_c`: the factor that turns canonical depth into metric depth for a photo with
@@ -59,7 +67,7 @@ impl CanonicalCamera {
         let [h, w] = input;
         let fx = intrinsics.fx * w as f64 / intrinsics.width.max(1) as f64;
         let fy = intrinsics.fy * h as f64 / intrinsics.height.max(1) as f64;
-        ((fx * fy).sqrt() / self.focal_px(w)) as f32
+        ((fx * fy).sqrt() / self.focal_px(input)) as f32
     }
 }
 
@@ -107,6 +115,12 @@ mod tests {
         };
         let f = CanonicalCamera::default().metric_factor(&k, [96, 128]);
         assert!((f - 105.0 / 110.851).abs() < 1e-4, "{f}");
+        // Any input shape: a 4:3 photo of the canonical field of view has factor 1.
+        let k60 = Intrinsics::from_horizontal_fov(640, 480, 60f64.to_radians());
+        for input in [[32, 32], [256, 320], [424, 424]] {
+            let f = CanonicalCamera::default().metric_factor(&k60, input);
+            assert!((f - 1.0).abs() < 1e-6, "{input:?}: {f}");
+        }
         assert!(CanonicalCamera::new(5.0).is_err());
         assert!(CanonicalCamera::new(f64::NAN).is_err());
     }

@@ -107,13 +107,14 @@ impl Default for DepthLoss {
 }
 
 impl DepthLoss {
-    /// L1 plus the shape and edge terms, weighted so that each contributes about as much as the
-    /// L1 term (in metres) does on the bundled model's errors.
+    /// L1 (which alone carries the metric scale) plus the shape and edge terms. For errors of
+    /// rel ≈ 0.1–0.15 at room distances the L1 term is a few tenths of a metre, `silog` a few
+    /// hundredths and `gradient` about a tenth; the weights bring both near the L1 term.
     pub fn sharp() -> Self {
         DepthLoss {
             l1: 1.0,
-            silog: 2.0,
-            gradient: 1.0,
+            silog: 4.0,
+            gradient: 2.0,
         }
     }
 

@@ -288,9 +288,27 @@ pub enum TrainEvent<'a> {
     EpochEnd(&'a EpochRecord),
 }
 
-/// Where a run's data comes from.
+/// Where a run's data comes from: one or more datasets whose train (and val) splits are
+/// concatenated, e.g. the paper-style rooms and handheld photos of other rooms.
 pub struct TrainData<'a> {
-    pub dataset: &'a Path,
+    pub datasets: Vec<&'a Path>,
+}
+
+impl<'a> TrainData<'a> {
+    pub fn one(dataset: &'a Path) -> Self {
+        TrainData {
+            datasets: vec![dataset],
+        }
+    }
+
+    /// Every dataset's frames of `split`, in the order the datasets were given.
+    fn load(&self, split: &str, size: [usize; 2], hha: bool) -> Result<Vec<Sample>, NetError> {
+        let mut all = Vec::new();
+        for d in &self.datasets {
+            all.extend(load_split(d, split, size, hha)?);
+        }
+        Ok(all)
+    }
 }
 
 fn write_json_atomic<T: Serialize>(path: &Path, value: &T) -> Result<(), NetError> {
@@ -538,6 +556,9 @@ pub fn train(
             o.batch
         )));
     }
+    if data.datasets.is_empty() {
+        return Err(NetError::Config("no training dataset given".into()));
+    }
     let state_path = run.join("state.json");
     let mut state = if state_path.exists() {
         if !resume {
@@ -591,7 +612,7 @@ pub fn train(
                 Network::Depth => (config.depth_size, false),
                 Network::Seg => (config.seg_size, true),
             };
-            let mut train = load_split(data.dataset, &options.train_split, size, hha)?;
+            let mut train = data.load(&options.train_split, size, hha)?;
             if let Some(n) = options.max_train_frames {
                 train.truncate(n);
             }
@@ -599,7 +620,7 @@ pub fn train(
                 split: &options.train_split,
                 frames: train.len(),
             });
-            let val = load_split(data.dataset, &options.val_split, size, hha)?;
+            let val = data.load(&options.val_split, size, hha)?;
             observer(TrainEvent::Loaded {
                 split: &options.val_split,
                 frames: val.len(),
@@ -635,7 +656,7 @@ pub fn train(
         let batches = train_set.len() / batch;
         if batches == 0 {
             return Err(NetError::Data {
-                path: data.dataset.to_path_buf(),
+                path: data.datasets.first().map(|p| p.to_path_buf()).unwrap_or_default(),
                 cause: format!(
                     "{} training frames are fewer than one batch of {batch}",
                     train_set.len()

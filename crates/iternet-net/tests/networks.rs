@@ -292,3 +292,36 @@ fn matrix_bilinear_resize_equals_burns_interpolate() {
         assert!(worst < 1e-5, "{from:?} → {to:?}: max difference {worst}");
     }
 }
+
+/// The canonical camera (`iternet_net::camera`): the same pixels declared with a 1.5× longer
+/// focal length come out 1.5× deeper (iteration 0, before labels and HHA enter), and a resized
+/// photo with its scaled intrinsics gives the same depth.
+#[test]
+fn inference_scales_depth_by_the_focal_ratio() {
+    let dev = device();
+    let model = IterNet::new_seeded(&Preset::Tiny.config(), &dev, 3);
+    let rgb = iternet_core::RgbImage::from_vec(
+        64,
+        48,
+        (0..64 * 48)
+            .map(|i| [(i % 64 * 4) as u8, (i / 64 * 5) as u8, 90])
+            .collect(),
+    )
+    .unwrap();
+    let k = iternet_core::Intrinsics::from_horizontal_fov(64, 48, 60f64.to_radians());
+    let long = iternet_core::Intrinsics {
+        fx: k.fx * 1.5,
+        fy: k.fy * 1.5,
+        ..k
+    };
+    let options = iternet_net::InferenceOptions {
+        iterations: 0,
+        ..Default::default()
+    };
+    let at = |k: &iternet_core::Intrinsics| model.infer(&rgb, k, options).unwrap().remove(0).depth;
+    let (base, longer) = (at(&k), at(&long));
+    for (a, b) in base.data.iter().zip(&longer.data) {
+        assert!((b / a - 1.5).abs() < 1e-4, "{a} → {b}");
+    }
+    assert!((model.metric_factor(&k) - 1.0).abs() < 1e-6);
+}

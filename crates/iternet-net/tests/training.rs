@@ -72,7 +72,7 @@ fn a_killed_run_resumes_from_its_last_checkpoint_with_the_same_history() {
     let reference = train(
         &full,
         Some(options()),
-        TrainData { dataset: &data },
+        TrainData::one(&data),
         false,
         &never,
         &mut |_| {},
@@ -88,7 +88,7 @@ fn a_killed_run_resumes_from_its_last_checkpoint_with_the_same_history() {
     let result = train(
         &run,
         Some(options()),
-        TrainData { dataset: &data },
+        TrainData::one(&data),
         false,
         &cancel,
         &mut |e| {
@@ -119,7 +119,7 @@ fn a_killed_run_resumes_from_its_last_checkpoint_with_the_same_history() {
     let err = train(
         &run,
         Some(options()),
-        TrainData { dataset: &data },
+        TrainData::one(&data),
         false,
         &never,
         &mut |_| {},
@@ -130,7 +130,7 @@ fn a_killed_run_resumes_from_its_last_checkpoint_with_the_same_history() {
     let resumed = train(
         &run,
         None,
-        TrainData { dataset: &data },
+        TrainData::one(&data),
         true,
         &never,
         &mut |_| {},
@@ -183,7 +183,7 @@ fn an_empty_split_is_an_error_naming_the_dataset() {
     let err = train(
         &tmp.path().join("run"),
         Some(o),
-        TrainData { dataset: &data },
+        TrainData::one(&data),
         false,
         &never,
         &mut |_| {},
@@ -205,7 +205,7 @@ fn init_starts_from_given_weights_and_refuses_another_preset() {
     let first = train(
         &tmp.path().join("a"),
         Some(o.clone()),
-        TrainData { dataset: &data },
+        TrainData::one(&data),
         false,
         &never,
         &mut |_| {},
@@ -217,7 +217,7 @@ fn init_starts_from_given_weights_and_refuses_another_preset() {
     let second = train(
         &tmp.path().join("b"),
         Some(from_a),
-        TrainData { dataset: &data },
+        TrainData::one(&data),
         false,
         &never,
         &mut |_| {},
@@ -234,7 +234,7 @@ fn init_starts_from_given_weights_and_refuses_another_preset() {
     let err = train(
         &tmp.path().join("c"),
         Some(wrong),
-        TrainData { dataset: &data },
+        TrainData::one(&data),
         false,
         &never,
         &mut |_| {},

@@ -27,9 +27,10 @@ Example (the bundled model, see README):
   iternet synth --out data/train128 --scenes 120 --views 5 --width 128 --height 96 --spp 16 --seed 1000
   iternet train --data data/train128 --out runs/small --preset small --seed 1")]
 pub struct TrainArgs {
-    /// Dataset directory (iternet-rgbd layout with train/val splits).
-    #[arg(long)]
-    data: PathBuf,
+    /// Dataset directory (iternet-rgbd layout with train/val splits); repeat to train on the
+    /// union of several datasets' splits (e.g. room-style and handheld renders).
+    #[arg(long, required = true)]
+    data: Vec<PathBuf>,
     /// Run directory (checkpoints, metrics.json, model.bpk).
     #[arg(long)]
     out: PathBuf,
@@ -58,8 +59,8 @@ pub struct TrainArgs {
     /// initialisation, e.g. to run later stages on a model trained earlier.
     #[arg(long)]
     init: Option<PathBuf>,
-    /// Depth loss: `paper` (L1 on every output), `sharp` (L1 + 2 × scale-invariant log +
-    /// 1 × multi-scale gradient matching, the edge-aware losses of modern monocular depth), or
+    /// Depth loss: `paper` (L1 on every output), `sharp` (L1 + 4 × scale-invariant log +
+    /// 2 × multi-scale gradient matching, the edge-aware losses of modern monocular depth), or
     /// weights such as `l1=1,silog=2,gradient=1`.
     #[arg(long, default_value = "paper")]
     depth_loss: String,
@@ -142,7 +143,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
         &args.out,
         (!args.resume || !args.out.join("state.json").exists()).then_some(options),
         TrainData {
-            dataset: &args.data,
+            datasets: args.data.iter().map(PathBuf::as_path).collect(),
         },
         args.resume,
         &cancel,

@@ -1,0 +1,97 @@
+//! Camera-aware metric depth with the bundled model (issue #11, `iternet_net::camera`): the
+//! same scene through another focal length gives the same metric depth.
+//!
+//! A centred crop of a photo is what a longer lens at the same place sees. The network judges
+//! distance by apparent size, so on the crop it sees everything larger — closer, in its
+//! canonical camera — and the focal ratio `f / f_c` (larger by the zoom) must undo that. Without
+//! the rescaling the crop's depth comes out about 1/zoom of the full view's over the same
+//! pixels (20 % short for a 1.25× zoom), which this test refuses. Resizing a photo changes
+//! nothing, because the network input is resized anyway.
+
+use iternet_core::io::read_photo;
+use iternet_core::reference::shared_data_dir;
+use iternet_core::{DepthMap, Intrinsics};
+use iternet_net::InferenceOptions;
+use iternet_recon::{ModelChoice, load_model};
+
+fn median(mut v: Vec<f32>) -> f32 {
+    v.sort_by(f32::total_cmp);
+    v[v.len() / 2]
+}
+
+/// Median predicted depth over the window `[x0, y0, w, h]` of `depth` (its own pixels).
+fn window_median(depth: &DepthMap, window: [usize; 4]) -> f32 {
+    let [x0, y0, w, h] = window;
+    let mut v = Vec::with_capacity(w * h);
+    for y in y0..y0 + h {
+        for x in x0..x0 + w {
+            v.push(*depth.get(x, y));
+        }
+    }
+    median(v)
+}
+
+#[test]
+fn a_zoomed_photo_gives_the_same_metric_depth() {
+    let (model, _) = load_model(&ModelChoice::Bundled).unwrap();
+    let photo = read_photo(
+        &shared_data_dir()
+            .unwrap()
+            .join("rgbd-frames/redwood/color/00004.jpg"),
+    )
+    .unwrap()
+    .rgb;
+    let k = Intrinsics {
+        fx: 525.0,
+        fy: 525.0,
+        cx: 319.5,
+        cy: 239.5,
+        width: 640,
+        height: 480,
+    };
+    let options = InferenceOptions::default();
+    let last = |rgb: &iternet_core::RgbImage, k: &Intrinsics| {
+        model.infer(rgb, k, options).unwrap().pop().unwrap().depth
+    };
+    let full = last(&photo, &k);
+
+    // Resizing: the same metric depth (the network sees the same input).
+    let half = last(&photo.resized(320, 240), &k.scaled_to(320, 240));
+    let (m_full, m_half) = (
+        window_median(&full, [0, 0, 640, 480]),
+        window_median(&half, [0, 0, 320, 240]),
+    );
+    assert!((m_half / m_full - 1.0).abs() < 0.02, "resized: {m_half} vs {m_full}");
+
+    // A centred 1.25× zoom: the 512×384 centre, with the intrinsics of that crop.
+    let (x0, y0, cw, ch) = (64, 48, 512, 384);
+    let crop = iternet_core::RgbImage::from_vec(
+        cw,
+        ch,
+        (0..ch)
+            .flat_map(|y| (0..cw).map(move |x| (x, y)))
+            .map(|(x, y)| *photo.get(x0 + x, y0 + y))
+            .collect(),
+    )
+    .unwrap();
+    let k_crop = Intrinsics {
+        cx: k.cx - x0 as f64,
+        cy: k.cy - y0 as f64,
+        width: cw,
+        height: ch,
+        ..k
+    };
+    let zoomed = last(&crop, &k_crop);
+    let factor = model.metric_factor(&k_crop) / model.metric_factor(&k);
+    assert!((factor - 1.25).abs() < 1e-4, "focal ratio {factor}");
+    // The same scene pixels: the crop's centre half against the full view's.
+    let m_zoom = window_median(&zoomed, [128, 96, 256, 192]);
+    let m_same = window_median(&full, [192, 144, 256, 192]);
+    let ratio = m_zoom / m_same;
+    assert!(
+        (ratio - 1.0).abs() < 0.12,
+        "zoomed {m_zoom} m vs full {m_same} m over the same pixels (ratio {ratio:.3})"
+    );
+    // Without the focal rescaling the zoomed depth would be `ratio / 1.25`: farther from 1.
+    assert!((ratio / factor - 1.0).abs() > (ratio - 1.0).abs());
+}
