@@ -6,7 +6,8 @@
 //! (or `gt` / `corrupt` for the depth). Settings from the environment: `DEPTH_SIGMA`, `ADAPT`,
 //! `CONTRAST`, `RATIO`, `MIN_INLIERS`, `UPSAMPLE_BELOW`, `PNP_PX`, `MAX_FEATURES`, `ROT_DIS`.
 //! `FULL=1` runs the whole pipeline (placement, guarded polish, fusion) and prints each view's
-//! feature pose, ICP candidate and guard decision; `INIT_GLOBAL=1` adds the FPFH initialiser.
+//! feature pose, ICP candidate and guard decision; `INIT_GLOBAL=1` adds the FPFH initialiser;
+//! `PLANE=true|false` switches the 7D point-to-plane polish.
 
 use iternet_core::dataset::Dataset;
 use iternet_experiments::scene::{DepthSource, LabelSource, load_scene};
@@ -110,6 +111,7 @@ fn full(
     if std::env::var("INIT_GLOBAL").is_ok() {
         registration.global_init = Some(Default::default());
     }
+    registration.icp.plane_polish = env("PLANE", registration.icp.plane_polish);
     let scfg = SceneConfig {
         place: cfg.clone(),
         registration,

@@ -98,7 +98,7 @@ pub fn local_refine(
             )
         };
         let (s, t) = (pick(source), pick(target));
-        let prepared = Target::new(&t, cfg.method);
+        let prepared = Target::for_config(&t, cfg.method, &icp);
         let Ok(r) = register_prepared(&s, &prepared, global, &icp, cfg.method) else {
             continue;
         };
@@ -230,7 +230,7 @@ pub fn register_views(
             }
             continue;
         }
-        let target = Target::new(&fused, cfg.method);
+        let target = Target::for_config(&fused, cfg.method, &cfg.icp);
         let mut starts = vec![last_pose];
         match global {
             Some(Ok((pose, _))) => starts.push(pose),

@@ -58,6 +58,11 @@ pub struct IcpConfig {
     /// Iterations of the final full-resolution pass once the exact metric has converged on a
     /// sub-sample of the source.
     pub polish_iterations: usize,
+    /// The 7D method's exact-metric stages estimate each update point-to-plane on its 7D
+    /// correspondences (the target's normals; Chen & Medioni 1992) instead of point-to-point
+    /// Kabsch, which creeps along planes and stops short. Needs a target prepared with
+    /// [`Target::for_config`].
+    pub plane_polish: bool,
 }
 
 impl Default for IcpConfig {
@@ -73,6 +78,7 @@ impl Default for IcpConfig {
             coarse_iterations: 10,
             coarse_epsilon: 1e-4,
             polish_iterations: 1,
+            plane_polish: true,
         }
     }
 }
@@ -104,11 +110,22 @@ pub struct Target<'a> {
 impl<'a> Target<'a> {
     /// Indexes `cloud` for `method` (point-to-plane estimates normals if absent).
     pub fn new(cloud: &'a PointCloud, method: Method) -> Self {
+        Self::build(cloud, method, method == Method::PointToPlane)
+    }
+
+    /// Indexes `cloud` for `method` under `cfg`: also with normals for the 7D method's
+    /// point-to-plane polish when `cfg.plane_polish` asks for it.
+    pub fn for_config(cloud: &'a PointCloud, method: Method, cfg: &IcpConfig) -> Self {
+        let normals = method == Method::PointToPlane || (method == Method::SevenD && cfg.plane_polish);
+        Self::build(cloud, method, normals)
+    }
+
+    fn build(cloud: &'a PointCloud, method: Method, with_normals: bool) -> Self {
         let labels =
             matches!(method, Method::SevenD).then(|| LabelIndex::new(&cloud.points, &cloud.labels));
-        let normals = match (method, &cloud.normals) {
-            (Method::PointToPlane, Some(n)) => Some(n.clone()),
-            (Method::PointToPlane, None) => {
+        let normals = match (with_normals, &cloud.normals) {
+            (true, Some(n)) => Some(n.clone()),
+            (true, None) => {
                 let centroid = cloud
                     .points
                     .iter()
@@ -202,7 +219,7 @@ pub fn register(
     cfg: &IcpConfig,
     method: Method,
 ) -> Result<RegistrationResult, RegisterError> {
-    let t = Target::new(target, method);
+    let t = Target::for_config(target, method, cfg);
     register_prepared(source, &t, init, cfg, method)
 }
 
@@ -219,6 +236,12 @@ pub fn register_prepared(
             prepared: t.method,
             requested: method,
         });
+    }
+    let plane_polish = method == Method::SevenD && cfg.plane_polish;
+    if plane_polish && t.normals.is_none() {
+        return Err(RegisterError::Degenerate(
+            "the 7D point-to-plane polish needs target normals: prepare the target with Target::for_config".into(),
+        ));
     }
     if source.len() < cfg.min_correspondences || t.cloud.len() < cfg.min_correspondences {
         return Err(RegisterError::Degenerate(format!(
@@ -284,8 +307,10 @@ pub fn register_prepared(
                     gate.unwrap_or(cfg.max_distance)
                 )));
             }
+            // The exact-metric stages of the 7D polish solve point-to-plane on the 7D pairs.
+            let plane_step = method == Method::PointToPlane || (plane_polish && gate.is_none());
             let step = match method {
-                Method::PointToPlane => point_to_plane_step(source, t, &pose, &pairs)?,
+                _ if plane_step => point_to_plane_step(source, t, &pose, &pairs)?,
                 _ => {
                     let src: Vec<Point3<f64>> = pairs
                         .iter()
@@ -316,7 +341,7 @@ pub fn register_prepared(
                 step.translation.vector.y,
                 step.translation.vector.z,
             );
-            let aligned = method != Method::PointToPlane
+            let aligned = !plane_step
                 && previous_step
                     .is_some_and(|u: Vector6<f64>| u.dot(&v) > 0.95 * u.norm() * v.norm());
             pose = if aligned {
@@ -413,10 +438,19 @@ mod tests {
 
     /// A box-shaped room corner with floor (label 2) and two walls (label 1), textured.
     pub(crate) fn corner(n: usize) -> PointCloud {
+        corner_sampled(n, 0.0)
+    }
+
+    /// [`corner`] sampled on a grid shifted by `offset` cells (another view's samples of the
+    /// same surfaces: no point coincides with one of the unshifted grid).
+    fn corner_sampled(n: usize, offset: f32) -> PointCloud {
         let mut c = PointCloud::default();
         for i in 0..n {
             for j in 0..n {
-                let (a, b) = (i as f32 * 2.0 / n as f32, j as f32 * 2.0 / n as f32);
+                let (a, b) = (
+                    (i as f32 + offset) * 2.0 / n as f32,
+                    (j as f32 + offset) * 2.0 / n as f32,
+                );
                 let tex = |x: f32, y: f32| {
                     (((x * 7.0).sin() * (y * 5.0).cos() * 0.5 + 0.5) * 255.0) as u8
                 };
@@ -463,6 +497,41 @@ mod tests {
             );
             assert!(r.fitness > 0.9);
         }
+    }
+
+    /// Two samplings of the same surfaces: point-to-point pairs are off by up to half a grid
+    /// cell along the planes, so Kabsch stops short; the point-to-plane polish on the same 7D
+    /// pairs measures only the distance across the planes and lands on the truth.
+    #[test]
+    fn plane_polish_is_more_precise_than_kabsch_on_resampled_surfaces() {
+        let target = corner(60);
+        let truth = Isometry3::new(
+            Vector3::new(0.02, -0.015, 0.01),
+            Vector3::new(0.01, -0.02, 0.015),
+        );
+        let source = corner_sampled(60, 0.5).transformed(&truth.inverse());
+        let run = |plane_polish: bool| {
+            let cfg = IcpConfig {
+                plane_polish,
+                ..IcpConfig::default()
+            };
+            let r = register(&source, &target, &Pose::identity(), &cfg, Method::SevenD).unwrap();
+            iternet_geometry::rigid::pose_error(&r.transformation, &truth)
+        };
+        let (kabsch, plane) = (run(false), run(true));
+        eprintln!("7D on resampled surfaces: Kabsch {kabsch:?}, point-to-plane polish {plane:?} (°, m)");
+        assert!(plane.0 < 0.02 && plane.1 < 0.0005, "plane polish: {plane:?}");
+        assert!(
+            plane.0 < kabsch.0 && plane.1 < kabsch.1,
+            "plane {plane:?} vs Kabsch {kabsch:?}"
+        );
+        // A target prepared without normals is refused rather than silently polished by Kabsch.
+        let t = Target::new(&target, Method::SevenD);
+        let cfg = IcpConfig {
+            plane_polish: true,
+            ..IcpConfig::default()
+        };
+        assert!(register_prepared(&source, &t, &Pose::identity(), &cfg, Method::SevenD).is_err());
     }
 
     #[test]

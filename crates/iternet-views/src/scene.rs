@@ -472,7 +472,7 @@ pub fn place_and_fuse(
             continue;
         };
         let started = Instant::now();
-        let target = Target::new(&fused, reg.method);
+        let target = Target::for_config(&fused, reg.method, &reg.icp);
         let (pose, global, placed_by, polish, confidence) = if let Some(feature_pose) = poses[v] {
             let mut pose = feature_pose;
             let mut polish = None;

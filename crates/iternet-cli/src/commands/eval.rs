@@ -37,7 +37,8 @@ pub enum EvalCommand {
     /// 00000–00004, TUM, SUN RGB-D, NYU Depth v2) against their sensor depth: rel, rms and
     /// δ<1.25 of the metric prediction and after median scaling, and the scale ratio
     /// median(sensor) / median(prediction) per frame; a picture per frame (photo | sensor depth
-    /// | predicted depth, one colour scale), real.json and real.md in --out.
+    /// | predicted depth [of --before and] of --model, one colour scale), real.json and real.md
+    /// in --out.
     Real(RealArgs),
 }
 
@@ -46,6 +47,10 @@ pub struct RealArgs {
     /// Model file or training run directory (default: the bundled model).
     #[arg(long)]
     model: Option<PathBuf>,
+    /// A second model scored beside it (a "before" column in the pictures and rows in the
+    /// table), e.g. the bundled model against a newly trained one.
+    #[arg(long)]
+    before: Option<PathBuf>,
     /// The rgbd-frames directory (default: $ITERNET_SHARED_DATA/rgbd-frames or
     /// ../shared/data/rgbd-frames).
     #[arg(long)]
@@ -495,7 +500,7 @@ fn ablation(a: AblationArgs) -> Result<()> {
 
 fn real(args: RealArgs) -> Result<()> {
     use iternet_core::io::{colorize_depth, write_rgb_png};
-    use iternet_experiments::real::{load_real_frames, score_real};
+    use iternet_experiments::real::{RealScore, load_real_frames, score_real};
     let data = match &args.data {
         Some(d) => d.clone(),
         None => iternet_core::reference::shared_data_dir()
@@ -504,7 +509,12 @@ fn real(args: RealArgs) -> Result<()> {
     };
     let frames = load_real_frames(&data)
         .with_context(|| format!("loading the real frames of {}", data.display()))?;
-    let (model, description) = super::netio::load_model(args.model.as_deref())?;
+    // The models: `--before` (optional) then `--model`, each scored on every frame.
+    let mut models = Vec::new();
+    if let Some(before) = &args.before {
+        models.push(super::netio::load_model(Some(before.as_path()))?);
+    }
+    models.push(super::netio::load_model(args.model.as_deref())?);
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
     let options = iternet_net::InferenceOptions {
@@ -512,22 +522,25 @@ fn real(args: RealArgs) -> Result<()> {
         ..Default::default()
     };
     let pb = progress::bar(frames.len() as u64, "real frames");
-    let mut scores = Vec::new();
+    // scores[model][frame]
+    let mut scores: Vec<Vec<RealScore>> = vec![Vec::new(); models.len()];
     for frame in &frames {
-        let its = model
-            .infer(&frame.rgb, &frame.intrinsics, options)
-            .with_context(|| format!("running the model on {}", frame.name))?;
-        let pred = &its.last().expect("iteration 0 exists").depth;
-        let score = score_real(frame, pred)?;
-        // photo | sensor depth | prediction, on the sensor's colour scale.
+        // photo | sensor depth | each model's prediction, on the sensor's colour scale.
         let (w, h) = (320, 240);
         let range = iternet_recon::report::depth_range(&frame.depth);
-        let row = [
+        let mut row = vec![
             frame.rgb.resized(w, h),
             colorize_depth(&frame.depth, Some(range)).resized(w, h),
-            colorize_depth(pred, Some(range)).resized(w, h),
         ];
-        let mut sheet = iternet_core::RgbImage::filled(3 * w + 8, h, [255, 255, 255]);
+        for (mi, (model, _)) in models.iter().enumerate() {
+            let its = model
+                .infer(&frame.rgb, &frame.intrinsics, options)
+                .with_context(|| format!("running the model on {}", frame.name))?;
+            let pred = &its.last().expect("iteration 0 exists").depth;
+            scores[mi].push(score_real(frame, pred)?);
+            row.push(colorize_depth(pred, Some(range)).resized(w, h));
+        }
+        let mut sheet = iternet_core::RgbImage::filled(row.len() * (w + 4) - 4, h, [255, 255, 255]);
         for (c, img) in row.iter().enumerate() {
             for y in 0..h {
                 for x in 0..w {
@@ -537,12 +550,12 @@ fn real(args: RealArgs) -> Result<()> {
         }
         let path = args.out.join(format!("{}.png", frame.name));
         write_rgb_png(&path, &sheet).with_context(|| format!("writing {}", path.display()))?;
-        scores.push(score);
         pb.inc(1);
     }
     pb.finish_and_clear();
     let header = [
         "frame",
+        "model",
         "rel",
         "rms",
         "δ<1.25",
@@ -551,11 +564,13 @@ fn real(args: RealArgs) -> Result<()> {
         "δ<1.25 (median-scaled)",
         "scale ratio",
     ];
-    let rows: Vec<Vec<String>> = scores
-        .iter()
-        .map(|s| {
-            vec![
+    let mut rows: Vec<Vec<String>> = Vec::new();
+    for fi in 0..frames.len() {
+        for (mi, (_, description)) in models.iter().enumerate() {
+            let s = &scores[mi][fi];
+            rows.push(vec![
                 s.name.clone(),
+                description.clone(),
                 format!("{:.3}", s.metric.rel),
                 format!("{:.3}", s.metric.rms),
                 format!("{:.3}", s.metric.delta1),
@@ -563,21 +578,28 @@ fn real(args: RealArgs) -> Result<()> {
                 format!("{:.3}", s.median_scaled.rms),
                 format!("{:.3}", s.median_scaled.delta1),
                 format!("{:.2}", s.scale_ratio),
-            ]
-        })
-        .collect();
+            ]);
+        }
+    }
     let text = iternet_eval::table::render(&header, &rows);
-    println!("model: {description}\n{text}");
-    let mut md = format!("model: {description}\n\n| {} |\n|{}\n", header.join(" | "), "---|".repeat(header.len()));
+    println!("{text}");
+    let mut md = format!(
+        "| {} |\n|{}\n",
+        header.join(" | "),
+        "---|".repeat(header.len())
+    );
     for r in &rows {
         md += &format!("| {} |\n", r.join(" | "));
     }
-    iternet_core::atomic::write_bytes_atomic(&args.out.join("real.md"), md.as_bytes())
-        .with_context(|| format!("writing {}", args.out.join("real.md").display()))?;
-    write_json(
-        &args.out.join("real.json"),
-        &serde_json::json!({ "model": description, "frames": scores }),
-    )?;
+    let md_path = args.out.join("real.md");
+    iternet_core::atomic::write_bytes_atomic(&md_path, md.as_bytes())
+        .with_context(|| format!("writing {}", md_path.display()))?;
+    let json: Vec<_> = models
+        .iter()
+        .zip(&scores)
+        .map(|((_, d), s)| serde_json::json!({ "model": d, "frames": s }))
+        .collect();
+    write_json(&args.out.join("real.json"), &json)?;
     tracing::info!("wrote {}", args.out.display());
     Ok(())
 }
