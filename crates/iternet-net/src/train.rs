@@ -426,8 +426,15 @@ fn stage_loss(model: &IterNet, stage: Stage, loss: &DepthLoss, batch: Batch) -> 
             total
         }
         Stage::DepthSem => {
-            // The branch learns its correction on top of the (fixed) RGB cascade.
-            let cascade = model.depth.forward(rgb, colour, None).cascade.detach();
+            // The branch learns its correction on top of the (fixed) RGB cascade. The cascade
+            // runs without autodiff: a detached autodiff graph that backward never reaches is
+            // never freed (tracel-ai/burn#4970) and grew to 24 GB within two epochs.
+            let cascade = model
+                .depth
+                .valid()
+                .forward(rgb.inner(), colour.inner(), None)
+                .cascade
+                .autodiff();
             let observation = cascade + model.depth.semantic_correction(tensors::one_hot(labels));
             loss.of(observation, depth, mask)
         }
