@@ -426,9 +426,10 @@ fn stage_loss(model: &IterNet, stage: Stage, loss: &DepthLoss, batch: Batch) -> 
             total
         }
         Stage::DepthSem => {
-            // The branch learns its correction on top of the (fixed) RGB cascade. The cascade
-            // runs without autodiff: a detached autodiff graph that backward never reaches is
-            // never freed (tracel-ai/burn#4970) and grew to 24 GB within two epochs.
+            // The branch learns its correction on top of the (fixed) RGB cascade, which runs
+            // without autodiff — in inference mode (batch norm on its running statistics), as
+            // it runs at test time, and because a detached autodiff graph that backward never
+            // reaches is never freed (tracel-ai/burn#4970: it grew to 24 GB in two epochs).
             let cascade = model
                 .depth
                 .valid()

@@ -1,10 +1,10 @@
 //! Real photos end to end: Redwood frames 0, 2 and 4 of `../shared/data/rgbd-frames` through the
 //! whole pipeline with the bundled model (no sensor depth) land near the poses of their
 //! `trajectory.log` — and much nearer than not moving them (true motions 1.5° / 4.7 cm and
-//! 3.0° / 9.8 cm). Issue #10 asks for 2° / 5 cm, asserted here; measured 0.06° / 2.0 cm and
-//! 0.16° / 4.2 cm with the camera-aware depth scale and the 7D point-to-plane polish (before
-//! them 0.07° / 2.4 cm and 0.18° / 5.1 cm), the translation limited by the metric scale of the
-//! predicted depth.
+//! 3.0° / 9.8 cm). Issue #10 asks for 2° / 5 cm, asserted here; measured 0.04° / 1.8 cm and
+//! 0.12° / 3.9 cm with the model bundled in issue #11's first round (the previous model: 0.07° /
+//! 2.4 cm and 0.18° / 5.1 cm), the translation limited by the metric scale of the predicted
+//! depth.
 
 use iternet_core::Intrinsics;
 use iternet_core::camera::read_trajectory_log;
