@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Runs the bundled model on the real photos of ../shared/data/rgbd-frames and scores the
-# predicted depth against the sensors' depth (README "Real photos").
+# predicted depth against the sensors (README "Real photos", `iternet eval real`).
 #   scripts/real_photos.sh [OUT_DIR]    (default: real-photos/)
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -20,15 +20,5 @@ for ds in NYU SUN TUM; do
   cargo run --release --quiet -p iternet-recon --example reconstruct_photos -- "$OUT/$ds" "$img"
 done
 
-# Depth against the sensors (final iteration; ground truth as each dataset stores it).
-score() { # name pred.png gt.png gt-scale
-  mkdir -p "$OUT/score/$1/pred" "$OUT/score/$1/gt"
-  cp "$2" "$OUT/score/$1/pred/$1.png"
-  cp "$3" "$OUT/score/$1/gt/$1.png"
-  $BIN -q eval depth --pred "$OUT/score/$1/pred" --gt "$OUT/score/$1/gt" --gt-depth-scale "$4" --json "$OUT/score/$1.json"
-}
-for i in 0 2 4; do
-  score redwood$i "$OUT/redwood/views/0$((i / 2))_0000${i}_depth_k3.png" "$DATA/redwood/depth/0000${i}.png" 1000
-done
-score SUN "$OUT/SUN/views/00_SUN_color_depth_k3.png" "$DATA/single/SUN_depth.png" sun
-score TUM "$OUT/TUM/views/00_TUM_color_depth_k3.png" "$DATA/single/TUM_depth.png" tum
+# Depth of every real frame against its sensor: metric, median-scaled, scale ratio, pictures.
+$BIN -q eval real --out "$OUT/score"

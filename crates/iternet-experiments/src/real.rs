@@ -40,18 +40,23 @@ fn primesense() -> Intrinsics {
 /// The frames of `rgbd-frames/` (its README lists them): Redwood 00000–00004, and the single
 /// TUM, SUN RGB-D and NYU Depth v2 frames. A missing or unreadable file is an error naming it.
 pub fn load_real_frames(root: &Path) -> Result<Vec<RealFrame>, ExperimentError> {
-    let mut specs: Vec<(String, std::path::PathBuf, std::path::PathBuf, DepthEncoding, Intrinsics)> =
-        (0..5)
-            .map(|i| {
-                (
-                    format!("redwood-{i:05}"),
-                    root.join(format!("redwood/color/{i:05}.jpg")),
-                    root.join(format!("redwood/depth/{i:05}.png")),
-                    DepthEncoding::MILLIMETRES,
-                    primesense(),
-                )
-            })
-            .collect();
+    let mut specs: Vec<(
+        String,
+        std::path::PathBuf,
+        std::path::PathBuf,
+        DepthEncoding,
+        Intrinsics,
+    )> = (0..5)
+        .map(|i| {
+            (
+                format!("redwood-{i:05}"),
+                root.join(format!("redwood/color/{i:05}.jpg")),
+                root.join(format!("redwood/depth/{i:05}.png")),
+                DepthEncoding::MILLIMETRES,
+                primesense(),
+            )
+        })
+        .collect();
     let single = root.join("single");
     specs.push((
         "TUM".into(),
@@ -151,8 +156,19 @@ mod tests {
         let frames = load_real_frames(&shared()).expect("../shared/data/rgbd-frames");
         assert_eq!(frames.len(), 8);
         for f in &frames {
-            let valid: Vec<f32> = f.depth.data.iter().copied().filter(|&d| d > 0.1 && d < 10.0).collect();
-            assert!(valid.len() > f.depth.len() / 3, "{}: {} valid", f.name, valid.len());
+            let valid: Vec<f32> = f
+                .depth
+                .data
+                .iter()
+                .copied()
+                .filter(|&d| d > 0.1 && d < 10.0)
+                .collect();
+            assert!(
+                valid.len() > f.depth.len() / 3,
+                "{}: {} valid",
+                f.name,
+                valid.len()
+            );
             let mean = valid.iter().sum::<f32>() / valid.len() as f32;
             assert!((0.5..6.0).contains(&mean), "{}: mean depth {mean}", f.name);
         }
@@ -172,6 +188,10 @@ mod tests {
     #[test]
     fn a_missing_frame_is_an_error_naming_it() {
         let err = load_real_frames(Path::new("/nonexistent/rgbd")).unwrap_err();
-        assert!(err.to_string().contains("/nonexistent/rgbd/redwood/color/00000.jpg"), "{err}");
+        assert!(
+            err.to_string()
+                .contains("/nonexistent/rgbd/redwood/color/00000.jpg"),
+            "{err}"
+        );
     }
 }

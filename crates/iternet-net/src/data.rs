@@ -134,7 +134,8 @@ pub fn augment(sample: &Sample, seed: u64, camera_effects: bool) -> Sample {
         }
     }
     if camera_effects {
-        rgb = crate::photo::camera_effects(&rgb, &mut SplitMix64::new(seed ^ 0x00ca_3e2a_effe_c75e));
+        rgb =
+            crate::photo::camera_effects(&rgb, &mut SplitMix64::new(seed ^ 0x00ca_3e2a_effe_c75e));
     }
     Sample {
         id: sample.id.clone(),

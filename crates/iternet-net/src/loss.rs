@@ -67,8 +67,10 @@ pub fn gradient_matching(pred: Tensor<4>, gt: Tensor<4>, mask: Tensor<4>) -> Ten
         if h < 2 || w < 2 {
             break;
         }
-        let dx_mask = m.clone().slice(s![.., .., .., 1..]) * m.clone().slice(s![.., .., .., ..w - 1]);
-        let dy_mask = m.clone().slice(s![.., .., 1.., ..]) * m.clone().slice(s![.., .., ..h - 1, ..]);
+        let dx_mask =
+            m.clone().slice(s![.., .., .., 1..]) * m.clone().slice(s![.., .., .., ..w - 1]);
+        let dy_mask =
+            m.clone().slice(s![.., .., 1.., ..]) * m.clone().slice(s![.., .., ..h - 1, ..]);
         let dx = (r.clone().slice(s![.., .., .., 1..]) - r.clone().slice(s![.., .., .., ..w - 1]))
             .abs()
             * dx_mask.clone();
@@ -145,7 +147,11 @@ impl DepthLoss {
                 "l1" => out.l1 = w,
                 "silog" => out.silog = w,
                 "gradient" => out.gradient = w,
-                other => return Err(format!("unknown depth loss term `{other}` (l1, silog, gradient)")),
+                other => {
+                    return Err(format!(
+                        "unknown depth loss term `{other}` (l1, silog, gradient)"
+                    ));
+                }
             }
         }
         if out.l1 + out.silog + out.gradient == 0.0 {
@@ -237,7 +243,11 @@ mod tests {
     fn gradient_matching_ignores_scale_and_invalid_pairs() {
         let gt = t(&[1.0, 2.0, 3.0, 4.0, 5.0, 6.0], 2, 3);
         let mask = t(&[1.0, 1.0, 0.0, 1.0, 1.0, 1.0], 2, 3);
-        let l = value(gradient_matching(gt.clone().mul_scalar(3.0), gt.clone(), mask.clone()));
+        let l = value(gradient_matching(
+            gt.clone().mul_scalar(3.0),
+            gt.clone(),
+            mask.clone(),
+        ));
         assert!(l.abs() < 1e-6, "a global scale costs nothing: {l}");
         // A wrong value next to an invalid pixel counts only through its valid pairs: valid
         // pairs are (0,0)-(0,1), (1,0)-(1,1), (1,1)-(1,2) horizontally and (0,0)-(1,0),

@@ -143,7 +143,11 @@ pub fn motion_blur(img: &[[f32; 3]], w: usize, h: usize, length: f32, angle: f32
     let taps: Vec<(i64, i64, f32)> = (0..n)
         .map(|i| {
             let t = (i as f32 / (n - 1) as f32 - 0.5) * length;
-            ((t * c).round() as i64, (t * s).round() as i64, 1.0 / n as f32)
+            (
+                (t * c).round() as i64,
+                (t * s).round() as i64,
+                1.0 / n as f32,
+            )
         })
         .collect();
     convolve(img, w, h, &taps)
@@ -165,12 +169,9 @@ pub fn jpeg_round_trip(img: &RgbImage, quality: u8) -> RgbImage {
         .and_then(|_| image::load_from_memory_with_format(&bytes, image::ImageFormat::Jpeg).ok())
         .map(|d| d.to_rgb8());
     match decoded {
-        Some(d) if d.width() as usize == w && d.height() as usize == h => RgbImage::from_vec(
-            w,
-            h,
-            d.pixels().map(|p| p.0).collect(),
-        )
-        .expect("same size"),
+        Some(d) if d.width() as usize == w && d.height() as usize == h => {
+            RgbImage::from_vec(w, h, d.pixels().map(|p| p.0).collect()).expect("same size")
+        }
         // An encoder failure on an in-memory image would be a bug of the codec; the image
         // without compression is still a valid training sample.
         _ => img.clone(),
@@ -187,7 +188,11 @@ mod tests {
             h,
             (0..w * h)
                 .map(|i| {
-                    let v = if ((i % w) / 4 + (i / w) / 4) % 2 == 0 { 200 } else { 60 };
+                    let v = if ((i % w) / 4 + (i / w) / 4).is_multiple_of(2) {
+                        200
+                    } else {
+                        60
+                    };
                     [v, v, v]
                 })
                 .collect(),
@@ -219,12 +224,17 @@ mod tests {
         let img = checker(16, 16);
         let f: Vec<[f32; 3]> = img.data.iter().map(|p| p.map(|c| c as f32)).collect();
         let flat = vec![[100f32; 3]; 64];
-        for out in [defocus(&flat, 8, 8, 0.8), motion_blur(&flat, 8, 8, 3.0, 0.7)] {
+        for out in [
+            defocus(&flat, 8, 8, 0.8),
+            motion_blur(&flat, 8, 8, 3.0, 0.7),
+        ] {
             assert!(out.iter().all(|p| (p[0] - 100.0).abs() < 1e-3));
         }
         let blurred = defocus(&f, 16, 16, 1.0);
         let range = |v: &[[f32; 3]]| {
-            let (lo, hi) = v.iter().fold((f32::MAX, f32::MIN), |a, p| (a.0.min(p[0]), a.1.max(p[0])));
+            let (lo, hi) = v
+                .iter()
+                .fold((f32::MAX, f32::MIN), |a, p| (a.0.min(p[0]), a.1.max(p[0])));
             hi - lo
         };
         assert!(range(&blurred) < range(&f));

@@ -27,8 +27,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::NetError;
 use crate::camera::CanonicalCamera;
-pub use crate::loss::{DepthLoss, masked_l1, seg_loss};
 use crate::data::{Sample, augment, load_split, shuffled};
+pub use crate::loss::{DepthLoss, masked_l1, seg_loss};
 use crate::model::IterNet;
 use crate::preset::Preset;
 use crate::tensors;
@@ -343,7 +343,10 @@ struct Batch {
 
 /// The canonical-camera depth targets of `samples` ([`crate::camera`]): metric depth divided
 /// by each sample's `f / f_c`.
-fn canonical_targets(samples: &[Sample], canonical: &CanonicalCamera) -> Vec<iternet_core::DepthMap> {
+fn canonical_targets(
+    samples: &[Sample],
+    canonical: &CanonicalCamera,
+) -> Vec<iternet_core::DepthMap> {
     samples
         .iter()
         .map(|s| {
@@ -664,7 +667,11 @@ pub fn train(
         let batches = train_set.len() / batch;
         if batches == 0 {
             return Err(NetError::Data {
-                path: data.datasets.first().map(|p| p.to_path_buf()).unwrap_or_default(),
+                path: data
+                    .datasets
+                    .first()
+                    .map(|p| p.to_path_buf())
+                    .unwrap_or_default(),
                 cause: format!(
                     "{} training frames are fewer than one batch of {batch}",
                     train_set.len()
@@ -686,11 +693,13 @@ pub fn train(
             for (bi, chunk) in order.chunks_exact(batch).enumerate() {
                 let samples: Vec<Sample> = chunk
                     .par_iter()
-                    .map(|&i| augment(
+                    .map(|&i| {
+                        augment(
                             &train_set[i],
                             stage_seed.wrapping_add(i as u64 * 7919),
                             options.camera_effects,
-                        ))
+                        )
+                    })
                     .collect();
                 let b = make_batch(
                     &samples,

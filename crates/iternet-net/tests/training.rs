@@ -127,15 +127,7 @@ fn a_killed_run_resumes_from_its_last_checkpoint_with_the_same_history() {
     .unwrap_err();
     assert!(err.to_string().contains("--resume"), "{err}");
 
-    let resumed = train(
-        &run,
-        None,
-        TrainData::one(&data),
-        true,
-        &never,
-        &mut |_| {},
-    )
-    .unwrap();
+    let resumed = train(&run, None, TrainData::one(&data), true, &never, &mut |_| {}).unwrap();
     assert_eq!(resumed.history.len(), 4);
     for (a, b) in resumed.history.iter().zip(&reference.history) {
         same_epoch(a, b);

@@ -67,7 +67,10 @@ fn a_zoomed_photo_gives_the_same_metric_depth() {
         window_median(&full, [0, 0, 640, 480]),
         window_median(&half, [0, 0, 320, 240]),
     );
-    assert!((m_half / m_full - 1.0).abs() < 0.02, "resized: {m_half} vs {m_full}");
+    assert!(
+        (m_half / m_full - 1.0).abs() < 0.02,
+        "resized: {m_half} vs {m_full}"
+    );
 
     // A centred 1.25× zoom: the 512×384 centre, with the intrinsics of that crop.
     let (x0, y0, cw, ch) = (64, 48, 512, 384);

@@ -116,7 +116,8 @@ impl<'a> Target<'a> {
     /// Indexes `cloud` for `method` under `cfg`: also with normals for the 7D method's
     /// point-to-plane polish when `cfg.plane_polish` asks for it.
     pub fn for_config(cloud: &'a PointCloud, method: Method, cfg: &IcpConfig) -> Self {
-        let normals = method == Method::PointToPlane || (method == Method::SevenD && cfg.plane_polish);
+        let normals =
+            method == Method::PointToPlane || (method == Method::SevenD && cfg.plane_polish);
         Self::build(cloud, method, normals)
     }
 
@@ -519,8 +520,13 @@ mod tests {
             iternet_geometry::rigid::pose_error(&r.transformation, &truth)
         };
         let (kabsch, plane) = (run(false), run(true));
-        eprintln!("7D on resampled surfaces: Kabsch {kabsch:?}, point-to-plane polish {plane:?} (°, m)");
-        assert!(plane.0 < 0.02 && plane.1 < 0.0005, "plane polish: {plane:?}");
+        eprintln!(
+            "7D on resampled surfaces: Kabsch {kabsch:?}, point-to-plane polish {plane:?} (°, m)"
+        );
+        assert!(
+            plane.0 < 0.02 && plane.1 < 0.0005,
+            "plane polish: {plane:?}"
+        );
         assert!(
             plane.0 < kabsch.0 && plane.1 < kabsch.1,
             "plane {plane:?} vs Kabsch {kabsch:?}"

@@ -276,7 +276,8 @@ fn handheld_cameras_and_per_room_fields_of_view_stay_in_their_ranges() {
     };
     config.validate().unwrap();
     let mut fovs = Vec::new();
-    let (mut lowest, mut highest, mut min_pitch, mut max_pitch) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
+    let (mut lowest, mut highest, mut min_pitch, mut max_pitch) =
+        (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
     for k in 0..12 {
         let (seed, room) = scene_seed(config.seed, k);
         let kmat = config.scene_intrinsics(seed);
@@ -286,14 +287,25 @@ fn handheld_cameras_and_per_room_fields_of_view_stay_in_their_ranges() {
         fovs.push(fov);
         let layout = iternet_synth::layout::generate(seed, room);
         let scene = RenderScene::new(&layout.geometry);
-        let views = choose_styled_views(&layout, &scene, &kmat, 3, Baseline::Narrow, CameraStyle::Handheld, seed);
+        let views = choose_styled_views(
+            &layout,
+            &scene,
+            &kmat,
+            3,
+            Baseline::Narrow,
+            CameraStyle::Handheld,
+            seed,
+        );
         for p in &views.poses {
             let z = p.translation.vector.z;
             let forward = p.rotation * nalgebra::Vector3::z();
             let pitch_down = (-forward.z).asin().to_degrees();
             assert!((0.79..=1.81).contains(&z), "scene {k}: height {z}");
             // Roll of ±3° tilts the forward axis by at most that much more.
-            assert!((-13.0..=38.0).contains(&pitch_down), "scene {k}: pitch {pitch_down}");
+            assert!(
+                (-13.0..=38.0).contains(&pitch_down),
+                "scene {k}: pitch {pitch_down}"
+            );
             lowest = lowest.min(z);
             highest = highest.max(z);
             min_pitch = min_pitch.min(pitch_down);
@@ -302,13 +314,23 @@ fn handheld_cameras_and_per_room_fields_of_view_stay_in_their_ranges() {
     }
     // The ranges are used, not just allowed: low and high cameras, upward and steep views.
     assert!(lowest < 1.1 && highest > 1.5, "heights {lowest}..{highest}");
-    assert!(min_pitch < 0.0 && max_pitch > 25.0, "pitch {min_pitch}..{max_pitch}");
-    let spread = fovs.iter().cloned().fold(f64::MIN, f64::max) - fovs.iter().cloned().fold(f64::MAX, f64::min);
+    assert!(
+        min_pitch < 0.0 && max_pitch > 25.0,
+        "pitch {min_pitch}..{max_pitch}"
+    );
+    let spread = fovs.iter().cloned().fold(f64::MIN, f64::max)
+        - fovs.iter().cloned().fold(f64::MAX, f64::min);
     assert!(spread > 15.0, "fields of view {fovs:?}");
     // A decreasing range and an unknown style are refused.
     for bad in [
-        SynthConfig { hfov_max_deg: Some(40.0), ..config.clone() },
-        SynthConfig { cameras: "drone".into(), ..config.clone() },
+        SynthConfig {
+            hfov_max_deg: Some(40.0),
+            ..config.clone()
+        },
+        SynthConfig {
+            cameras: "drone".into(),
+            ..config.clone()
+        },
     ] {
         assert!(bad.validate().is_err());
     }

@@ -566,8 +566,8 @@ fn real(args: RealArgs) -> Result<()> {
     ];
     let mut rows: Vec<Vec<String>> = Vec::new();
     for fi in 0..frames.len() {
-        for (mi, (_, description)) in models.iter().enumerate() {
-            let s = &scores[mi][fi];
+        for ((_, description), model_scores) in models.iter().zip(&scores) {
+            let s = &model_scores[fi];
             rows.push(vec![
                 s.name.clone(),
                 description.clone(),
