@@ -28,15 +28,21 @@ use iternet_views::scene::{CloudConfig, SceneConfig, place_and_fuse};
 /// The full `iternet` pipeline on a loaded scene: feature placement on the photos with the
 /// scene's depth and labels, depth correction, guarded polish with `polish` (the paper's
 /// method), fusion. Clouds at the frames' resolution on `voxel`-metre voxels, like the
-/// depth-only methods' clouds.
+/// depth-only methods' clouds. With `sensor_depth` (the dataset's exact depth) the joint
+/// refinement measures the depth prior's σ from the data (`RefineConfig::adapt_depth_sigma`)
+/// instead of assuming the loose σ of monocular predictions.
 fn place_scene(
     loaded: &SceneViews,
     polish: PipelineConfig,
     voxel: f64,
+    sensor_depth: bool,
 ) -> Result<PipelineResult, RegisterError> {
     let images = loaded.images();
     let width = images.iter().map(|v| v.rgb.width).max().unwrap_or(0);
+    let mut place = iternet_views::place::PlaceConfig::default();
+    place.refine.adapt_depth_sigma = sensor_depth;
     let cfg = SceneConfig {
+        place,
         registration: polish,
         cloud: CloudConfig {
             width,
@@ -159,7 +165,12 @@ pub fn evaluate(
                 ..base
             };
             let result = if m.uses_features() {
-                place_scene(&loaded, cfg, exp.voxel)
+                place_scene(
+                    &loaded,
+                    cfg,
+                    exp.voxel,
+                    matches!(exp.depth, DepthSource::GroundTruth),
+                )
             } else {
                 register_views(&clouds, &cfg)
             };
