@@ -499,3 +499,38 @@ fn out_of_range_flags_are_refused_not_clamped() {
         "2..=4096",
     );
 }
+
+/// `iternet eval real`: every real frame scored (a row per frame in real.md, a picture per
+/// frame), and a missing data directory is an error naming the file it looked for, with
+/// nothing written.
+#[test]
+fn eval_real_scores_every_frame_and_names_a_missing_file() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("real");
+    let o = iternet(&[
+        "eval",
+        "real",
+        "--data",
+        s(&shared_data().join("rgbd-frames")),
+        "--out",
+        s(&out),
+        "--iterations",
+        "1",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let md = std::fs::read_to_string(out.join("real.md")).unwrap();
+    for frame in ["redwood-00000", "redwood-00004", "TUM", "SUN", "NYU"] {
+        assert!(md.contains(&format!("| {frame} |")), "{md}");
+        assert!(out.join(format!("{frame}.png")).exists());
+    }
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("real.json")).unwrap()).unwrap();
+    let ratio = json[0]["frames"][0]["scale_ratio"].as_f64().unwrap();
+    assert!(ratio > 0.1 && ratio < 10.0, "{ratio}");
+
+    let missing = tmp.path().join("nowhere");
+    let out2 = tmp.path().join("real2");
+    let o = iternet(&["eval", "real", "--data", s(&missing), "--out", s(&out2)]);
+    assert_fails(&o, "nowhere/redwood/color/00000.jpg");
+    assert!(!out2.exists());
+}
