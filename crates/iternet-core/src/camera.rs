@@ -40,6 +40,19 @@ impl Intrinsics {
         }
     }
 
+    /// The PrimeSense / Kinect default camera at 640×480 (fx = fy = 525, centre 319.5, 239.5):
+    /// Redwood's documented camera, and what Open3D uses for its TUM and SUN RGB-D sample frames.
+    pub fn primesense() -> Self {
+        Intrinsics {
+            fx: 525.0,
+            fy: 525.0,
+            cx: 319.5,
+            cy: 239.5,
+            width: 640,
+            height: 480,
+        }
+    }
+
     /// Intrinsics with square pixels and the principal point at the image centre for a given
     /// horizontal field of view (radians).
     pub fn from_horizontal_fov(width: usize, height: usize, hfov: f64) -> Self {

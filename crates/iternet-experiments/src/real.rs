@@ -23,20 +23,6 @@ pub struct RealFrame {
     pub intrinsics: Intrinsics,
 }
 
-/// PrimeSense / Kinect default intrinsics at 640×480 (Redwood's documented camera; also what
-/// Open3D's tutorials use for its TUM and SUN RGB-D sample frames, whose own calibration it
-/// does not ship).
-fn primesense() -> Intrinsics {
-    Intrinsics {
-        fx: 525.0,
-        fy: 525.0,
-        cx: 319.5,
-        cy: 239.5,
-        width: 640,
-        height: 480,
-    }
-}
-
 /// The frames of `rgbd-frames/` (its README lists them): Redwood 00000–00004, and the single
 /// TUM, SUN RGB-D and NYU Depth v2 frames. A missing or unreadable file is an error naming it.
 pub fn load_real_frames(root: &Path) -> Result<Vec<RealFrame>, ExperimentError> {
@@ -53,7 +39,7 @@ pub fn load_real_frames(root: &Path) -> Result<Vec<RealFrame>, ExperimentError> 
                 root.join(format!("redwood/color/{i:05}.jpg")),
                 root.join(format!("redwood/depth/{i:05}.png")),
                 DepthEncoding::MILLIMETRES,
-                primesense(),
+                Intrinsics::primesense(),
             )
         })
         .collect();
@@ -65,14 +51,14 @@ pub fn load_real_frames(root: &Path) -> Result<Vec<RealFrame>, ExperimentError> 
         DepthEncoding::Scaled {
             units_per_metre: 5000.0,
         },
-        primesense(),
+        Intrinsics::primesense(),
     ));
     specs.push((
         "SUN".into(),
         single.join("SUN_color.jpg"),
         single.join("SUN_depth.png"),
         DepthEncoding::SunRgbd,
-        primesense(),
+        Intrinsics::primesense(),
     ));
     specs.push((
         "NYU".into(),

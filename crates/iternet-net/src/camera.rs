@@ -105,14 +105,7 @@ mod tests {
     #[test]
     fn redwood_intrinsics_give_the_expected_factor() {
         // PrimeSense fx = fy = 525 at 640×480: 105 px at 128 wide vs the canonical 110.85.
-        let k = Intrinsics {
-            fx: 525.0,
-            fy: 525.0,
-            cx: 319.5,
-            cy: 239.5,
-            width: 640,
-            height: 480,
-        };
+        let k = Intrinsics::primesense();
         let f = CanonicalCamera::default().metric_factor(&k, [96, 128]);
         assert!((f - 105.0 / 110.851).abs() < 1e-4, "{f}");
         // Any input shape: a 4:3 photo of the canonical field of view has factor 1.

@@ -341,20 +341,11 @@ struct Batch {
     hha: Tensor<4>,
 }
 
-/// The canonical-camera depth targets of `samples` ([`crate::camera`]): metric depth divided
-/// by each sample's `f / f_c`.
-fn canonical_targets(
-    samples: &[Sample],
-    canonical: &CanonicalCamera,
-) -> Vec<iternet_core::DepthMap> {
-    samples
-        .iter()
-        .map(|s| {
-            let (w, h) = s.depth.size();
-            let inv = 1.0 / canonical.metric_factor(&s.intrinsics, [h, w]);
-            s.depth.map(|&d| d * inv)
-        })
-        .collect()
+/// `f / f_c` of a depth-stage sample ([`crate::camera`]): the sample is at DepthNet's input
+/// size, with its intrinsics at that size.
+fn sample_factor(s: &Sample, canonical: &CanonicalCamera) -> f32 {
+    let (w, h) = s.depth.size();
+    canonical.metric_factor(&s.intrinsics, [h, w])
 }
 
 fn make_batch(
@@ -365,8 +356,21 @@ fn make_batch(
     device: &Device,
 ) -> Batch {
     let rgb: Vec<_> = samples.iter().map(|s| &s.rgb).collect();
-    let targets = canonical_targets(samples, canonical);
-    let depth: Vec<_> = targets.iter().collect();
+    // Depth stages learn canonical-camera depth: metric depth over each sample's `f / f_c`.
+    // (Segmentation stages never read the depth target.)
+    let canonical_depth: Vec<iternet_core::DepthMap>;
+    let depth: Vec<_> = if stage.network() == Network::Depth {
+        canonical_depth = samples
+            .iter()
+            .map(|s| {
+                let inv = 1.0 / sample_factor(s, canonical);
+                s.depth.map(|&d| d * inv)
+            })
+            .collect();
+        canonical_depth.iter().collect()
+    } else {
+        samples.iter().map(|s| &s.depth).collect()
+    };
     let labels: Vec<_> = samples.iter().map(|s| &s.labels).collect();
     let (depth, mask) = tensors::depth_target(&depth, device);
     let [b, _, h, w] = depth.dims();
@@ -482,8 +486,7 @@ pub fn validate(
                     }
                 };
                 for (p, s) in tensors::to_depth_maps(pred).iter().zip(chunk) {
-                    let (w, h) = s.depth.size();
-                    let factor = model.canonical.metric_factor(&s.intrinsics, [h, w]);
+                    let factor = sample_factor(s, &model.canonical);
                     eval.add(&p.map(|&d| d * factor), &s.depth)
                         .map_err(|e| NetError::Input(e.to_string()))?;
                 }

@@ -18,23 +18,17 @@ use iternet_core::io::read_photo;
 use iternet_core::reference::shared_data_dir;
 use iternet_core::{DepthMap, Intrinsics};
 use iternet_net::InferenceOptions;
+use iternet_net::data::crop_intrinsics;
 use iternet_recon::{ModelChoice, load_model};
-
-fn median(mut v: Vec<f32>) -> f32 {
-    v.sort_by(f32::total_cmp);
-    v[v.len() / 2]
-}
 
 /// Median predicted depth over the window `[x0, y0, w, h]` of `depth` (its own pixels).
 fn window_median(depth: &DepthMap, window: [usize; 4]) -> f32 {
     let [x0, y0, w, h] = window;
-    let mut v = Vec::with_capacity(w * h);
-    for y in y0..y0 + h {
-        for x in x0..x0 + w {
-            v.push(*depth.get(x, y));
-        }
-    }
-    median(v)
+    let v: Vec<f64> = (y0..y0 + h)
+        .flat_map(|y| (x0..x0 + w).map(move |x| (x, y)))
+        .map(|(x, y)| *depth.get(x, y) as f64)
+        .collect();
+    iternet_geometry::median(&v).expect("a non-empty window") as f32
 }
 
 #[test]
@@ -47,14 +41,7 @@ fn a_zoomed_photo_gives_the_same_metric_depth() {
     )
     .unwrap()
     .rgb;
-    let k = Intrinsics {
-        fx: 525.0,
-        fy: 525.0,
-        cx: 319.5,
-        cy: 239.5,
-        width: 640,
-        height: 480,
-    };
+    let k = Intrinsics::primesense();
     let options = InferenceOptions::default();
     let last = |rgb: &iternet_core::RgbImage, k: &Intrinsics| {
         model.infer(rgb, k, options).unwrap().pop().unwrap().depth
@@ -73,23 +60,10 @@ fn a_zoomed_photo_gives_the_same_metric_depth() {
     );
 
     // A centred 1.25× zoom: the 512×384 centre, with the intrinsics of that crop.
-    let (x0, y0, cw, ch) = (64, 48, 512, 384);
-    let crop = iternet_core::RgbImage::from_vec(
-        cw,
-        ch,
-        (0..ch)
-            .flat_map(|y| (0..cw).map(move |x| (x, y)))
-            .map(|(x, y)| *photo.get(x0 + x, y0 + y))
-            .collect(),
-    )
-    .unwrap();
-    let k_crop = Intrinsics {
-        cx: k.cx - x0 as f64,
-        cy: k.cy - y0 as f64,
-        width: cw,
-        height: ch,
-        ..k
-    };
+    // (At scale 1 `crop_resize` copies the window's pixels exactly.)
+    let window = [64.0, 48.0, 512.0, 384.0];
+    let crop = photo.crop_resize(window, 512, 384);
+    let k_crop = crop_intrinsics(&k, window, 512, 384);
     let zoomed = last(&crop, &k_crop);
     let factor = model.metric_factor(&k_crop) / model.metric_factor(&k);
     assert!((factor - 1.25).abs() < 1e-4, "focal ratio {factor}");

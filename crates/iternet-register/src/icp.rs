@@ -108,20 +108,17 @@ pub struct Target<'a> {
 }
 
 impl<'a> Target<'a> {
-    /// Indexes `cloud` for `method` (point-to-plane estimates normals if absent).
+    /// Indexes `cloud` for `method` under the default [`IcpConfig`] (normals, estimated if
+    /// absent, for point-to-plane and for the 7D method's point-to-plane polish).
     pub fn new(cloud: &'a PointCloud, method: Method) -> Self {
-        Self::build(cloud, method, method == Method::PointToPlane)
+        Self::for_config(cloud, method, &IcpConfig::default())
     }
 
-    /// Indexes `cloud` for `method` under `cfg`: also with normals for the 7D method's
-    /// point-to-plane polish when `cfg.plane_polish` asks for it.
+    /// Indexes `cloud` for `method` under `cfg`: with normals for point-to-plane, and for the
+    /// 7D method when `cfg.plane_polish` asks for them.
     pub fn for_config(cloud: &'a PointCloud, method: Method, cfg: &IcpConfig) -> Self {
-        let normals =
+        let with_normals =
             method == Method::PointToPlane || (method == Method::SevenD && cfg.plane_polish);
-        Self::build(cloud, method, normals)
-    }
-
-    fn build(cloud: &'a PointCloud, method: Method, with_normals: bool) -> Self {
         let labels =
             matches!(method, Method::SevenD).then(|| LabelIndex::new(&cloud.points, &cloud.labels));
         let normals = match (with_normals, &cloud.normals) {
@@ -532,7 +529,11 @@ mod tests {
             "plane {plane:?} vs Kabsch {kabsch:?}"
         );
         // A target prepared without normals is refused rather than silently polished by Kabsch.
-        let t = Target::new(&target, Method::SevenD);
+        let without_normals = IcpConfig {
+            plane_polish: false,
+            ..IcpConfig::default()
+        };
+        let t = Target::for_config(&target, Method::SevenD, &without_normals);
         let cfg = IcpConfig {
             plane_polish: true,
             ..IcpConfig::default()
