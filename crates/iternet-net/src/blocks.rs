@@ -9,6 +9,8 @@ use burn::tensor::module::{interpolate, max_pool2d_with_indices};
 use burn::tensor::ops::{InterpolateMode, InterpolateOptions, MaxPoolOptions};
 use burn::tensor::{Device, IndexingUpdateOp, Int, Tensor};
 
+use crate::fastconv::conv_module;
+
 /// 3×3 (or k×k) convolution, batch normalisation and ReLU.
 #[derive(Module, Debug)]
 pub struct ConvBnRelu {
@@ -29,7 +31,7 @@ impl ConvBnRelu {
     }
 
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        relu(self.bn.forward(self.conv.forward(x)))
+        relu(self.bn.forward(conv_module(&self.conv, x)))
     }
 }
 

@@ -19,10 +19,10 @@
 
 use burn::module::{Module, Param};
 use burn::tensor::activation::relu;
-use burn::tensor::module::{conv2d, unfold4d};
-use burn::tensor::ops::{ConvOptions, UnfoldOptions};
 use burn::tensor::{Device, Tensor, TensorData};
 use rayon::prelude::*;
+
+use crate::fastconv::{ConvGeometry, conv2d, unfold4d};
 
 /// Pre-computed bilateral weights of one guidance image (no gradient flows through them).
 #[derive(Debug, Clone)]
@@ -171,8 +171,12 @@ impl CrfGuidance {
     fn bilateral(&self, x: Tensor<4>) -> Tensor<4> {
         let [b, _, h, w] = x.dims();
         let half = self.window / 2;
-        let unfold = UnfoldOptions::new([1, 1], [half * self.dilation; 2], [self.dilation; 2]);
-        let taps = unfold4d(x, [self.window, self.window], unfold);
+        let geometry = ConvGeometry {
+            stride: [1, 1],
+            padding: [half * self.dilation; 2],
+            dilation: [self.dilation; 2],
+        };
+        let taps = unfold4d(x, [self.window, self.window], geometry);
         (taps * self.weights.clone())
             .sum_dim(1)
             .reshape([b, 1, h, w])
@@ -196,7 +200,12 @@ fn spatial_filter(x: Tensor<4>, theta_gamma: f32, device: &Device) -> Tensor<4> 
     let total: f32 = kernel.iter().sum();
     kernel.iter_mut().for_each(|g| *g /= total);
     let weight = Tensor::<4>::from_data(TensorData::new(kernel, [1, 1, 5, 5]), device);
-    conv2d(x, weight, None, ConvOptions::new([1, 1], [2, 2], [1, 1], 1))
+    let geometry = ConvGeometry {
+        stride: [1, 1],
+        padding: [2, 2],
+        dilation: [1, 1],
+    };
+    conv2d(x, weight, None, geometry)
 }
 
 /// One mean-field CRF block with learnable `w_s`, `w_b`.

@@ -23,6 +23,7 @@ use burn::tensor::{Device, Int, Tensor};
 
 use crate::blocks::{ConvStage, conv_same, conv1x1, pool_with_indices, resize_bilinear, unpool};
 use crate::crf::{CrfBlock, CrfGuidance, CrfWindow, GuidanceKind};
+use crate::fastconv::conv_module;
 use crate::preset::{NUM_LABELS, NetConfig};
 
 /// Depth (metres) that every depth head adds to its output, so that an untrained head starts at
@@ -135,9 +136,7 @@ impl DepthNet {
         for s in (0..5).rev() {
             let (indices, size) = pools[s].clone();
             x = self.decoder[s].forward(unpool(x, indices, size));
-            let side = self.side_heads[s]
-                .forward(x.clone())
-                .add_scalar(DEPTH_OFFSET);
+            let side = conv_module(&self.side_heads[s], x.clone()).add_scalar(DEPTH_OFFSET);
             sides.push(resize_bilinear(side, [h, w]));
         }
         sides
@@ -147,9 +146,9 @@ impl DepthNet {
     /// embedding (1×1 conv) → 7×7 conv + ReLU → 1×1 conv → a depth correction (metres) that is
     /// added to the cascade's estimate to form CRF5's observation.
     pub fn semantic_correction(&self, onehot: Tensor<4>) -> Tensor<4> {
-        let embedded = self.semantic_embed.forward(onehot);
-        self.semantic_head
-            .forward(relu(self.semantic_conv.forward(embedded)))
+        let embedded = conv_module(&self.semantic_embed, onehot);
+        let hidden = relu(conv_module(&self.semantic_conv, embedded));
+        conv_module(&self.semantic_head, hidden)
     }
 
     /// The semantic branch and CRF5 on a cascade output (`[B, 1, H, W]`) and label ids

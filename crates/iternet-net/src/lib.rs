@@ -18,6 +18,7 @@ pub mod camera;
 pub mod crf;
 pub mod data;
 pub mod depth;
+pub mod fastconv;
 pub mod loss;
 pub mod model;
 pub mod photo;

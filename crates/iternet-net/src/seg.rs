@@ -18,6 +18,7 @@ use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor};
 
 use crate::blocks::{ConvStage, conv_same, conv1x1, pool, resize_bilinear};
+use crate::fastconv::conv_module;
 use crate::preset::{NUM_LABELS, NetConfig};
 
 #[derive(Module, Debug)]
@@ -99,13 +100,13 @@ impl SegNet {
         let f3 = pool(s[2].forward(f2.clone())); // stride 8
         let f5 = s[4].forward(s[3].forward(f3.clone()));
         let multi = Tensor::cat(vec![pool(f2), f3, f5], 1);
-        relu(self.rgb_project.forward(multi))
+        relu(conv_module(&self.rgb_project, multi))
     }
 
     fn hha_features(&self, hha: Tensor<4>) -> Tensor<4> {
         let mut x = hha;
         for conv in &self.hha_convs {
-            x = pool(relu(conv.forward(x)));
+            x = pool(relu(conv_module(conv, x)));
         }
         x
     }
@@ -138,10 +139,10 @@ impl SegNet {
             scan(&self.hha_rows, hha_f.clone(), false),
             scan(&self.hha_cols, hha_f, true),
         ];
-        let fused = relu(self.fuse.forward(Tensor::cat(context, 1)));
-        let mut scores = self.aspp[0].forward(fused.clone());
+        let fused = relu(conv_module(&self.fuse, Tensor::cat(context, 1)));
+        let mut scores = conv_module(&self.aspp[0], fused.clone());
         for head in &self.aspp[1..] {
-            scores = scores + head.forward(fused.clone());
+            scores = scores + conv_module(head, fused.clone());
         }
         resize_bilinear(scores, [h, w])
     }
