@@ -24,6 +24,11 @@ pub struct Sample {
     /// HHA of the depth the current DepthNet predicts for this frame (seg-ft trains on a mix,
     /// so that SegNet also works with the HHA it gets at test time).
     pub hha_predicted: Option<RgbImage>,
+    /// Labels the current SegNet predicts for this frame in IterNet's first iteration (from the
+    /// HHA of DepthNet's depth): with `TrainOptions::predicted_labels`, depth-sem and depth-ft
+    /// train the semantic branch on a mix, so that it also works with the labels it gets at
+    /// test time.
+    pub labels_predicted: Option<LabelMap>,
     /// Intrinsics at this size.
     pub intrinsics: Intrinsics,
 }
@@ -80,6 +85,7 @@ pub fn load_split(
                 labels: labels.resize_nearest(w, h),
                 hha,
                 hha_predicted: None,
+                labels_predicted: None,
                 intrinsics,
             })
         })
@@ -113,12 +119,17 @@ pub fn augment(sample: &Sample, seed: u64, camera_effects: bool) -> Sample {
         .hha_predicted
         .as_ref()
         .map(|x| x.crop_resize(window, w, h));
+    let mut labels_predicted = sample
+        .labels_predicted
+        .as_ref()
+        .map(|x| x.crop_resize_nearest(window, w, h));
     if flip {
         rgb = rgb.flipped_horizontal();
         depth = depth.flipped_horizontal();
         labels = labels.flipped_horizontal();
         hha = hha.map(|x| x.flipped_horizontal());
         hha_predicted = hha_predicted.map(|x| x.flipped_horizontal());
+        labels_predicted = labels_predicted.map(|x| x.flipped_horizontal());
         intrinsics.cx = (w as f64 - 1.0) - intrinsics.cx;
     }
     let brightness = 0.8 + 0.4 * rng.unit() as f32;
@@ -144,6 +155,7 @@ pub fn augment(sample: &Sample, seed: u64, camera_effects: bool) -> Sample {
         labels,
         hha,
         hha_predicted,
+        labels_predicted,
         intrinsics,
     }
 }

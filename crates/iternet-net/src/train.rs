@@ -20,6 +20,7 @@ use burn::optim::momentum::MomentumConfig;
 use burn::optim::{GradientsParams, ModuleOptimizer, SgdConfig, decay::WeightDecayConfig};
 use burn::tensor::{Device, Int, Tensor};
 use iternet_core::labels::ClassSet;
+use iternet_core::{DepthMap, RgbImage};
 use iternet_eval::depth::{Crop, DepthEvaluator};
 use iternet_eval::seg::SegEvaluator;
 use rayon::prelude::*;
@@ -168,6 +169,11 @@ pub struct TrainOptions {
     /// existed had none).
     #[serde(default)]
     pub camera_effects: bool,
+    /// Fraction of depth-sem / depth-ft training samples whose semantic-branch input is the
+    /// labels the model's own SegNet predicts (IterNet's first iteration) instead of the
+    /// ground truth (runs written before it existed used the ground truth only: 0).
+    #[serde(default)]
+    pub predicted_labels: f64,
 }
 
 impl TrainOptions {
@@ -186,6 +192,7 @@ impl TrainOptions {
             init: None,
             depth_loss: DepthLoss::default(),
             camera_effects: true,
+            predicted_labels: 0.0,
         }
     }
 
@@ -348,11 +355,15 @@ fn sample_factor(s: &Sample, canonical: &CanonicalCamera) -> f32 {
     canonical.metric_factor(&s.intrinsics, [h, w])
 }
 
+/// One batch of `stage`. `dropout_seed` is set for training batches: it draws which samples get
+/// predicted rather than ground-truth inputs (seg-ft: HHA, and no HHA at all for 20 %; depth-sem
+/// and depth-ft: labels, for a fraction `predicted_labels` of the samples).
 fn make_batch(
     samples: &[Sample],
     stage: Stage,
     canonical: &CanonicalCamera,
     dropout_seed: Option<u64>,
+    predicted_labels: f64,
     device: &Device,
 ) -> Batch {
     let rgb: Vec<_> = samples.iter().map(|s| &s.rgb).collect();
@@ -371,7 +382,19 @@ fn make_batch(
     } else {
         samples.iter().map(|s| &s.depth).collect()
     };
-    let labels: Vec<_> = samples.iter().map(|s| &s.labels).collect();
+    let labels: Vec<_> = match (stage, dropout_seed) {
+        (Stage::DepthSem | Stage::DepthFt, Some(seed)) if predicted_labels > 0.0 => {
+            let mut rng = iternet_geometry::SplitMix64::new(seed ^ 0x5e3a_1abe_15ed_0001);
+            samples
+                .iter()
+                .map(|s| match &s.labels_predicted {
+                    Some(p) if rng.unit() < predicted_labels => p,
+                    _ => &s.labels,
+                })
+                .collect()
+        }
+        _ => samples.iter().map(|s| &s.labels).collect(),
+    };
     let (depth, mask) = tensors::depth_target(&depth, device);
     let [b, _, h, w] = depth.dims();
     let hha = match stage {
@@ -469,7 +492,7 @@ pub fn validate(
         Network::Depth => {
             let mut eval = DepthEvaluator::new(Crop::None);
             for chunk in samples.chunks(8) {
-                let batch = make_batch(chunk, stage, &model.canonical, None, device);
+                let batch = make_batch(chunk, stage, &model.canonical, None, 0.0, device);
                 let pred = match stage {
                     Stage::DepthRgb => model.depth.forward(batch.rgb, batch.colour, None).depth,
                     Stage::DepthSem => {
@@ -498,7 +521,7 @@ pub fn validate(
         Network::Seg => {
             let mut eval = SegEvaluator::new(ClassSet::Nyu40);
             for chunk in samples.chunks(8) {
-                let batch = make_batch(chunk, stage, &model.canonical, None, device);
+                let batch = make_batch(chunk, stage, &model.canonical, None, 0.0, device);
                 let rgb = (stage != Stage::SegHha).then_some(batch.rgb);
                 let scores = model.seg.forward_branches(rgb, batch.hha);
                 for (p, s) in tensors::to_label_maps(scores).iter().zip(chunk) {
@@ -514,31 +537,73 @@ pub fn validate(
     Ok(out)
 }
 
+/// The metric depth `model`'s DepthNet (semantic branch off, as in IterNet's first iteration)
+/// predicts for each sample, at DepthNet's input size.
+fn first_iteration_depth(model: &IterNet, chunk: &[Sample], device: &Device) -> Vec<DepthMap> {
+    let [dh, dw] = model.config.depth_size;
+    let rgb: Vec<_> = chunk.iter().map(|s| s.rgb.resized(dw, dh)).collect();
+    let refs: Vec<_> = rgb.iter().collect();
+    let out = model.depth.forward(
+        tensors::normalise_rgb(&refs, device),
+        tensors::colour_guidance(&refs, device),
+        None,
+    );
+    tensors::to_depth_maps(out.depth)
+        .into_iter()
+        .zip(chunk)
+        .map(|(d, s)| {
+            let factor = model.metric_factor(&s.intrinsics);
+            d.map(|&x| x * factor)
+        })
+        .collect()
+}
+
+/// HHA of each depth map at `[h, w]`, with the sample's intrinsics scaled to that size.
+fn hha_at(
+    chunk: &[Sample],
+    depths: &[DepthMap],
+    [h, w]: [usize; 2],
+) -> Result<Vec<RgbImage>, NetError> {
+    chunk
+        .par_iter()
+        .zip(depths.par_iter())
+        .map(|(s, d)| crate::model::hha_of(&d.resize_nearest(w, h), &s.intrinsics.scaled_to(w, h)))
+        .collect()
+}
+
 /// Fills `hha_predicted` of every sample with the HHA of what `model`'s DepthNet (semantic
 /// branch off, as in the first IterNet iteration) predicts for it.
 fn add_predicted_hha(model: &IterNet, samples: &mut [Sample]) -> Result<(), NetError> {
     let device = crate::cpu_device();
-    let [dh, dw] = model.config.depth_size;
     for chunk in samples.chunks_mut(8) {
-        let rgb: Vec<_> = chunk.iter().map(|s| s.rgb.resized(dw, dh)).collect();
-        let refs: Vec<_> = rgb.iter().collect();
-        let out = model.depth.forward(
-            tensors::normalise_rgb(&refs, &device),
-            tensors::colour_guidance(&refs, &device),
-            None,
-        );
-        let depths = tensors::to_depth_maps(out.depth);
-        let hhas: Vec<_> = chunk
-            .par_iter()
-            .zip(depths.par_iter())
-            .map(|(s, d)| {
-                let (w, h) = s.rgb.size();
-                let factor = model.metric_factor(&s.intrinsics);
-                crate::model::hha_of(&d.resize_nearest(w, h).map(|&x| x * factor), &s.intrinsics)
-            })
-            .collect::<Result<_, _>>()?;
+        let depths = first_iteration_depth(model, chunk, &device);
+        let (w, h) = chunk[0].rgb.size();
+        let hhas = hha_at(chunk, &depths, [h, w])?;
         for (s, hha) in chunk.iter_mut().zip(hhas) {
             s.hha_predicted = Some(hha);
+        }
+    }
+    Ok(())
+}
+
+/// Fills `labels_predicted` of every sample with the labels of IterNet's first iteration:
+/// `model`'s SegNet on the RGB and the HHA of its DepthNet's depth, as [`IterNet::infer`]
+/// computes them.
+fn add_predicted_labels(model: &IterNet, samples: &mut [Sample]) -> Result<(), NetError> {
+    let device = crate::cpu_device();
+    let [sh, sw] = model.config.seg_size;
+    for chunk in samples.chunks_mut(8) {
+        let depths = first_iteration_depth(model, chunk, &device);
+        let hhas = hha_at(chunk, &depths, model.config.depth_size)?;
+        let hhas: Vec<_> = hhas.iter().map(|x| x.resized(sw, sh)).collect();
+        let rgb: Vec<_> = chunk.iter().map(|s| s.rgb.resized(sw, sh)).collect();
+        let scores = model.seg.forward(
+            tensors::normalise_rgb(&rgb.iter().collect::<Vec<_>>(), &device),
+            tensors::hha_input(&hhas.iter().collect::<Vec<_>>(), &device),
+        );
+        for (s, labels) in chunk.iter_mut().zip(tensors::to_label_maps(scores)) {
+            let (w, h) = s.rgb.size();
+            s.labels_predicted = Some(labels.resize_nearest(w, h));
         }
     }
     Ok(())
@@ -647,6 +712,13 @@ pub fn train(
         {
             add_predicted_hha(&model.valid(), train)?;
         }
+        if matches!(stage, Stage::DepthSem | Stage::DepthFt)
+            && options.predicted_labels > 0.0
+            && let Some((_, train, _)) = loaded.as_mut()
+            && train.iter().any(|s| s.labels_predicted.is_none())
+        {
+            add_predicted_labels(&model.valid(), train)?;
+        }
         let (_, train_set, val_set) = loaded.as_ref().expect("loaded above");
         let mut optim = sgd(stage);
         if state.optimizer_stage == Some(stage)
@@ -709,6 +781,7 @@ pub fn train(
                     stage,
                     &model.canonical,
                     Some(stage_seed.wrapping_add(bi as u64)),
+                    options.predicted_labels,
                     &device,
                 );
                 let loss = stage_loss(&model, stage, &options.depth_loss, b);

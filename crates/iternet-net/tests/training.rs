@@ -61,6 +61,44 @@ fn same_epoch(a: &iternet_net::train::EpochRecord, b: &iternet_net::train::Epoch
     }
 }
 
+/// `predicted_labels` swaps the semantic branch's ground-truth input for the labels the model's
+/// own SegNet predicts: the same run with it on sees other inputs (another loss), reproducibly.
+#[test]
+fn depth_stages_can_train_the_semantic_branch_on_predicted_labels() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("data");
+    tiny_dataset(&data);
+    let never = AtomicBool::new(false);
+    let run = |name: &str, fraction: f64| {
+        let mut o = options();
+        o.stages = vec![Stage::DepthSem];
+        o.epochs = Some(1);
+        o.predicted_labels = fraction;
+        let state = train(
+            &tmp.path().join(name),
+            Some(o),
+            TrainData::one(&data),
+            false,
+            &never,
+            &mut |_| {},
+        )
+        .unwrap();
+        state.history[0].train_loss
+    };
+    let ground_truth = run("gt", 0.0);
+    let predicted = run("pred", 1.0);
+    let predicted_again = run("pred-again", 1.0);
+    assert!(ground_truth.is_finite() && predicted.is_finite());
+    assert!(
+        (ground_truth - predicted).abs() > 1e-6 * ground_truth.abs(),
+        "the semantic branch saw the same labels: loss {ground_truth} both ways"
+    );
+    assert!(
+        (predicted - predicted_again).abs() <= 1e-6 * (1.0 + predicted.abs()),
+        "predicted-label training is not reproducible: {predicted} vs {predicted_again}"
+    );
+}
+
 #[test]
 fn a_killed_run_resumes_from_its_last_checkpoint_with_the_same_history() {
     let tmp = tempfile::tempdir().unwrap();

@@ -68,6 +68,12 @@ pub struct TrainArgs {
     /// noise or JPEG effects of real photos).
     #[arg(long)]
     no_camera_effects: bool,
+    /// Fraction (0–1) of depth-sem / depth-ft samples whose semantic-branch input is the labels
+    /// the model's own SegNet predicts in IterNet's first iteration, instead of the ground truth,
+    /// so the branch learns to use the labels it gets at test time (0: ground truth only, the
+    /// paper's schedule).
+    #[arg(long, default_value_t = 0.0)]
+    predicted_labels: f64,
     /// Continue the run in --out from its last checkpoint (options come from its state.json).
     #[arg(long)]
     resume: bool,
@@ -90,6 +96,12 @@ pub fn run(args: TrainArgs) -> Result<()> {
     options.seed = args.seed;
     options.init = args.init.clone();
     options.camera_effects = !args.no_camera_effects;
+    anyhow::ensure!(
+        (0.0..=1.0).contains(&args.predicted_labels),
+        "--predicted-labels {} is not a fraction between 0 and 1",
+        args.predicted_labels
+    );
+    options.predicted_labels = args.predicted_labels;
     options.depth_loss = train::DepthLoss::parse(&args.depth_loss)
         .map_err(|e| anyhow::anyhow!("--depth-loss: {e}"))?;
     let cancel = AtomicBool::new(false);
