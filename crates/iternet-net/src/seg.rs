@@ -13,8 +13,8 @@
 
 use burn::module::Module;
 use burn::nn::conv::Conv2d;
-use burn::nn::{BiLstm, BiLstmConfig};
-use burn::tensor::activation::relu;
+use burn::nn::{BiLstm, BiLstmConfig, Linear, Lstm};
+use burn::tensor::activation::{relu, sigmoid};
 use burn::tensor::{Device, Tensor};
 
 use crate::blocks::{ConvStage, conv_same, conv1x1, pool, resize_bilinear};
@@ -40,15 +40,135 @@ fn scan(lstm: &BiLstm, x: Tensor<4>, vertical: bool) -> Tensor<4> {
     let [b, c, h, w] = x.dims();
     if vertical {
         let seq = x.permute([0, 3, 2, 1]).reshape([b * w, h, c]);
-        let (out, _) = lstm.forward(seq, None);
+        let out = bilstm(lstm, seq);
         let d = out.dims()[2];
         out.reshape([b, w, h, d]).permute([0, 3, 2, 1])
     } else {
         let seq = x.permute([0, 2, 3, 1]).reshape([b * h, w, c]);
-        let (out, _) = lstm.forward(seq, None);
+        let out = bilstm(lstm, seq);
         let d = out.dims()[2];
         out.reshape([b, h, w, d]).permute([0, 3, 1, 2])
     }
+}
+
+/// `BiLstm::forward` of a batch-first `[N, T, C]` sequence from a zero state: `[N, T, 2H]`
+/// (forward direction's hidden states, then the reverse direction's).
+///
+/// The same LSTM equations with the same weights, arranged for the CPU: the input projections
+/// of all four gates and all T steps are one matrix product, each step multiplies the hidden
+/// state by the four gates' stacked hidden weights once, and the states are stacked at the end
+/// (burn's loop does eight small products per step and writes every step into the output with
+/// a full-tensor `slice_assign`). LSTMs configured otherwise than SegNet's (other activations,
+/// coupled gates, clipping, sequence-first) run through burn's own forward.
+pub fn bilstm(lstm: &BiLstm, seq: Tensor<3>) -> Tensor<3> {
+    match (lstm_gates(&lstm.forward), lstm_gates(&lstm.reverse)) {
+        (Some(fwd), Some(rev)) if lstm.batch_first => Tensor::cat(
+            vec![
+                run_lstm(&fwd, seq.clone(), lstm.forward.reverse),
+                run_lstm(&rev, seq, true),
+            ],
+            2,
+        ),
+        _ => lstm.forward(seq, None).0,
+    }
+}
+
+/// One direction's weights stacked gate by gate (input, forget, output, cell):
+/// input weights `[C, 4H]`, hidden weights `[H, 4H]`, the two biases summed `[4H]`.
+struct StackedGates {
+    input: Tensor<2>,
+    hidden: Tensor<2>,
+    bias: Tensor<1>,
+    d_hidden: usize,
+}
+
+fn lstm_gates(lstm: &Lstm) -> Option<StackedGates> {
+    use burn::nn::activation::Activation;
+    let standard = matches!(lstm.gate_activation, Activation::Sigmoid(_))
+        && matches!(lstm.cell_activation, Activation::Tanh(_))
+        && matches!(lstm.hidden_activation, Activation::Tanh(_))
+        && !lstm.input_forget
+        && lstm.clip.is_none()
+        && lstm.batch_first;
+    if !standard {
+        return None;
+    }
+    let gates = [
+        &lstm.input_gate,
+        lstm.forget_gate.as_ref()?,
+        &lstm.output_gate,
+        &lstm.cell_gate,
+    ];
+    let bias_of = |l: &Linear| {
+        l.bias
+            .as_ref()
+            .map(|b| b.val())
+            .unwrap_or_else(|| Tensor::zeros([l.weight.dims()[1]], &l.weight.device()))
+    };
+    Some(StackedGates {
+        input: Tensor::cat(
+            gates
+                .iter()
+                .map(|g| g.input_transform.weight.val())
+                .collect(),
+            1,
+        ),
+        hidden: Tensor::cat(
+            gates
+                .iter()
+                .map(|g| g.hidden_transform.weight.val())
+                .collect(),
+            1,
+        ),
+        bias: Tensor::cat(
+            gates
+                .iter()
+                .map(|g| bias_of(&g.input_transform) + bias_of(&g.hidden_transform))
+                .collect(),
+            0,
+        ),
+        d_hidden: lstm.d_hidden,
+    })
+}
+
+/// The LSTM recurrence over `[N, T, C]` (backwards in time if `reverse`): `[N, T, H]`.
+fn run_lstm(g: &StackedGates, seq: Tensor<3>, reverse: bool) -> Tensor<3> {
+    let [n, t, c] = seq.dims();
+    let hd = g.d_hidden;
+    let device = seq.device();
+    let projected = (seq.reshape([n * t, c]).matmul(g.input.clone())
+        + g.bias.clone().unsqueeze_dim(0))
+    .reshape([n, t, 4 * hd]);
+    let mut hidden = Tensor::<2>::zeros([n, hd], &device);
+    let mut cell = Tensor::<2>::zeros([n, hd], &device);
+    let mut states: Vec<Option<Tensor<2>>> = vec![None; t];
+    let steps: Vec<usize> = if reverse {
+        (0..t).rev().collect()
+    } else {
+        (0..t).collect()
+    };
+    for step in steps {
+        let z = projected
+            .clone()
+            .slice([0..n, step..step + 1, 0..4 * hd])
+            .reshape([n, 4 * hd])
+            + hidden.matmul(g.hidden.clone());
+        let gate = |k: usize| z.clone().slice([0..n, k * hd..(k + 1) * hd]);
+        let input = sigmoid(gate(0));
+        let forget = sigmoid(gate(1));
+        let output = sigmoid(gate(2));
+        let candidate = gate(3).tanh();
+        cell = forget * cell + input * candidate;
+        hidden = output * cell.clone().tanh();
+        states[step] = Some(hidden.clone());
+    }
+    Tensor::stack(
+        states
+            .into_iter()
+            .map(|s| s.expect("every step ran"))
+            .collect(),
+        1,
+    )
 }
 
 impl SegNet {
@@ -145,5 +265,64 @@ impl SegNet {
             scores = scores + conv_module(head, fused.clone());
         }
         resize_bilinear(scores, [h, w])
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::tensor::TensorData;
+
+    /// The fused-step BiLSTM gives burn's `BiLstm::forward` values and parameter / input
+    /// gradients (a loss weighting every output differently).
+    #[test]
+    fn bilstm_matches_burn_forward_and_backward() {
+        let device = Device::flex().autodiff();
+        let lstm = BiLstmConfig::new(5, 4, true).init(&device);
+        let [n, t, c] = [3, 7, 5];
+        let values = |count: usize, seed: u32| -> Vec<f32> {
+            (0..count)
+                .map(|i| {
+                    (((i as u32).wrapping_mul(2_654_435_761) ^ seed) % 1000) as f32 / 500.0 - 1.0
+                })
+                .collect()
+        };
+        let x = Tensor::<3>::from_data(TensorData::new(values(n * t * c, 7), [n, t, c]), &device)
+            .require_grad();
+        let ours = bilstm(&lstm, x.clone());
+        let theirs = lstm.forward(x.clone(), None).0;
+        assert_eq!(ours.dims(), [n, t, 8]);
+        let diff: f32 = (ours.clone() - theirs.clone()).abs().max().into_scalar();
+        assert!(diff < 1e-5, "forward differs by {diff}");
+        let weights =
+            Tensor::<3>::from_data(TensorData::new(values(n * t * 8, 3), [n, t, 8]), &device);
+        let g_ours = (ours * weights.clone()).sum().backward();
+        let g_theirs = (theirs * weights).sum().backward();
+        let close = |a: Tensor<2>, b: Tensor<2>, what: &str| {
+            let d: f32 = (a - b).abs().max().into_scalar();
+            assert!(d < 1e-4, "{what} gradient differs by {d}");
+        };
+        let dx: f32 = (x.grad(&g_ours).unwrap() - x.grad(&g_theirs).unwrap())
+            .abs()
+            .max()
+            .into_scalar();
+        assert!(dx < 1e-4, "input gradient differs by {dx}");
+        for (name, dir) in [("forward", &lstm.forward), ("reverse", &lstm.reverse)] {
+            for (gate, g) in [
+                ("input", &dir.input_gate),
+                ("forget", dir.forget_gate.as_ref().unwrap()),
+                ("output", &dir.output_gate),
+                ("cell", &dir.cell_gate),
+            ] {
+                for (part, l) in [("x", &g.input_transform), ("h", &g.hidden_transform)] {
+                    let w = l.weight.val();
+                    close(
+                        w.grad(&g_ours).unwrap(),
+                        w.grad(&g_theirs).unwrap(),
+                        &format!("{name} {gate} {part} weight"),
+                    );
+                }
+            }
+        }
     }
 }
