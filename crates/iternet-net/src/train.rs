@@ -594,8 +594,8 @@ fn add_predicted_labels(model: &IterNet, samples: &mut [Sample]) -> Result<(), N
     let [sh, sw] = model.config.seg_size;
     for chunk in samples.chunks_mut(8) {
         let depths = first_iteration_depth(model, chunk, &device);
-        let hhas = hha_at(chunk, &depths, model.config.depth_size)?;
-        let hhas: Vec<_> = hhas.iter().map(|x| x.resized(sw, sh)).collect();
+        // As `IterNet::infer`: HHA of the depth resized to SegNet's input size.
+        let hhas = hha_at(chunk, &depths, model.config.seg_size)?;
         let rgb: Vec<_> = chunk.iter().map(|s| s.rgb.resized(sw, sh)).collect();
         let scores = model.seg.forward(
             tensors::normalise_rgb(&rgb.iter().collect::<Vec<_>>(), &device),
