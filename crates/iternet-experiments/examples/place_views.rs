@@ -4,7 +4,13 @@
 //!
 //! `cargo run --release -p iternet-experiments --example place_views -- DATASET pred:DIR`
 //! (or `gt` / `corrupt` for the depth). Settings from the environment: `DEPTH_SIGMA`, `ADAPT`,
-//! `CONTRAST`, `RATIO`, `MIN_INLIERS`, `UPSAMPLE_BELOW`, `PNP_PX`, `MAX_FEATURES`, `ROT_DIS`.
+//! `REFINE_ITERS` (0: the spanning tree's poses unrefined), `CONTRAST`, `RATIO`, `MIN_INLIERS`,
+//! `UPSAMPLE_BELOW`, `PNP_PX`, `MAX_FEATURES`, `ROT_DIS`; the Manhattan-frame parts:
+//! `NO_STRUCTURE=1` (no structure path), `STRUCT_MIN`, `STRUCT_LOOSE`, `STRUCT_MARGIN`,
+//! `STRUCT_SIGMA`, `STRUCT_EDIS`, `NO_PRIOR=1` (no rotation priors), `PRIOR_SIGMA`,
+//! `PRIOR_GATE`. The last line also counts the views within 5° / 10 cm after scaling each
+//! scene's translations by the factor that fits them best to the truth (what the network's
+//! global depth scale costs).
 //! `FULL=1` runs the whole pipeline (placement, guarded polish, fusion) and prints each view's
 //! feature pose, ICP candidate and guard decision; `INIT_GLOBAL=1` adds the FPFH initialiser;
 //! `PLANE=true|false` switches the 7D point-to-plane polish.
@@ -29,6 +35,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut cfg = PlaceConfig::default();
     cfg.refine.depth_sigma = env("DEPTH_SIGMA", cfg.refine.depth_sigma);
     cfg.refine.adapt_depth_sigma = env("ADAPT", cfg.refine.adapt_depth_sigma);
+    cfg.refine.max_iterations = env("REFINE_ITERS", cfg.refine.max_iterations);
     cfg.features.contrast_threshold = env("CONTRAST", cfg.features.contrast_threshold);
     cfg.features.ratio = env("RATIO", cfg.features.ratio);
     cfg.features.upsample_below_width = env("UPSAMPLE_BELOW", cfg.features.upsample_below_width);
@@ -37,7 +44,23 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     cfg.two_view.pnp_threshold_px = env("PNP_PX", cfg.two_view.pnp_threshold_px);
     cfg.two_view.max_rotation_disagreement_deg =
         env("ROT_DIS", cfg.two_view.max_rotation_disagreement_deg);
+    if let Some(st) = cfg.two_view.structure.as_mut() {
+        st.min_inliers = env("STRUCT_MIN", st.min_inliers);
+        st.loose_deg = env("STRUCT_LOOSE", st.loose_deg);
+        st.margin = env("STRUCT_MARGIN", st.margin);
+        st.rotation_sigma_deg = env("STRUCT_SIGMA", st.rotation_sigma_deg);
+        st.max_essential_disagreement_deg = env("STRUCT_EDIS", st.max_essential_disagreement_deg);
+    }
+    if std::env::var("NO_STRUCTURE").is_ok() {
+        cfg.two_view.structure = None;
+    }
+    if std::env::var("NO_PRIOR").is_ok() {
+        cfg.rotation_prior_sigma_deg = None;
+    }
+    cfg.rotation_prior_sigma_deg = cfg.rotation_prior_sigma_deg.map(|s| env("PRIOR_SIGMA", s));
+    cfg.rotation_prior_gate_deg = env("PRIOR_GATE", cfg.rotation_prior_gate_deg);
     let (mut ok, mut total) = (0, 0);
+    let mut scaled_ok = 0;
     let t = std::time::Instant::now();
     for scene in ds.scenes(None)? {
         let loaded = load_scene(&ds, &scene, &depth, &labels)?;
@@ -47,10 +70,38 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             continue;
         }
         let p = place_views(&loaded.images(), &cfg);
+        // The scene's translations scaled by the factor that fits them best to the truth: how
+        // many views the network's global depth scale alone costs.
+        let placed: Vec<(usize, iternet_core::Pose)> = p
+            .views
+            .iter()
+            .enumerate()
+            .skip(1)
+            .filter_map(|(v, fp)| fp.pose.map(|q| (v, q)))
+            .collect();
+        let (num, den) = placed.iter().fold((0.0, 0.0), |(a, b), (v, q)| {
+            let t = q.translation.vector;
+            (
+                a + t.dot(&truth[*v].translation.vector),
+                b + t.norm_squared(),
+            )
+        });
+        let s = if den > 0.0 { num / den } else { 1.0 };
+        for (v, q) in &placed {
+            let mut q = *q;
+            q.translation.vector *= s;
+            let (rot, tr) = pose_error(&q, &truth[*v]);
+            scaled_ok += usize::from(rot < 5.0 && tr < 0.1);
+        }
+        println!("{scene} best global scale {s:.3}");
         println!("{scene} depth prior σ {:.3}", p.depth_sigma);
         for r in &p.pairs {
+            let err = r.j_from_i.map(|p| {
+                let (a, b) = pose_error(&p, &(truth[r.j].inverse() * truth[r.i]));
+                format!("{a:.2}° {:.1} cm", b * 100.0)
+            });
             println!(
-                "{scene} pair {}-{}: {} matches, pnp {} E {:?} H {:?} dis {:.2?} {}",
+                "{scene} pair {}-{}: {} matches, pnp {} E {:?} H {:?} dis {:.2?} {} {} {:?}",
                 r.i,
                 r.j,
                 r.matches,
@@ -58,7 +109,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 r.essential_inliers,
                 r.homography_inliers,
                 r.rotation_disagreement_deg,
-                r.reason.clone().unwrap_or_else(|| "ok".into())
+                r.reason.clone().unwrap_or_else(|| "ok".into()),
+                if r.from_structure { "STRUCTURE" } else { "" },
+                err
             );
         }
         for (v, fp) in p.views.iter().enumerate().skip(1) {
@@ -87,7 +140,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         }
     }
     println!(
-        "placed within 5° / 10 cm: {ok}/{total} in {:.1} s",
+        "placed within 5° / 10 cm: {ok}/{total} in {:.1} s (with each scene's best global scale: {scaled_ok}/{total})",
         t.elapsed().as_secs_f64()
     );
     Ok(())

@@ -564,6 +564,10 @@ fn render_html(r: &Reconstruction, summary: &Summary, opts: &WriteOptions) -> St
                 } => format!(
                     "features: {inliers} PnP inliers to view {parent}, {observations} observations"
                 ),
+                iternet_views::scene::PlacedBy::Structure { parent, inliers } => format!(
+                    "room structure: rotation from vanishing points, {inliers} matches to view \
+                     {parent}"
+                ),
                 iternet_views::scene::PlacedBy::DepthRegistration {
                     fitness,
                     matches_agreeing,

@@ -9,6 +9,9 @@
 //! - [`twoview`]: per pair, PnP from each view's predicted depth (`kornia-3d`, AP3P + LM), the
 //!   5-point essential matrix as the rotation check and the homography for degeneracy, with
 //!   recorded acceptance rules.
+//! - [`lines`], [`manhattan`]: each photo's Manhattan frame from the vanishing points of its
+//!   line segments; for pairs too match-starved for full PnP, the rotation from two frames'
+//!   candidates and the translation from two matches; rotation priors for the refinement.
 //! - [`graph`]: the view graph over all pairs and its maximum spanning tree (initial poses).
 //! - [`refine`]: one joint refinement of all views — reprojection + robust depth residuals
 //!   with a per-view depth scale and shift as unknowns (hand-written: kornia's bundle
@@ -18,6 +21,8 @@
 //! The crate reads no files; it works on in-memory photos, depth maps and intrinsics.
 pub mod features;
 pub mod graph;
+pub mod lines;
+pub mod manhattan;
 pub mod place;
 pub mod refine;
 pub mod scene;

@@ -5,9 +5,12 @@
 
 use crate::features::{FeatureConfig, Features, extract, match_features};
 use crate::graph::{Edge, spanning_tree_poses};
+use crate::lines::{LineConfig, detect_segments, vanishing_frame};
+use crate::manhattan::{ManhattanConfig, ManhattanFrame, depth_down, relative_rotations};
 use crate::refine::{
-    DepthCorrection, Observation, RefineConfig, Track, depth_residual_spread, pose_covariance,
-    project, ray_point, refine, reprojection_errors, view_reprojection_errors,
+    DepthCorrection, Observation, RefineConfig, RotationPrior, Track, depth_residual_spread,
+    pose_covariance, project, ray_point, refine_with_rotation_priors, reprojection_errors,
+    view_reprojection_errors,
 };
 use crate::twoview::{PairGeometry, PairReport, TwoViewConfig, sample_depth, two_view};
 use iternet_core::{DepthMap, Intrinsics, LabelMap, Pose, RgbImage};
@@ -27,11 +30,34 @@ pub struct ViewImage<'a> {
 }
 
 /// Settings of [`place_views`].
-#[derive(Debug, Clone, PartialEq, Default)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct PlaceConfig {
     pub features: FeatureConfig,
+    /// Line segments and vanishing points of each photo (its Manhattan frame).
+    pub lines: LineConfig,
+    pub manhattan: ManhattanConfig,
+    /// σ (degrees) of the joint refinement's prior on each view's rotation from the Manhattan
+    /// frames of its photo and the first one; `None`: no prior.
+    pub rotation_prior_sigma_deg: Option<f64>,
+    /// A frame's rotation becomes a prior only within this angle (degrees) of the view's pose
+    /// from the view graph.
+    pub rotation_prior_gate_deg: f64,
     pub two_view: TwoViewConfig,
     pub refine: RefineConfig,
+}
+
+impl Default for PlaceConfig {
+    fn default() -> Self {
+        PlaceConfig {
+            features: FeatureConfig::default(),
+            lines: LineConfig::default(),
+            manhattan: ManhattanConfig::default(),
+            rotation_prior_sigma_deg: Some(1.0),
+            rotation_prior_gate_deg: 8.0,
+            two_view: TwoViewConfig::default(),
+            refine: RefineConfig::default(),
+        }
+    }
 }
 
 /// How one view was placed by the feature geometry.
@@ -39,6 +65,9 @@ pub struct PlaceConfig {
 pub struct FeaturePlacement {
     /// `T_first_from_view`; `None` when no verified pair connects it to view 0.
     pub pose: Option<Pose>,
+    /// Reached only over a pair whose rotation came from the Manhattan frames
+    /// ([`crate::manhattan::structure_pose`]): its pose is that pair's, not refined.
+    pub by_structure: bool,
     pub correction: DepthCorrection,
     /// The spanning-tree parent and the inliers of that edge.
     pub parent: Option<usize>,
@@ -265,47 +294,96 @@ pub fn place_views(views: &[ViewImage<'_>], cfg: &PlaceConfig) -> Placement {
             })
         })
         .collect();
+    // Each view's Manhattan frame from its vanishing points, gravity's sign from its depth.
+    let frames: Vec<Option<ManhattanFrame>> =
+        if cfg.two_view.structure.is_some() || cfg.rotation_prior_sigma_deg.is_some() {
+            views
+                .par_iter()
+                .map(|v| {
+                    let segments = detect_segments(v.rgb, &cfg.lines);
+                    let down = depth_down(v.depth, &v.intrinsics, &cfg.manhattan);
+                    vanishing_frame(&segments, &v.intrinsics, down, &cfg.lines)
+                })
+                .collect()
+        } else {
+            vec![None; n]
+        };
     let seconds_features = t.elapsed().as_secs_f64();
     let t = Instant::now();
     let pair_ids: Vec<(usize, usize)> = (0..n)
         .flat_map(|i| (i + 1..n).map(move |j| (i, j)))
         .collect();
-    let (pairs, raw): (Vec<PairGeometry>, Vec<PairMatches>) = pair_ids
+    // First pass: full PnP only. The structure path (rotation from the Manhattan frames)
+    // then runs only on the match-starved pairs of views that pass left unconnected to view 0,
+    // so it can add views but not disturb those the features placed.
+    let feature_only = TwoViewConfig {
+        structure: None,
+        ..cfg.two_view.clone()
+    };
+    let geometry = |i: usize, j: usize, m: &[(usize, usize)], tv: &TwoViewConfig| {
+        two_view(
+            (i, j),
+            &features[i],
+            &features[j],
+            &views[i].intrinsics,
+            &views[j].intrinsics,
+            views[i].depth,
+            views[j].depth,
+            (frames[i].as_ref(), frames[j].as_ref()),
+            m,
+            tv,
+        )
+    };
+    let (mut pairs, raw): (Vec<PairGeometry>, Vec<PairMatches>) = pair_ids
         .par_iter()
         .map(|&(i, j)| {
             let labels = views[i].labels.zip(views[j].labels);
             let m = match_features(&features[i], &features[j], labels, &cfg.features);
-            let g = two_view(
-                (i, j),
-                &features[i],
-                &features[j],
-                &views[i].intrinsics,
-                &views[j].intrinsics,
-                views[i].depth,
-                views[j].depth,
-                &m,
-                &cfg.two_view,
-            );
+            let g = geometry(i, j, &m, &feature_only);
             (g, PairMatches { i, j, matches: m })
         })
         .unzip();
+    let edges_of = |pairs: &[PairGeometry]| -> Vec<Edge> {
+        pairs
+            .iter()
+            .filter_map(|p| {
+                p.j_from_i.map(|pose| Edge {
+                    i: p.report.i,
+                    j: p.report.j,
+                    j_from_i: pose,
+                    weight: p.report.pnp_inliers as f64,
+                })
+            })
+            .collect()
+    };
+    let (mut initial, mut links) = spanning_tree_poses(n, &edges_of(&pairs));
+    let first_reached: Vec<bool> = initial.iter().map(Option::is_some).collect();
+    if cfg.two_view.structure.is_some() && initial.iter().any(Option::is_none) {
+        let retry: Vec<usize> = (0..pairs.len())
+            .filter(|&q| {
+                let r = &pairs[q].report;
+                !r.accepted && (initial[r.i].is_none() || initial[r.j].is_none())
+            })
+            .collect();
+        let redone: Vec<(usize, PairGeometry)> = retry
+            .par_iter()
+            .map(|&q| {
+                let (i, j) = (raw[q].i, raw[q].j);
+                (q, geometry(i, j, &raw[q].matches, &cfg.two_view))
+            })
+            .collect();
+        for (q, g) in redone {
+            pairs[q] = g;
+        }
+        (initial, links) = spanning_tree_poses(n, &edges_of(&pairs));
+    }
     for p in &pairs {
         tracing::debug!("pair {:?}", p.report);
     }
-    let edges: Vec<Edge> = pairs
-        .iter()
-        .filter_map(|p| {
-            p.j_from_i.map(|pose| Edge {
-                i: p.report.i,
-                j: p.report.j,
-                j_from_i: pose,
-                weight: p.report.pnp_inliers as f64,
-            })
-        })
-        .collect();
-    let (initial, links) = spanning_tree_poses(n, &edges);
-    // Only views the tree reached are refined; the others keep no pose.
-    let reached: Vec<usize> = (0..n).filter(|&v| initial[v].is_some()).collect();
+    // Only views the first pass reached are refined; the others keep no pose, or the pose
+    // of their structure edge: measured on the generated wide rooms, the joint refinement
+    // turned a structure pair's 0.33° / 7 cm into 6.1° / 39 cm from its 19 observations.
+    let reached: Vec<usize> = (0..n).filter(|&v| first_reached[v]).collect();
     let mut index_of = vec![usize::MAX; n];
     for (k, &v) in reached.iter().enumerate() {
         index_of[v] = k;
@@ -336,7 +414,39 @@ pub fn place_views(views: &[ViewImage<'_>], cfg: &PlaceConfig) -> Placement {
         .iter()
         .map(|&v| initial[v].expect("reached"))
         .collect();
-    let mut result = refine(&sub_tracks, &sub_k, &sub_init, &cfg.refine);
+    // Rotation priors from the Manhattan frames: each view's candidate nearest its tree pose
+    // (when within `prior_gate_deg` of it: else the frame or the pose is wrong).
+    let priors: Vec<Option<RotationPrior>> = reached
+        .iter()
+        .map(|&v| {
+            let sigma = cfg.rotation_prior_sigma_deg?;
+            let (Some(fv), Some(f0), Some(init)) =
+                (frames[v].as_ref(), frames[0].as_ref(), initial[v])
+            else {
+                return None;
+            };
+            if v == 0 {
+                return None;
+            }
+            let best = relative_rotations(fv, f0)
+                .into_iter()
+                .map(|r| nalgebra::UnitQuaternion::from_rotation_matrix(&r))
+                .min_by(|a, b| {
+                    a.angle_to(&init.rotation)
+                        .total_cmp(&b.angle_to(&init.rotation))
+                })?;
+            (best.angle_to(&init.rotation).to_degrees() <= cfg.rotation_prior_gate_deg).then_some(
+                RotationPrior {
+                    rotation: best,
+                    sigma: sigma.to_radians(),
+                },
+            )
+        })
+        .collect();
+    let refine = |tracks: &[Track], init: &[Pose], rc: &RefineConfig| {
+        refine_with_rotation_priors(tracks, &sub_k, init, &priors, rc)
+    };
+    let mut result = refine(&sub_tracks, &sub_init, &cfg.refine);
     // Drop observations far off after the first pass and refine again.
     // Two thirds of the PnP gate, scaled with the width like it (4 px at 640 px by default).
     let width_scale = views.iter().map(|v| v.rgb.width).max().unwrap_or(640) as f64 / 640.0;
@@ -363,7 +473,7 @@ pub fn place_views(views: &[ViewImage<'_>], cfg: &PlaceConfig) -> Placement {
         })
         .collect();
     if cleaned.len() < sub_tracks.len() && !cleaned.is_empty() {
-        result = refine(&cleaned, &sub_k, &result.poses, &cfg.refine);
+        result = refine(&cleaned, &result.poses, &cfg.refine);
     }
     let tracks = if cleaned.is_empty() {
         sub_tracks
@@ -380,7 +490,7 @@ pub fn place_views(views: &[ViewImage<'_>], cfg: &PlaceConfig) -> Placement {
                 depth_sigma: sigma,
                 ..cfg.refine.clone()
             };
-            result = refine(&tracks, &sub_k, &result.poses, &adapted);
+            result = refine(&tracks, &result.poses, &adapted);
             depth_sigma = sigma;
         }
     }
@@ -396,12 +506,36 @@ pub fn place_views(views: &[ViewImage<'_>], cfg: &PlaceConfig) -> Placement {
     );
     tracing::debug!("depth prior σ {depth_sigma:.3} (log depth)");
     let errors = reprojection_errors(&tracks, &result.track_depths, &result.poses, &sub_k);
+    // Views placed by structure edges: their tree pose relative to their parent, chained onto
+    // the parent's refined pose (parents first).
+    let mut final_pose: Vec<Option<Pose>> = (0..n)
+        .map(|v| (index_of[v] != usize::MAX).then(|| result.poses[index_of[v]]))
+        .collect();
+    loop {
+        let mut changed = false;
+        for v in 0..n {
+            if final_pose[v].is_some() || initial[v].is_none() {
+                continue;
+            }
+            let Some(link) = links[v] else { continue };
+            if let (Some(parent), Some(init_parent), Some(init_v)) =
+                (final_pose[link.parent], initial[link.parent], initial[v])
+            {
+                final_pose[v] = Some(parent * init_parent.inverse() * init_v);
+                changed = true;
+            }
+        }
+        if !changed {
+            break;
+        }
+    }
     let views_out = (0..n)
         .map(|v| {
             let k = index_of[v];
             let placed = k != usize::MAX;
             FeaturePlacement {
-                pose: placed.then(|| result.poses[k]),
+                pose: final_pose[v],
+                by_structure: !placed && final_pose[v].is_some(),
                 correction: if placed {
                     result.corrections[k]
                 } else {

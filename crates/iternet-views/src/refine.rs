@@ -299,6 +299,36 @@ struct State {
     /// Median predicted depth of each view's observations (m): the scale of its shift
     /// prior and of the gauge.
     median_depth: Vec<f64>,
+    /// Per view, an optional prior on its rotation `R_first_from_view` ([`RotationPrior`]).
+    rotation_priors: Vec<Option<RotationPrior>>,
+}
+
+/// A prior on one view's rotation (`R_first_from_view`), e.g. from the Manhattan frames of
+/// its photo and the first one ([`crate::manhattan`]): residual `log(R̂⁻¹ R) / σ`, Huber at
+/// [`RotationPrior::HUBER`] σ so that a wrong frame pulls with bounded force.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RotationPrior {
+    pub rotation: nalgebra::UnitQuaternion<f64>,
+    /// σ (radians).
+    pub sigma: f64,
+}
+
+impl RotationPrior {
+    pub const HUBER: f64 = 2.0;
+
+    fn residual(&self, pose: &Pose) -> Vector3<f64> {
+        (self.rotation.inverse() * pose.rotation).scaled_axis() / self.sigma
+    }
+}
+
+fn rotation_prior_cost(s: &State) -> f64 {
+    s.rotation_priors
+        .iter()
+        .zip(&s.poses)
+        .filter_map(|(p, pose)| {
+            p.map(|p| huber_cost(p.residual(pose).norm(), RotationPrior::HUBER))
+        })
+        .sum()
 }
 
 fn perturb(pose: &Pose, d: &[f64]) -> Pose {
@@ -391,7 +421,7 @@ fn total_cost(tracks: &[Track], k: &[Intrinsics], s: &State, cfg: &RefineConfig)
             c += huber_cost(res[2].abs(), cfg.depth_huber);
         }
     }
-    c + prior_cost(s, cfg)
+    c + prior_cost(s, cfg) + rotation_prior_cost(s)
 }
 
 /// Gauge and priors. The gauge keeps the scene's metric scale that of the predicted depth
@@ -623,6 +653,29 @@ fn normal_equations(
             }
         }
     }
+    // Rotation priors: numeric Jacobians over the view's six pose parameters.
+    for v in 1..n {
+        let (Some(prior), Some(off)) = (s.rotation_priors[v], lay.pose(v)) else {
+            continue;
+        };
+        let r0 = prior.residual(&s.poses[v]);
+        let w = huber_weight(r0.norm(), RotationPrior::HUBER);
+        let mut jac = nalgebra::Matrix3x6::<f64>::zeros();
+        for q in 0..6 {
+            let mut dp = [0.0; 6];
+            dp[q] = H;
+            let plus = prior.residual(&perturb(&s.poses[v], &dp));
+            dp[q] = -H;
+            let minus = prior.residual(&perturb(&s.poses[v], &dp));
+            jac.set_column(q, &((plus - minus) / (2.0 * H)));
+        }
+        for a in 0..6 {
+            gc[off + a] += w * jac.column(a).dot(&r0);
+            for c in 0..6 {
+                hcc[(off + a, off + c)] += w * jac.column(a).dot(&jac.column(c));
+            }
+        }
+    }
     NormalEquations {
         hcc,
         gc,
@@ -676,6 +729,7 @@ pub fn pose_covariance(
         b: result.corrections.iter().map(|c| c.shift).collect(),
         rho: result.track_depths.iter().map(|d| d.ln()).collect(),
         median_depth: median_depths(&tracks, n),
+        rotation_priors: vec![None; n],
     };
     let ne = normal_equations(&tracks, intrinsics, &s, &lay, cfg);
     let mut schur = ne.hcc.clone();
@@ -703,6 +757,17 @@ pub fn refine(
     initial_poses: &[Pose],
     cfg: &RefineConfig,
 ) -> RefineResult {
+    refine_with_rotation_priors(tracks, intrinsics, initial_poses, &[], cfg)
+}
+
+/// [`refine`] with a prior on the rotation of some views (`priors[v]`, missing = none).
+pub fn refine_with_rotation_priors(
+    tracks: &[Track],
+    intrinsics: &[Intrinsics],
+    initial_poses: &[Pose],
+    priors: &[Option<RotationPrior>],
+    cfg: &RefineConfig,
+) -> RefineResult {
     let n = initial_poses.len();
     let tracks = usable_tracks(tracks);
     let lay = Layout { n };
@@ -716,6 +781,7 @@ pub fn refine(
             .map(|t| t.reference.depth.unwrap_or(1.0).ln())
             .collect(),
         median_depth: median_depths(&tracks, n),
+        rotation_priors: (0..n).map(|v| priors.get(v).copied().flatten()).collect(),
     };
     let initial_cost = total_cost(&tracks, intrinsics, &s, cfg);
     let mut cost = initial_cost;
@@ -869,6 +935,7 @@ mod tests {
     use super::testing::scene;
     use super::*;
     use iternet_geometry::rigid::pose_error;
+    use nalgebra::UnitQuaternion;
 
     #[test]
     fn recovers_poses_and_depth_corrections() {
@@ -944,5 +1011,60 @@ mod tests {
             let d2 = move_mahalanobis(&r.poses[v], &cov, &slide).unwrap();
             assert!(d2 > 100.0, "view {v}: slide at d² {d2}");
         }
+    }
+
+    /// A view seen by few tracks with monocular-like depth (10 % noise): the joint refinement
+    /// alone lets its rotation slide; a correct rotation prior holds it, and a wrong one (10°
+    /// off) pulls with bounded force (Huber), not all the way.
+    #[test]
+    fn a_rotation_prior_holds_a_weakly_observed_view() {
+        let (mut tracks, k, truth) = scene(&[(1.0, 0.0); 3], 0.1);
+        let mut kept = 0;
+        let mut rng = iternet_geometry::SplitMix64::new(5);
+        for t in &mut tracks {
+            t.others.retain(|o| {
+                o.view != 2 || {
+                    kept += 1;
+                    kept <= 10
+                }
+            });
+            // Keypoints of a noisy photo: ±2 px.
+            for o in t.others.iter_mut().filter(|o| o.view == 2) {
+                o.pixel[0] += 4.0 * (rng.unit() - 0.5);
+                o.pixel[1] += 4.0 * (rng.unit() - 0.5);
+            }
+        }
+        tracks.retain(|t| !t.others.is_empty());
+        let start = truth.clone();
+        let cfg = RefineConfig::default();
+        let free = refine(&tracks, &k, &start, &cfg);
+        let prior = |r: UnitQuaternion<f64>| {
+            let mut p = vec![None; 3];
+            p[2] = Some(RotationPrior {
+                rotation: r,
+                sigma: 1f64.to_radians(),
+            });
+            p
+        };
+        let held =
+            refine_with_rotation_priors(&tracks, &k, &start, &prior(truth[2].rotation), &cfg);
+        let wrong =
+            truth[2].rotation * UnitQuaternion::from_euler_angles(0.0, 10f64.to_radians(), 0.0);
+        let pulled = refine_with_rotation_priors(&tracks, &k, &start, &prior(wrong), &cfg);
+        let err = |r: &RefineResult| pose_error(&r.poses[2], &truth[2]).0;
+        eprintln!(
+            "free {:.3}° held {:.3}° wrong prior {:.3}°",
+            err(&free),
+            err(&held),
+            err(&pulled)
+        );
+        // Measured: free 0.91°, held 0.66°, wrong prior 2.34°.
+        assert!(
+            err(&held) < 0.8 * err(&free),
+            "{} vs {}",
+            err(&held),
+            err(&free)
+        );
+        assert!(err(&pulled) < 4.0, "{}", err(&pulled));
     }
 }

@@ -183,6 +183,12 @@ pub enum PlacedBy {
         inliers: usize,
         observations: usize,
     },
+    /// Over a match-starved pair whose rotation came from the two views' Manhattan frames
+    /// (vanishing points) and translation from `inliers` matches to view `parent`.
+    Structure {
+        parent: usize,
+        inliers: usize,
+    },
     /// No verified feature geometry: depth-only registration (FPFH + RANSAC, 7D ICP), with
     /// the descriptor matches that agree with it out of those it has to the placed views.
     DepthRegistration {
@@ -473,7 +479,14 @@ pub fn place_and_fuse(
         };
         let started = Instant::now();
         let target = Target::for_config(&fused, reg.method, &reg.icp);
-        let (pose, global, placed_by, polish, confidence) = if let Some(feature_pose) = poses[v] {
+        let (pose, global, placed_by, polish, confidence) = if fp.by_structure {
+            // Few matches and no covariance to guard an ICP move by: the pair's pose stands.
+            let placed_by = PlacedBy::Structure {
+                parent: fp.parent.unwrap_or(0),
+                inliers: fp.parent_inliers,
+            };
+            (poses[v], None, placed_by, None, "low")
+        } else if let Some(feature_pose) = poses[v] {
             let mut pose = feature_pose;
             let mut polish = None;
             let mut global = None;
@@ -596,6 +609,7 @@ mod tests {
         let views = (0..3)
             .map(|v| FeaturePlacement {
                 pose: Some(r.poses[v]),
+                by_structure: false,
                 correction: r.corrections[v],
                 parent: (v > 0).then_some(0),
                 parent_inliers: 100,

@@ -4,6 +4,7 @@
 //! estimators from `kornia-3d`. Every decision is recorded in a [`PairReport`].
 
 use crate::features::Features;
+use crate::manhattan::{ManhattanFrame, StructureConfig, structure_pose};
 use iternet_core::{DepthMap, Intrinsics, Pose, is_valid_depth};
 use kornia_3d::pnp::{
     LMRefineParams, PnPMethod, RansacParams as PnpRansacParams, refine_pose_lm, solve_pnp_ransac,
@@ -40,6 +41,10 @@ pub struct TwoViewConfig {
     /// Homography inliers above this fraction of E's mark a planar / pure-rotation pair
     /// (COLMAP's rule), where E's rotation check is skipped.
     pub homography_ratio: f64,
+    /// A pair that full PnP cannot verify is tried with its rotation from the two views'
+    /// Manhattan frames ([`crate::manhattan::structure_pose`]) when both have one; `None`
+    /// switches it off.
+    pub structure: Option<StructureConfig>,
     pub seed: u64,
 }
 
@@ -55,6 +60,7 @@ impl Default for TwoViewConfig {
             min_inlier_ratio: 0.15,
             max_rotation_disagreement_deg: 5.0,
             homography_ratio: 0.8,
+            structure: Some(StructureConfig::default()),
             seed: 0,
         }
     }
@@ -77,8 +83,15 @@ pub struct PairReport {
     /// Planar or pure-rotation pair (homography explains the matches).
     pub degenerate: bool,
     pub accepted: bool,
+    /// The pose's rotation came from the Manhattan frames (vanishing points), the pair having
+    /// failed full PnP ([`crate::manhattan::structure_pose`]).
+    pub from_structure: bool,
+    /// Verified matches of the best other rotation candidate, when the structure path ran.
+    pub structure_runner_up: Option<usize>,
     /// Why it was rejected, when it was.
     pub reason: Option<String>,
+    /// The accepted `T_j_from_i`.
+    pub j_from_i: Option<Pose>,
 }
 
 /// A pair's result: the report, `T_j_from_i` and the verified matches (keypoint indices).
@@ -147,6 +160,102 @@ fn pose_from_rt(r: [f64; 9], t: [f64; 3]) -> Pose {
     )
 }
 
+/// Matches of one PnP direction: 3-D points from the source view's depth at its keypoints,
+/// pixels of the destination view, and the match each came from.
+pub struct Correspondences {
+    pub world: Vec<Vec3AF32>,
+    pub image: Vec<Vec2F32>,
+    pub index: Vec<usize>,
+}
+
+impl Correspondences {
+    pub fn new(
+        matches: &[(usize, usize)],
+        src: (&Features, &DepthMap, &Intrinsics),
+        dst: &Features,
+    ) -> Self {
+        let mut c = Correspondences {
+            world: Vec::new(),
+            image: Vec::new(),
+            index: Vec::new(),
+        };
+        for (m, &(a, b)) in matches.iter().enumerate() {
+            let p = src.0.pixels[a];
+            let Some(z) = sample_depth(src.1, p) else {
+                continue;
+            };
+            let x = src.2.backproject(p[0], p[1], z);
+            c.world
+                .push(Vec3AF32::new(x[0] as f32, x[1] as f32, x[2] as f32));
+            let q = dst.pixels[b];
+            c.image.push(Vec2F32::new(q[0] as f32, q[1] as f32));
+            c.index.push(m);
+        }
+        c
+    }
+
+    pub fn len(&self) -> usize {
+        self.world.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.world.is_empty()
+    }
+
+    /// Correspondence indices that `pose` (`T_dst_from_src`) reprojects within `threshold`.
+    pub fn inliers(&self, k: &Intrinsics, pose: &Pose, threshold: f64) -> Vec<usize> {
+        (0..self.len())
+            .filter(|&q| {
+                let w = self.world[q];
+                let x = pose * nalgebra::Point3::new(w.x as f64, w.y as f64, w.z as f64);
+                k.project([x.x, x.y, x.z]).is_some_and(|p| {
+                    (p[0] - self.image[q].x as f64).hypot(p[1] - self.image[q].y as f64) < threshold
+                })
+            })
+            .collect()
+    }
+
+    /// Levenberg–Marquardt (Huber, `kornia-3d`) of the full pose on the correspondences
+    /// `subset`, from `pose`; the pose unchanged when LM fails.
+    pub fn refine(&self, k: &Intrinsics, pose: &Pose, subset: &[usize], scale: f64) -> Pose {
+        if subset.len() < 3 {
+            return *pose;
+        }
+        let (wi, ii): (Vec<Vec3AF32>, Vec<Vec2F32>) = subset
+            .iter()
+            .map(|&q| (self.world[q], self.image[q]))
+            .unzip();
+        let r = pose.rotation.to_rotation_matrix();
+        let m = r.matrix();
+        let rot = Mat3AF32::from_cols_array(&[
+            m[(0, 0)] as f32,
+            m[(1, 0)] as f32,
+            m[(2, 0)] as f32,
+            m[(0, 1)] as f32,
+            m[(1, 1)] as f32,
+            m[(2, 1)] as f32,
+            m[(0, 2)] as f32,
+            m[(1, 2)] as f32,
+            m[(2, 2)] as f32,
+        ]);
+        let t = pose.translation.vector;
+        let lm = LMRefineParams {
+            robust: RobustKernelKind::Huber,
+            robust_scale_sq: (2.0 * scale * scale) as f32,
+            ..LMRefineParams::default()
+        };
+        let tr = Vec3AF32::new(t.x as f32, t.y as f32, t.z as f32);
+        match refine_pose_lm(&wi, &ii, &k_f32(k), &rot, &tr, None, &lm) {
+            Ok(p) => {
+                let r: [f32; 9] = p.rotation.into();
+                let t = p.translation;
+                pose_from_rt(r.map(|v| v as f64), [t.x as f64, t.y as f64, t.z as f64])
+            }
+            Err(_) => *pose,
+        }
+    }
+}
+
 /// One PnP direction: 3-D points from `src` view's depth at its keypoints, pixels of `dst`.
 /// Returns `T_dst_from_src`, the inlier match indices.
 fn pnp(
@@ -156,24 +265,10 @@ fn pnp(
     cfg: &TwoViewConfig,
     scale: f64,
 ) -> Option<(Pose, Vec<usize>)> {
-    let mut world = Vec::new();
-    let mut image = Vec::new();
-    let mut index = Vec::new();
-    for (m, &(a, b)) in matches.iter().enumerate() {
-        let p = src.0.pixels[a];
-        let Some(z) = sample_depth(src.1, p) else {
-            continue;
-        };
-        let x = src.2.backproject(p[0], p[1], z);
-        world.push(Vec3AF32::new(x[0] as f32, x[1] as f32, x[2] as f32));
-        let q = dst.0.pixels[b];
-        image.push(Vec2F32::new(q[0] as f32, q[1] as f32));
-        index.push(m);
-    }
-    if world.len() < 6 {
+    let c = Correspondences::new(matches, src, dst.0);
+    if c.len() < 6 {
         return None;
     }
-    let k = k_f32(dst.1);
     let params = PnpRansacParams {
         max_iterations: cfg.pnp_iterations,
         reproj_threshold_px: (cfg.pnp_threshold_px * scale) as f32,
@@ -182,43 +277,106 @@ fn pnp(
         refine: true,
         sprt: None,
     };
-    let res = solve_pnp_ransac(&world, &image, &k, None, PnPMethod::AP3PDefault, &params).ok()?;
-    let (wi, ii): (Vec<Vec3AF32>, Vec<Vec2F32>) =
-        res.inliers.iter().map(|&q| (world[q], image[q])).unzip();
-    let lm = LMRefineParams {
-        robust: RobustKernelKind::Huber,
-        robust_scale_sq: (2.0 * scale * scale) as f32,
-        ..LMRefineParams::default()
-    };
-    let pose = refine_pose_lm(
-        &wi,
-        &ii,
-        &k,
-        &res.pose.rotation,
-        &res.pose.translation,
+    let res = solve_pnp_ransac(
+        &c.world,
+        &c.image,
+        &k_f32(dst.1),
         None,
-        &lm,
+        PnPMethod::AP3PDefault,
+        &params,
     )
-    .unwrap_or(res.pose);
-    let r: [f32; 9] = pose.rotation.into();
-    let t = pose.translation;
-    let pose = pose_from_rt(r.map(|v| v as f64), [t.x as f64, t.y as f64, t.z as f64]);
+    .ok()?;
+    let r: [f32; 9] = res.pose.rotation.into();
+    let t = res.pose.translation;
+    let ransac_pose = pose_from_rt(r.map(|v| v as f64), [t.x as f64, t.y as f64, t.z as f64]);
+    let pose = c.refine(dst.1, &ransac_pose, &res.inliers, scale);
     // Re-score the inliers under the refined pose.
-    let thr = cfg.pnp_threshold_px * scale;
-    let inliers = (0..world.len())
-        .filter(|&q| {
-            let x = pose
-                * nalgebra::Point3::new(world[q].x as f64, world[q].y as f64, world[q].z as f64);
-            dst.1
-                .project([x.x, x.y, x.z])
-                .is_some_and(|p| (p[0] - image[q].x as f64).hypot(p[1] - image[q].y as f64) < thr)
-        })
-        .map(|q| index[q])
+    let inliers = c
+        .inliers(dst.1, &pose, cfg.pnp_threshold_px * scale)
+        .into_iter()
+        .map(|q| c.index[q])
         .collect();
     Some((pose, inliers))
 }
 
-/// Estimates and verifies the geometry of views `i` and `j` from their matches.
+/// The pair's epipolar geometry from pixels alone: the 5-point essential matrix's rotations
+/// and the homography (planar / pure-rotation degeneracy, COLMAP's rule).
+pub struct EpipolarCheck {
+    pub essential_inliers: Option<usize>,
+    pub homography_inliers: Option<usize>,
+    pub degenerate: bool,
+    rotations: Vec<UnitQuaternion<f64>>,
+}
+
+impl EpipolarCheck {
+    pub fn new(
+        matches: &[(usize, usize)],
+        (fi, fj): (&Features, &Features),
+        (ki, kj): (&Intrinsics, &Intrinsics),
+        cfg: &TwoViewConfig,
+    ) -> Self {
+        let scale = ki.width.max(kj.width) as f64 / 640.0;
+        let x1: Vec<Vec2F64> = matches
+            .iter()
+            .map(|&(a, _)| Vec2F64::new(fi.pixels[a][0], fi.pixels[a][1]))
+            .collect();
+        let x2: Vec<Vec2F64> = matches
+            .iter()
+            .map(|&(_, b)| Vec2F64::new(fj.pixels[b][0], fj.pixels[b][1]))
+            .collect();
+        let e_params = TwoViewRansacParams {
+            max_iterations: cfg.essential_iterations,
+            threshold: cfg.essential_threshold_px * scale,
+            min_inliers: 8,
+            random_seed: Some(cfg.seed),
+            refit: false,
+        };
+        let h_params = TwoViewRansacParams {
+            max_iterations: 1000,
+            threshold: cfg.homography_threshold_px * scale,
+            min_inliers: 4,
+            random_seed: Some(cfg.seed),
+            refit: true,
+        };
+        let essential = ransac_essential_5pt(&x1, &x2, &k_f64(ki), &k_f64(kj), &e_params).ok();
+        let homography = ransac_homography(&x1, &x2, &h_params).ok();
+        let essential_inliers = essential.as_ref().map(|e| e.inlier_count);
+        let homography_inliers = homography.as_ref().map(|h| h.inlier_count);
+        let degenerate = match (essential_inliers, homography_inliers) {
+            (Some(e), Some(h)) => h as f64 > cfg.homography_ratio * e as f64,
+            _ => false,
+        };
+        let rotations = essential
+            .and_then(|e| decompose_essential(&e.model))
+            .map(|c| {
+                c.iter()
+                    .map(|(r, t)| {
+                        let r: [f64; 9] = (*r).into();
+                        pose_from_rt(r, [t.x, t.y, t.z]).rotation
+                    })
+                    .collect()
+            })
+            .unwrap_or_default();
+        EpipolarCheck {
+            essential_inliers,
+            homography_inliers,
+            degenerate,
+            rotations,
+        }
+    }
+
+    /// Angle (degrees) between `pose`'s rotation and the nearest of the essential matrix's.
+    pub fn disagreement(&self, pose: &Pose) -> Option<f64> {
+        self.rotations
+            .iter()
+            .map(|r| r.angle_to(&pose.rotation).to_degrees())
+            .reduce(f64::min)
+    }
+}
+
+/// Estimates and verifies the geometry of views `i` and `j` from their matches: full PnP
+/// checked by the essential matrix, else (when both views have a Manhattan frame) the
+/// structure path of [`crate::manhattan::structure_pose`].
 #[allow(clippy::too_many_arguments)]
 pub fn two_view(
     (i, j): (usize, usize),
@@ -228,8 +386,93 @@ pub fn two_view(
     kj: &Intrinsics,
     di: &DepthMap,
     dj: &DepthMap,
+    frames: (Option<&ManhattanFrame>, Option<&ManhattanFrame>),
     matches: &[(usize, usize)],
     cfg: &TwoViewConfig,
+) -> PairGeometry {
+    let mut epipolar = None;
+    let mut g = feature_two_view((i, j), fi, fj, ki, kj, di, dj, matches, cfg, &mut epipolar);
+    let (Some(structure), (Some(mi), Some(mj))) = (&cfg.structure, frames) else {
+        return g;
+    };
+    // Only a match-starved pair (too few PnP inliers): one that full PnP placed but the
+    // essential matrix contradicted keeps its verdict (measured on the generated narrow rooms,
+    // letting the structure path overrule those placed 1–2 fewer views of 54).
+    let needed = cfg
+        .min_inliers
+        .max((cfg.min_inlier_ratio * matches.len() as f64).ceil() as usize);
+    if g.report.accepted || matches.len() < structure.min_inliers || g.report.pnp_inliers >= needed
+    {
+        return g;
+    }
+    let scale = ki.width.max(kj.width) as f64 / 640.0;
+    let epipolar =
+        epipolar.get_or_insert_with(|| EpipolarCheck::new(matches, (fi, fj), (ki, kj), cfg));
+    let found = structure_pose(
+        matches,
+        (fi, fj),
+        (ki, kj),
+        (di, dj),
+        (mi, mj),
+        cfg.pnp_threshold_px * scale,
+        structure,
+    );
+    // The essential matrix vetoes a rotation it contradicts when it is well supported.
+    let veto = found.as_ref().and_then(|p| {
+        let d = epipolar.disagreement(&p.j_from_i)?;
+        (d > structure.max_essential_disagreement_deg
+            && !epipolar.degenerate
+            && epipolar
+                .essential_inliers
+                .is_some_and(|n| n >= structure.min_inliers))
+        .then_some(d)
+    });
+    g.report.essential_inliers = epipolar.essential_inliers;
+    g.report.homography_inliers = epipolar.homography_inliers;
+    g.report.degenerate = epipolar.degenerate;
+    match (found, veto) {
+        (Some(_), Some(d)) => {
+            if let Some(r) = &mut g.report.reason {
+                r.push_str(&format!(
+                    "; the Manhattan candidate's rotation and the essential matrix's disagree by {d:.1}°"
+                ));
+            }
+        }
+        (Some(p), None) => {
+            g.report.rotation_disagreement_deg = epipolar.disagreement(&p.j_from_i);
+            g.report.accepted = true;
+            g.report.from_structure = true;
+            g.report.structure_runner_up = Some(p.runner_up);
+            g.report.pnp_inliers = p.inliers.len();
+            g.report.pnp_from = if p.from_i { i } else { j };
+            g.report.reason = None;
+            g.report.j_from_i = Some(p.j_from_i);
+            g.j_from_i = Some(p.j_from_i);
+            g.verified = p.inliers.iter().map(|&m| matches[m]).collect();
+        }
+        (None, _) => {
+            if let Some(r) = &mut g.report.reason {
+                r.push_str("; no Manhattan rotation candidate verified");
+            }
+        }
+    }
+    g
+}
+
+/// Full PnP from either view's depth, verified by the essential matrix and the homography
+/// (computed into `epipolar` when the pair gets that far).
+#[allow(clippy::too_many_arguments)]
+fn feature_two_view(
+    (i, j): (usize, usize),
+    fi: &Features,
+    fj: &Features,
+    ki: &Intrinsics,
+    kj: &Intrinsics,
+    di: &DepthMap,
+    dj: &DepthMap,
+    matches: &[(usize, usize)],
+    cfg: &TwoViewConfig,
+    epipolar: &mut Option<EpipolarCheck>,
 ) -> PairGeometry {
     let scale = ki.width.max(kj.width) as f64 / 640.0;
     let mut report = PairReport {
@@ -243,7 +486,10 @@ pub fn two_view(
         rotation_disagreement_deg: None,
         degenerate: false,
         accepted: false,
+        from_structure: false,
+        structure_runner_up: None,
         reason: None,
+        j_from_i: None,
     };
     let reject = |mut report: PairReport, why: String| {
         report.reason = Some(why);
@@ -269,49 +515,12 @@ pub fn two_view(
     report.pnp_inliers = inliers.len();
     report.pnp_from = from;
 
-    // The essential matrix from pixels alone, and the homography for degeneracy.
-    let x1: Vec<Vec2F64> = matches
-        .iter()
-        .map(|&(a, _)| Vec2F64::new(fi.pixels[a][0], fi.pixels[a][1]))
-        .collect();
-    let x2: Vec<Vec2F64> = matches
-        .iter()
-        .map(|&(_, b)| Vec2F64::new(fj.pixels[b][0], fj.pixels[b][1]))
-        .collect();
-    let e_params = TwoViewRansacParams {
-        max_iterations: cfg.essential_iterations,
-        threshold: cfg.essential_threshold_px * scale,
-        min_inliers: 8,
-        random_seed: Some(cfg.seed),
-        refit: false,
-    };
-    let h_params = TwoViewRansacParams {
-        max_iterations: 1000,
-        threshold: cfg.homography_threshold_px * scale,
-        min_inliers: 4,
-        random_seed: Some(cfg.seed),
-        refit: true,
-    };
-    let essential = ransac_essential_5pt(&x1, &x2, &k_f64(ki), &k_f64(kj), &e_params).ok();
-    let homography = ransac_homography(&x1, &x2, &h_params).ok();
-    report.essential_inliers = essential.as_ref().map(|e| e.inlier_count);
-    report.homography_inliers = homography.as_ref().map(|h| h.inlier_count);
-    if let Some(e) = &essential {
-        report.degenerate = homography
-            .as_ref()
-            .is_some_and(|h| h.inlier_count as f64 > cfg.homography_ratio * e.inlier_count as f64);
-        if let Some(candidates) = decompose_essential(&e.model) {
-            let disagreement = candidates
-                .iter()
-                .map(|(r, t)| {
-                    let r: [f64; 9] = (*r).into();
-                    let p = pose_from_rt(r, [t.x, t.y, t.z]);
-                    p.rotation.angle_to(&j_from_i.rotation).to_degrees()
-                })
-                .fold(f64::MAX, f64::min);
-            report.rotation_disagreement_deg = Some(disagreement);
-        }
-    }
+    let epipolar =
+        epipolar.get_or_insert_with(|| EpipolarCheck::new(matches, (fi, fj), (ki, kj), cfg));
+    report.essential_inliers = epipolar.essential_inliers;
+    report.homography_inliers = epipolar.homography_inliers;
+    report.degenerate = epipolar.degenerate;
+    report.rotation_disagreement_deg = epipolar.disagreement(&j_from_i);
     let needed = cfg
         .min_inliers
         .max((cfg.min_inlier_ratio * matches.len() as f64).ceil() as usize);
@@ -336,6 +545,7 @@ pub fn two_view(
         return reject(report, why);
     }
     report.accepted = true;
+    report.j_from_i = Some(j_from_i);
     // Verified matches: PnP's inliers (adding the essential matrix's own inliers let in
     // matches along epipolar lines and placed fewer views: 4 vs 11 of 18 on generated rooms).
     let verified = inliers.iter().map(|&m| matches[m]).collect();

@@ -1,0 +1,418 @@
+//! Straight line segments of a photo and its Manhattan frame from their vanishing points
+//! (DESIGN §6b, issue #10). Rooms are built along three perpendicular directions (gravity and
+//! two wall directions); the edges of walls, floor, ceiling, doors, windows and most furniture
+//! run along them, so their image segments meet at three orthogonal vanishing points. These
+//! give the camera's rotation in the room up to the cube's symmetries from pixels alone —
+//! where predicted depth's normals are 2–11° off in gravity and 4–45° in all (measured on the
+//! generated wide rooms).
+//!
+//! - [`detect_segments`]: line-support regions grown over pixels of similar gradient
+//!   orientation (the region growing of LSD, von Gioi et al., TPAMI 2010, without its
+//!   a-contrario validation), each fitted by weighted PCA; Gaussian blur and Sobel gradients
+//!   from `kornia-imgproc`.
+//! - [`vanishing_frame`]: three orthogonal vanishing directions by RANSAC over hypotheses from
+//!   two segments of one direction and one of another (the 2-line minimal solver of Lu et al.,
+//!   WACV 2017), refined by least squares on each direction's segments and
+//!   re-orthogonalised; the direction nearest the (rough) gravity of the depth becomes "down".
+
+use crate::manhattan::ManhattanFrame;
+use iternet_core::{Intrinsics, RgbImage};
+use iternet_geometry::SplitMix64;
+use kornia_image::{Image, ImageSize};
+use kornia_imgproc::filter::{gaussian_blur, spatial_gradient_float};
+use nalgebra::{Matrix3, Rotation3, SymmetricEigen, Vector3};
+
+/// A straight segment between two pixel positions.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LineSegment {
+    pub a: [f64; 2],
+    pub b: [f64; 2],
+}
+
+impl LineSegment {
+    pub fn length(&self) -> f64 {
+        (self.a[0] - self.b[0]).hypot(self.a[1] - self.b[1])
+    }
+}
+
+/// Settings of [`detect_segments`] and [`vanishing_frame`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct LineConfig {
+    /// Gaussian blur before the gradients (pixels at 640 px width; scales with the width).
+    pub blur_sigma: f64,
+    /// Gradient magnitude (of 0..1 luminance) below which a pixel belongs to no segment.
+    pub min_gradient: f32,
+    /// Pixels join a region when their edge direction is within this angle (degrees).
+    pub angle_tolerance_deg: f64,
+    /// A segment is kept when at least this long (fraction of the image width) and this many
+    /// times longer than wide.
+    pub min_length: f64,
+    pub min_elongation: f64,
+    /// At most this many segments (longest first) enter the vanishing-point search.
+    pub max_segments: usize,
+    /// A segment supports a vanishing direction within this angle (degrees).
+    pub inlier_deg: f64,
+    pub iterations: usize,
+    /// A frame needs segments on "down" and on at least one wall direction, this many each.
+    pub min_segments_per_direction: usize,
+    pub seed: u64,
+}
+
+impl Default for LineConfig {
+    fn default() -> Self {
+        LineConfig {
+            blur_sigma: 1.0,
+            min_gradient: 0.02,
+            angle_tolerance_deg: 22.5,
+            min_length: 0.03,
+            min_elongation: 4.0,
+            max_segments: 200,
+            inlier_deg: 1.0,
+            iterations: 4000,
+            min_segments_per_direction: 4,
+            seed: 11,
+        }
+    }
+}
+
+/// Line segments of `rgb` (see the module doc).
+pub fn detect_segments(rgb: &RgbImage, cfg: &LineConfig) -> Vec<LineSegment> {
+    let (w, h) = rgb.size();
+    if w < 8 || h < 8 {
+        return Vec::new();
+    }
+    let gray: Vec<f32> = rgb
+        .data
+        .iter()
+        .map(|p| iternet_core::luma(p) / 255.0)
+        .collect();
+    let size = ImageSize {
+        width: w,
+        height: h,
+    };
+    let (Ok(src), Ok(mut blurred), Ok(mut gx), Ok(mut gy)) = (
+        Image::<f32, 1>::new(size, gray),
+        Image::<f32, 1>::from_size_val(size, 0.0),
+        Image::<f32, 1>::from_size_val(size, 0.0),
+        Image::<f32, 1>::from_size_val(size, 0.0),
+    ) else {
+        return Vec::new();
+    };
+    let sigma = (cfg.blur_sigma * w as f64 / 640.0).max(0.6) as f32;
+    if gaussian_blur(&src, &mut blurred, (0, 0), (sigma, sigma)).is_err()
+        || spatial_gradient_float(&blurred, &mut gx, &mut gy).is_err()
+    {
+        return Vec::new();
+    }
+    let (gx, gy) = (gx.as_slice(), gy.as_slice());
+    // kornia's Sobel is normalised (1/8): luminance change per pixel.
+    let magnitude: Vec<f32> = gx.iter().zip(gy).map(|(x, y)| x.hypot(*y)).collect();
+    // The edge (level-line) direction, perpendicular to the gradient.
+    let angle: Vec<f64> = gx
+        .iter()
+        .zip(gy)
+        .map(|(x, y)| (*x as f64).atan2(-*y as f64))
+        .collect();
+    let mut order: Vec<usize> = (0..w * h)
+        .filter(|&p| {
+            let (u, v) = (p % w, p / w);
+            u > 0 && v > 0 && u + 1 < w && v + 1 < h && magnitude[p] >= cfg.min_gradient
+        })
+        .collect();
+    order.sort_by(|&a, &b| magnitude[b].total_cmp(&magnitude[a]));
+    let mut used = vec![false; w * h];
+    let tol = cfg.angle_tolerance_deg.to_radians();
+    let min_len = cfg.min_length * w as f64;
+    let mut segments = Vec::new();
+    let mut region = Vec::new();
+    for &seed in &order {
+        if used[seed] {
+            continue;
+        }
+        region.clear();
+        region.push(seed);
+        used[seed] = true;
+        let (mut sx, mut sy) = (angle[seed].cos(), angle[seed].sin());
+        let mut region_angle = angle[seed];
+        let mut head = 0;
+        while head < region.len() {
+            let p = region[head];
+            head += 1;
+            let (u, v) = ((p % w) as isize, (p / w) as isize);
+            for dv in -1..=1 {
+                for du in -1..=1 {
+                    let (x, y) = (u + du, v + dv);
+                    if x < 1 || y < 1 || x as usize + 1 >= w || y as usize + 1 >= h {
+                        continue;
+                    }
+                    let q = y as usize * w + x as usize;
+                    if used[q] || magnitude[q] < cfg.min_gradient {
+                        continue;
+                    }
+                    let d = (angle[q] - region_angle + std::f64::consts::PI)
+                        .rem_euclid(std::f64::consts::TAU)
+                        - std::f64::consts::PI;
+                    if d.abs() > tol {
+                        continue;
+                    }
+                    used[q] = true;
+                    region.push(q);
+                    sx += angle[q].cos();
+                    sy += angle[q].sin();
+                    region_angle = sy.atan2(sx);
+                }
+            }
+        }
+        if (region.len() as f64) < min_len {
+            continue;
+        }
+        if let Some(s) = fit_segment(&region, w, &magnitude, min_len, cfg.min_elongation) {
+            segments.push(s);
+        }
+    }
+    segments.sort_by(|a, b| b.length().total_cmp(&a.length()));
+    segments
+}
+
+/// Weighted PCA of a region's pixels: the principal axis, its extent and the width across it.
+fn fit_segment(
+    region: &[usize],
+    w: usize,
+    magnitude: &[f32],
+    min_len: f64,
+    min_elongation: f64,
+) -> Option<LineSegment> {
+    let (mut sw, mut cx, mut cy) = (0.0, 0.0, 0.0);
+    for &p in region {
+        let m = magnitude[p] as f64;
+        sw += m;
+        cx += m * (p % w) as f64;
+        cy += m * (p / w) as f64;
+    }
+    let (cx, cy) = (cx / sw, cy / sw);
+    let (mut xx, mut xy, mut yy) = (0.0, 0.0, 0.0);
+    for &p in region {
+        let m = magnitude[p] as f64;
+        let (dx, dy) = ((p % w) as f64 - cx, (p / w) as f64 - cy);
+        xx += m * dx * dx;
+        xy += m * dx * dy;
+        yy += m * dy * dy;
+    }
+    let theta = 0.5 * (2.0 * xy).atan2(xx - yy);
+    let (dx, dy) = (theta.cos(), theta.sin());
+    let (mut lo, mut hi, mut spread) = (f64::MAX, f64::MIN, 0.0);
+    for &p in region {
+        let (ox, oy) = ((p % w) as f64 - cx, (p / w) as f64 - cy);
+        let t = ox * dx + oy * dy;
+        lo = lo.min(t);
+        hi = hi.max(t);
+        spread += (ox * -dy + oy * dx).powi(2);
+    }
+    let length = hi - lo;
+    let width = 2.0 * (spread / region.len() as f64).sqrt() + 1.0;
+    (length >= min_len && length >= min_elongation * width).then_some(LineSegment {
+        a: [cx + lo * dx, cy + lo * dy],
+        b: [cx + hi * dx, cy + hi * dy],
+    })
+}
+
+/// The normal of a segment's interpretation plane (through the camera centre) and its weight.
+fn plane_normal(s: &LineSegment, k: &Intrinsics) -> Vector3<f64> {
+    let ray = |p: [f64; 2]| Vector3::new((p[0] - k.cx) / k.fx, (p[1] - k.cy) / k.fy, 1.0);
+    ray(s.a).cross(&ray(s.b)).normalize()
+}
+
+/// The nearest rotation to three roughly orthogonal columns (polar decomposition).
+fn orthogonalise(m: &Matrix3<f64>) -> Option<Matrix3<f64>> {
+    let svd = m.svd(true, true);
+    let r = svd.u? * svd.v_t?;
+    (r.determinant() > 0.0).then_some(r)
+}
+
+/// The Manhattan frame of a photo from its segments (see the module doc); `rough_down` picks
+/// which vanishing direction is gravity (the camera's image-down axis when `None`). `None`
+/// when the segments show fewer than two supported directions.
+pub fn vanishing_frame(
+    segments: &[LineSegment],
+    k: &Intrinsics,
+    rough_down: Option<Vector3<f64>>,
+    cfg: &LineConfig,
+) -> Option<ManhattanFrame> {
+    let segs = &segments[..segments.len().min(cfg.max_segments)];
+    if segs.len() < 2 * cfg.min_segments_per_direction {
+        return None;
+    }
+    let normals: Vec<Vector3<f64>> = segs.iter().map(|s| plane_normal(s, k)).collect();
+    let weights: Vec<f64> = segs.iter().map(|s| s.length()).collect();
+    let sin_tol = cfg.inlier_deg.to_radians().sin();
+    let score = |d: &[Vector3<f64>; 3]| -> f64 {
+        normals
+            .iter()
+            .zip(&weights)
+            .filter(|(n, _)| d.iter().any(|v| n.dot(v).abs() < sin_tol))
+            .map(|(_, w)| w)
+            .sum()
+    };
+    let n = normals.len();
+    let mut rng = SplitMix64::new(cfg.seed);
+    let mut best: Option<([Vector3<f64>; 3], f64)> = None;
+    for _ in 0..cfg.iterations {
+        let (a, b, c) = (rng.below(n), rng.below(n), rng.below(n));
+        if a == b || b == c || a == c {
+            continue;
+        }
+        let Some(d1) = normals[a].cross(&normals[b]).try_normalize(1e-6) else {
+            continue;
+        };
+        let Some(d2) = d1.cross(&normals[c]).try_normalize(1e-6) else {
+            continue;
+        };
+        let d = [d1, d2, d1.cross(&d2)];
+        let s = score(&d);
+        if best.as_ref().is_none_or(|b| s > b.1) {
+            best = Some((d, s));
+        }
+    }
+    let (mut d, _) = best?;
+    // Refine: each direction is the vector most orthogonal to its segments' plane normals.
+    let mut support = [0usize; 3];
+    for _ in 0..3 {
+        let mut m = [Matrix3::<f64>::zeros(); 3];
+        support = [0; 3];
+        for (nv, w) in normals.iter().zip(&weights) {
+            let (kbest, e) = (0..3)
+                .map(|q| (q, nv.dot(&d[q]).abs()))
+                .fold((0, f64::MAX), |b, x| if x.1 < b.1 { x } else { b });
+            if e < sin_tol {
+                m[kbest] += *w * nv * nv.transpose();
+                support[kbest] += 1;
+            }
+        }
+        let mut cols = d;
+        for q in 0..3 {
+            if support[q] >= 2 {
+                let eig = SymmetricEigen::new(m[q]);
+                let imin = eig.eigenvalues.imin();
+                let v: Vector3<f64> = eig.eigenvectors.column(imin).into_owned();
+                cols[q] = if v.dot(&d[q]) < 0.0 { -v } else { v };
+            }
+        }
+        let r = orthogonalise(&Matrix3::from_columns(&cols))?;
+        d = [
+            r.column(0).into_owned(),
+            r.column(1).into_owned(),
+            r.column(2).into_owned(),
+        ];
+    }
+    let rough = rough_down.unwrap_or_else(Vector3::y).normalize();
+    let (down_idx, _) = (0..3)
+        .map(|q| (q, d[q].dot(&rough).abs()))
+        .fold((0, -1.0), |b, x| if x.1 > b.1 { x } else { b });
+    let down = if d[down_idx].dot(&rough) < 0.0 {
+        -d[down_idx]
+    } else {
+        d[down_idx]
+    };
+    let others: Vec<usize> = (0..3).filter(|&q| q != down_idx).collect();
+    // The wall direction with more segments (either: the other is a quarter turn away).
+    let wall_idx = if support[others[0]] >= support[others[1]] {
+        others[0]
+    } else {
+        others[1]
+    };
+    if support[down_idx] < cfg.min_segments_per_direction
+        || support[wall_idx] < cfg.min_segments_per_direction
+    {
+        return None;
+    }
+    let wall = d[wall_idx];
+    let third = wall.cross(&down);
+    let explained: usize = support.iter().sum();
+    Some(ManhattanFrame {
+        rotation: Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[wall, down, third])),
+        wall_support: explained as f64 / n as f64,
+        wall_normals: support[wall_idx],
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::manhattan::{relative_rotations, rotation_angle};
+
+    /// A photo of dark line segments along the three axes of a room turned 25° about gravity
+    /// and seen pitched 15° down, 2–6 m away, on a light background with mild noise.
+    fn manhattan_photo(k: &Intrinsics, camera_from_room: &Rotation3<f64>) -> RgbImage {
+        let (w, h) = (k.width, k.height);
+        let mut img = RgbImage::filled(w, h, [200, 200, 200]);
+        let mut rng = SplitMix64::new(9);
+        for axis in 0..3 {
+            let mut dir = Vector3::zeros();
+            dir[axis] = 1.0;
+            let d = camera_from_room * dir;
+            for _ in 0..12 {
+                let c = Vector3::new(
+                    -2.0 + 4.0 * rng.unit(),
+                    -1.5 + 3.0 * rng.unit(),
+                    2.5 + 3.5 * rng.unit(),
+                );
+                for s in 0..400 {
+                    let p = c + d * (s as f64 / 400.0 - 0.5) * 1.2;
+                    if let Some(q) = k.project([p.x, p.y, p.z]) {
+                        for (du, dv) in [(0, 0), (1, 0), (0, 1), (1, 1)] {
+                            let (u, v) = (q[0].round() as i64 + du, q[1].round() as i64 + dv);
+                            if u >= 0 && v >= 0 && (u as usize) < w && (v as usize) < h {
+                                *img.get_mut(u as usize, v as usize) = [40, 40, 40];
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        for p in &mut img.data {
+            let n = (rng.unit() * 12.0) as u8;
+            *p = [
+                p[0].saturating_add(n),
+                p[1].saturating_add(n),
+                p[2].saturating_add(n),
+            ];
+        }
+        img
+    }
+
+    #[test]
+    fn vanishing_points_recover_the_room_frame() {
+        let k = Intrinsics::from_horizontal_fov(320, 240, 60f64.to_radians());
+        // Room axes: x = a wall direction, y = down, z = the other wall direction.
+        let camera_from_room = Rotation3::from_axis_angle(&Vector3::x_axis(), -15f64.to_radians())
+            * Rotation3::from_axis_angle(&Vector3::y_axis(), 25f64.to_radians());
+        let img = manhattan_photo(&k, &camera_from_room);
+        let segments = detect_segments(&img, &LineConfig::default());
+        assert!(segments.len() >= 20, "{} segments", segments.len());
+        let truth = ManhattanFrame {
+            rotation: camera_from_room,
+            wall_support: 1.0,
+            wall_normals: 0,
+        };
+        let frame = vanishing_frame(&segments, &k, None, &LineConfig::default()).expect("frame");
+        // Equal up to the quarter turns about gravity.
+        let err = rotation_angle(&relative_rotations(&frame, &truth)[0]).to_degrees();
+        assert!(err < 0.5, "frame {err}° off");
+        // Gravity points down the image (its sign from the camera's image-down axis).
+        assert!(frame.rotation.matrix().column(1).dot(&Vector3::y()) > 0.9);
+        // A photo without straight edges has no frame.
+        let mut rng = SplitMix64::new(1);
+        let mut noise = RgbImage::filled(320, 240, [0, 0, 0]);
+        for p in &mut noise.data {
+            let v = (rng.unit() * 255.0) as u8;
+            *p = [v, v, v];
+        }
+        let none = vanishing_frame(
+            &detect_segments(&noise, &LineConfig::default()),
+            &k,
+            None,
+            &LineConfig::default(),
+        );
+        assert!(none.is_none(), "{none:?}");
+    }
+}
