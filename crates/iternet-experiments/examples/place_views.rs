@@ -8,7 +8,8 @@
 //! `UPSAMPLE_BELOW`, `PNP_PX`, `MAX_FEATURES`, `ROT_DIS`; the Manhattan-frame parts:
 //! `NO_STRUCTURE=1` (no structure path), `STRUCT_MIN`, `STRUCT_LOOSE`, `STRUCT_MARGIN`,
 //! `STRUCT_SIGMA`, `STRUCT_EDIS`, `NO_PRIOR=1` (no rotation priors), `PRIOR_SIGMA`,
-//! `PRIOR_GATE`. The last line also counts the views within 5° / 10 cm after scaling each
+//! `PRIOR_GATE`; `SENSOR=1` starts from `PlaceConfig::sensor_depth()` as `eval registration`
+//! does for exact depth. The last line also counts the views within 5° / 10 cm after scaling each
 //! scene's translations by the factor that fits them best to the truth (what the network's
 //! global depth scale costs).
 //! `FULL=1` runs the whole pipeline (placement, guarded polish, fusion) and prints each view's
@@ -32,7 +33,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let ds = Dataset::open(std::path::Path::new(&args[1]))?;
     let depth = DepthSource::parse(args.get(2).map_or("gt", |s| s.as_str()))?;
     let labels = LabelSource::resolve(&depth, None)?;
-    let mut cfg = PlaceConfig::default();
+    let mut cfg = if std::env::var("SENSOR").is_ok() {
+        PlaceConfig::sensor_depth()
+    } else {
+        PlaceConfig::default()
+    };
     cfg.refine.depth_sigma = env("DEPTH_SIGMA", cfg.refine.depth_sigma);
     cfg.refine.adapt_depth_sigma = env("ADAPT", cfg.refine.adapt_depth_sigma);
     cfg.refine.max_iterations = env("REFINE_ITERS", cfg.refine.max_iterations);

@@ -28,9 +28,10 @@ use iternet_views::scene::{CloudConfig, SceneConfig, place_and_fuse};
 /// The full `iternet` pipeline on a loaded scene: feature placement on the photos with the
 /// scene's depth and labels, depth correction, guarded polish with `polish` (the paper's
 /// method), fusion. Clouds at the frames' resolution on `voxel`-metre voxels, like the
-/// depth-only methods' clouds. With `sensor_depth` (the dataset's exact depth) the joint
-/// refinement measures the depth prior's σ from the data (`RefineConfig::adapt_depth_sigma`)
-/// instead of assuming the loose σ of monocular predictions.
+/// depth-only methods' clouds. With `sensor_depth` (the dataset's exact depth) the placement
+/// is [`iternet_views::place::PlaceConfig::sensor_depth`]: the refinement measures the depth
+/// prior's σ from the data instead of assuming the loose σ of monocular predictions, and the
+/// structure path is off.
 fn place_scene(
     loaded: &SceneViews,
     polish: PipelineConfig,
@@ -39,8 +40,11 @@ fn place_scene(
 ) -> Result<PipelineResult, RegisterError> {
     let images = loaded.images();
     let width = images.iter().map(|v| v.rgb.width).max().unwrap_or(0);
-    let mut place = iternet_views::place::PlaceConfig::default();
-    place.refine.adapt_depth_sigma = sensor_depth;
+    let place = if sensor_depth {
+        iternet_views::place::PlaceConfig::sensor_depth()
+    } else {
+        iternet_views::place::PlaceConfig::default()
+    };
     let cfg = SceneConfig {
         place,
         registration: polish,

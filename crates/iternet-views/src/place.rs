@@ -46,6 +46,20 @@ pub struct PlaceConfig {
     pub refine: RefineConfig,
 }
 
+impl PlaceConfig {
+    /// For depth from a sensor (or exact renders): the refinement measures the depth prior's
+    /// σ from the data ([`RefineConfig::adapt_depth_sigma`]) and the structure path is off —
+    /// such depth registers a match-starved view precisely by itself (FPFH + 7D ICP), where
+    /// the structure path's pose would stand unpolished: on the generated wide rooms with exact
+    /// depth it placed 13 instead of 17 of 18 views within 5° / 10 cm.
+    pub fn sensor_depth() -> Self {
+        let mut cfg = PlaceConfig::default();
+        cfg.refine.adapt_depth_sigma = true;
+        cfg.two_view.structure = None;
+        cfg
+    }
+}
+
 impl Default for PlaceConfig {
     fn default() -> Self {
         PlaceConfig {

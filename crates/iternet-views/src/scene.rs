@@ -481,6 +481,9 @@ pub fn place_and_fuse(
         let target = Target::for_config(&fused, reg.method, &reg.icp);
         let (pose, global, placed_by, polish, confidence) = if fp.by_structure {
             // Few matches and no covariance to guard an ICP move by: the pair's pose stands.
+            // (Letting the descriptor matches arbitrate between it and the ICP pose failed: on
+            // the wide rooms with exact depth they agreed as often with a pose 3.6° / 20 cm off
+            // as with ICP's 0.04° / 0.1 cm.)
             let placed_by = PlacedBy::Structure {
                 parent: fp.parent.unwrap_or(0),
                 inliers: fp.parent_inliers,
