@@ -694,4 +694,76 @@ mod tests {
         assert!(best < 1e-9, "{best}");
         assert_eq!(cands.len(), 4);
     }
+
+    /// Two photos of a wall 3 m away, the second turned 30° and moved 0.6 m, 30 matches of
+    /// which 12 are wrong: the structure path recovers the pose from the frames' candidates;
+    /// with a second frame 20° off no candidate verifies.
+    #[test]
+    fn structure_pose_places_a_match_starved_pair() {
+        let k = k();
+        let truth = Isometry3::from_parts(
+            Translation3::new(0.6, 0.0, 0.1),
+            UnitQuaternion::from_euler_angles(0.0, 0.52, 0.0),
+        );
+        let depth = DepthMap::filled(320, 240, 3.0);
+        let mut rng = SplitMix64::new(4);
+        let (mut fi, mut fj) = (Features::default(), Features::default());
+        let mut matches = Vec::new();
+        while matches.len() < 30 {
+            let p = [rng.unit() * 319.0, rng.unit() * 239.0];
+            let x = Vector3::from(k.backproject(p[0], p[1], 3.0));
+            let y = truth * nalgebra::Point3::from(x);
+            let Some(q) = k.project([y.x, y.y, y.z]) else {
+                continue;
+            };
+            if !(0.0..319.0).contains(&q[0]) || !(0.0..239.0).contains(&q[1]) {
+                continue;
+            }
+            let q = if matches.len() < 12 {
+                [rng.unit() * 319.0, rng.unit() * 239.0]
+            } else {
+                [q[0], q[1]]
+            };
+            matches.push((fi.pixels.len(), fj.pixels.len()));
+            fi.pixels.push(p);
+            fj.pixels.push(q);
+        }
+        let frame = |r: Rotation3<f64>| ManhattanFrame {
+            rotation: r,
+            wall_support: 1.0,
+            wall_normals: 1000,
+        };
+        let mi = Rotation3::from_euler_angles(0.05, 0.3, 0.0);
+        let mj = truth.rotation.to_rotation_matrix() * mi;
+        let cfg = StructureConfig::default();
+        let got = structure_pose(
+            &matches,
+            (&fi, &fj),
+            (&k, &k),
+            (&depth, &depth),
+            (&frame(mi), &frame(mj)),
+            3.0,
+            &cfg,
+        )
+        .expect("placed");
+        let rot = got.j_from_i.rotation.angle_to(&truth.rotation).to_degrees();
+        let tr = (got.j_from_i.translation.vector - truth.translation.vector).norm();
+        assert!(rot < 0.1 && tr < 0.01, "{rot}° {tr} m");
+        assert!(
+            got.inliers.len() >= 16 && got.inliers.iter().all(|&m| m >= 12),
+            "{:?}",
+            got.inliers
+        );
+        let off = Rotation3::from_axis_angle(&Vector3::x_axis(), 20f64.to_radians()) * mj;
+        let wrong = structure_pose(
+            &matches,
+            (&fi, &fj),
+            (&k, &k),
+            (&depth, &depth),
+            (&frame(mi), &frame(off)),
+            3.0,
+            &cfg,
+        );
+        assert!(wrong.is_none(), "{wrong:?}");
+    }
 }
