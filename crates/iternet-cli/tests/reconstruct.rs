@@ -434,15 +434,15 @@ fn demo_reconstructs_a_generated_room_from_its_photos_and_refuses_to_overwrite()
         serde_json::from_slice(&std::fs::read(out.join("summary.json")).unwrap()).unwrap();
     let per_it = summary["evaluation"]["per_iteration"].as_array().unwrap();
     assert_eq!(per_it.len(), 4, "iterations 0..=3");
-    // The bundled model (round 3) on this room (seed 11, 128×96, 3 views) measured depth rel
-    // 0.1573 and mIoU 21.9 % at K = 3 (`iternet demo --width 128 --height 96 --spp 8 --views
-    // 3`; round 2: 0.1846 and 16.5 %): a band around them, so that a regression of the model or
-    // of inference fails here (the golden inference test in iternet-recon pins the outputs
-    // exactly).
+    // The bundled model (round 5) on this room (seed 11, 128×96, 3 views) measured depth rel
+    // 0.1123 and mIoU 23.9 % at K = 3 (`iternet demo --width 128 --height 96 --spp 8 --views
+    // 3`; round 3: 0.1573 and 21.9 %; round 2: 0.1846 and 16.5 %): a band around them, so that
+    // a regression of the model or of inference fails here (the golden inference test in
+    // iternet-recon pins the outputs exactly).
     let rel = per_it[3]["depth"]["rel"].as_f64().unwrap();
-    assert!((0.14..0.175).contains(&rel), "depth rel {rel}");
+    assert!((0.095..0.13).contains(&rel), "depth rel {rel}");
     let miou = per_it[3]["seg"]["miou"].as_f64().unwrap();
-    assert!(miou > 18.0, "mIoU {miou}");
+    assert!(miou > 20.0, "mIoU {miou}");
     assert!(
         summary["evaluation"]["reconstruction"]["accuracy"]
             .as_f64()
