@@ -174,6 +174,11 @@ pub struct TrainOptions {
     /// ground truth (runs written before it existed used the ground truth only: 0).
     #[serde(default)]
     pub predicted_labels: f64,
+    /// seg-ft's predicted HHA comes from the depth after this many seg → depth rounds of the
+    /// alternating inference (0: DepthNet's RGB-only depth, what SegNet sees in iteration 1;
+    /// K: what it sees in iteration K + 1). Runs written before it existed used 0.
+    #[serde(default)]
+    pub predicted_hha_iterations: usize,
 }
 
 impl TrainOptions {
@@ -193,6 +198,7 @@ impl TrainOptions {
             depth_loss: DepthLoss::default(),
             camera_effects: true,
             predicted_labels: 0.0,
+            predicted_hha_iterations: 0,
         }
     }
 
@@ -573,10 +579,29 @@ fn hha_at(
 
 /// Fills `hha_predicted` of every sample with the HHA of what `model`'s DepthNet (semantic
 /// branch off, as in the first IterNet iteration) predicts for it.
-fn add_predicted_hha(model: &IterNet, samples: &mut [Sample]) -> Result<(), NetError> {
+fn add_predicted_hha(
+    model: &IterNet,
+    samples: &mut [Sample],
+    iterations: usize,
+) -> Result<(), NetError> {
     let device = crate::cpu_device();
     for chunk in samples.chunks_mut(8) {
-        let depths = first_iteration_depth(model, chunk, &device);
+        let depths = if iterations == 0 {
+            first_iteration_depth(model, chunk, &device)
+        } else {
+            // The depth after `iterations` seg → depth rounds, as `IterNet::infer` gives it.
+            chunk
+                .iter()
+                .map(|s| {
+                    let options = crate::model::InferenceOptions {
+                        iterations,
+                        ..Default::default()
+                    };
+                    let mut out = model.infer(&s.rgb, &s.intrinsics, options)?;
+                    Ok(out.pop().expect("iterations 0..=K").depth)
+                })
+                .collect::<Result<Vec<_>, NetError>>()?
+        };
         let (w, h) = chunk[0].rgb.size();
         let hhas = hha_at(chunk, &depths, [h, w])?;
         for (s, hha) in chunk.iter_mut().zip(hhas) {
@@ -710,7 +735,7 @@ pub fn train(
             && let Some((_, train, _)) = loaded.as_mut()
             && train.iter().any(|s| s.hha_predicted.is_none())
         {
-            add_predicted_hha(&model.valid(), train)?;
+            add_predicted_hha(&model.valid(), train, options.predicted_hha_iterations)?;
         }
         if matches!(stage, Stage::DepthSem | Stage::DepthFt)
             && options.predicted_labels > 0.0

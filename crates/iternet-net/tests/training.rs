@@ -276,3 +276,42 @@ fn init_starts_from_given_weights_and_refuses_another_preset() {
         "{err}"
     );
 }
+
+/// `predicted_hha_iterations` makes seg-ft's predicted HHA come from the depth after that many
+/// rounds of the alternating inference instead of DepthNet's first depth: another input,
+/// another loss, reproducibly.
+#[test]
+fn seg_ft_can_train_on_the_hha_of_later_iterations() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("data");
+    tiny_dataset(&data);
+    let never = AtomicBool::new(false);
+    let run = |name: &str, iterations: usize| {
+        let mut o = options();
+        o.stages = vec![Stage::SegFt];
+        o.epochs = Some(1);
+        o.predicted_hha_iterations = iterations;
+        let state = train(
+            &tmp.path().join(name),
+            Some(o),
+            TrainData::one(&data),
+            false,
+            &never,
+            &mut |_| {},
+        )
+        .unwrap();
+        state.history[0].train_loss
+    };
+    let first = run("first", 0);
+    let later = run("later", 2);
+    let later_again = run("later-again", 2);
+    assert!(first.is_finite() && later.is_finite());
+    assert!(
+        (first - later).abs() > 1e-6 * first.abs(),
+        "seg-ft saw the same HHA: loss {first} both ways"
+    );
+    assert!(
+        (later - later_again).abs() <= 1e-6 * (1.0 + later.abs()),
+        "not reproducible: {later} vs {later_again}"
+    );
+}

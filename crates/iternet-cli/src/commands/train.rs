@@ -74,6 +74,12 @@ pub struct TrainArgs {
     /// paper's schedule).
     #[arg(long, default_value_t = 0.0)]
     predicted_labels: f64,
+    /// seg-ft trains SegNet half on the HHA of the model's own depth: the depth after this many
+    /// seg → depth rounds of the alternating inference (0: the RGB-only depth SegNet sees in
+    /// iteration 1; 3: the depth it sees in iteration 4), so that later iterations see what
+    /// SegNet was trained on.
+    #[arg(long, default_value_t = 0)]
+    predicted_hha_iterations: usize,
     /// Continue the run in --out from its last checkpoint (options come from its state.json).
     #[arg(long)]
     resume: bool,
@@ -102,6 +108,12 @@ pub fn run(args: TrainArgs) -> Result<()> {
         args.predicted_labels
     );
     options.predicted_labels = args.predicted_labels;
+    anyhow::ensure!(
+        args.predicted_hha_iterations <= 20,
+        "--predicted-hha-iterations {} is more than 20 rounds",
+        args.predicted_hha_iterations
+    );
+    options.predicted_hha_iterations = args.predicted_hha_iterations;
     options.depth_loss = train::DepthLoss::parse(&args.depth_loss)
         .map_err(|e| anyhow::anyhow!("--depth-loss: {e}"))?;
     let cancel = AtomicBool::new(false);
