@@ -1,16 +1,15 @@
 //! Rotation from room structure (DESIGN §6b, issue #10): indoor rooms are "Manhattan worlds" —
 //! floor and ceiling perpendicular to gravity, walls along two perpendicular horizontal
-//! directions. A view's Manhattan frame (gravity from its depth normals by the HHA estimator,
-//! the dominant wall direction by a histogram of horizontal normal angles modulo 90°) fixes its
-//! rotation in the room up to the four quarter turns about gravity, so two views' relative
-//! rotation has four candidates — from depth alone, without a single image match. The
-//! structure is coarse-scale (whole walls), so the monocular depth's per-view scale and smooth
-//! warp change it little, unlike 3-D↔3-D alignment.
+//! directions. A view's Manhattan frame fixes its rotation in the room up to the four quarter
+//! turns about gravity, so two views' relative rotation has four candidates
+//! ([`relative_rotations`]) without a single image match.
 //!
-//! The depth's normals are too warped for this on predicted depth (2–11° off in gravity on the
-//! generated wide rooms): [`crate::lines`] finds the frame from vanishing points instead and
-//! uses [`depth_down`] only to tell which of them is vertical; [`manhattan_frame`] (from depth
-//! normals) is right on sensor depth.
+//! Where the frame comes from: [`manhattan_frame`] takes it from depth normals (gravity by the
+//! HHA estimator, the wall direction by a histogram of horizontal normal angles modulo 90°) —
+//! right on sensor depth, but a monocular prediction's normals are warped (2–11° off in gravity,
+//! 4–45° in all on the generated wide rooms); so the pipeline takes it from the photo's
+//! vanishing points ([`crate::lines`]) and uses [`depth_down`] only to tell which of them is
+//! vertical.
 //!
 //! [`structure_pose`] then needs only the translation from the matches: two matches determine
 //! it (PnP with the rotation fixed, [`known_rotation_translation`]), so a RANSAC over pairs of
@@ -30,10 +29,12 @@ pub struct ManhattanFrame {
     /// `R_camera_from_room`: columns = the wall direction, gravity ("down"), their cross
     /// product.
     pub rotation: Rotation3<f64>,
-    /// Fraction of the horizontal-normal weight within ±5° of the dominant wall direction
-    /// (modulo 90°): how Manhattan the view looks (~0.1 for random directions).
+    /// How Manhattan the view looks: from depth normals, the fraction of horizontal normals
+    /// within ±5° of the wall direction (modulo 90°; ~0.1 for random directions); from
+    /// vanishing points, the fraction of line segments that one of the three directions
+    /// explains.
     pub wall_support: f64,
-    /// Normals that voted for the wall direction.
+    /// Normals (or line segments) that voted for the wall direction.
     pub wall_normals: usize,
 }
 
