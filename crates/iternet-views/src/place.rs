@@ -66,7 +66,7 @@ impl Default for PlaceConfig {
             features: FeatureConfig::default(),
             lines: LineConfig::default(),
             manhattan: ManhattanConfig::default(),
-            rotation_prior_sigma_deg: Some(1.0),
+            rotation_prior_sigma_deg: Some(0.5),
             rotation_prior_gate_deg: 8.0,
             two_view: TwoViewConfig::default(),
             refine: RefineConfig::default(),
