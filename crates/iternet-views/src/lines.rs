@@ -55,6 +55,8 @@ pub struct LineConfig {
     pub iterations: usize,
     /// A frame needs segments on "down" and on at least one wall direction, this many each.
     pub min_segments_per_direction: usize,
+    /// Photos wider than this are searched downscaled to it.
+    pub max_width: usize,
     pub seed: u64,
 }
 
@@ -70,14 +72,29 @@ impl Default for LineConfig {
             inlier_deg: 1.0,
             iterations: 4000,
             min_segments_per_direction: 4,
+            max_width: 1024,
             seed: 11,
         }
     }
 }
 
-/// Line segments of `rgb` (see the module doc).
+/// Line segments of `rgb` (see the module doc), in its pixel coordinates. A photo wider than
+/// [`LineConfig::max_width`] is searched at that width (vanishing points need no more) and the
+/// segments scaled back.
 pub fn detect_segments(rgb: &RgbImage, cfg: &LineConfig) -> Vec<LineSegment> {
     let (w, h) = rgb.size();
+    if w > cfg.max_width.max(8) {
+        let s = w as f64 / cfg.max_width as f64;
+        let small = rgb.resized(cfg.max_width, ((h as f64 / s).round() as usize).max(1));
+        let up = |p: [f64; 2]| [(p[0] + 0.5) * s - 0.5, (p[1] + 0.5) * s - 0.5];
+        return detect_segments(&small, cfg)
+            .into_iter()
+            .map(|l| LineSegment {
+                a: up(l.a),
+                b: up(l.b),
+            })
+            .collect();
+    }
     if w < 8 || h < 8 {
         return Vec::new();
     }
@@ -400,6 +417,19 @@ mod tests {
         assert!(err < 0.5, "frame {err}° off");
         // Gravity points down the image (its sign from the camera's image-down axis).
         assert!(frame.rotation.matrix().column(1).dot(&Vector3::y()) > 0.9);
+        // The same room photographed at 4× the resolution is searched at 1024 px and gives
+        // the same frame.
+        let k4 = Intrinsics::from_horizontal_fov(1280, 960, 60f64.to_radians());
+        let big = manhattan_photo(&k4, &camera_from_room);
+        let frame4 = vanishing_frame(
+            &detect_segments(&big, &LineConfig::default()),
+            &k4,
+            None,
+            &LineConfig::default(),
+        )
+        .expect("frame of the large photo");
+        let err4 = rotation_angle(&relative_rotations(&frame4, &truth)[0]).to_degrees();
+        assert!(err4 < 0.5, "large photo's frame {err4}° off");
         // A photo without straight edges has no frame.
         let mut rng = SplitMix64::new(1);
         let mut noise = RgbImage::filled(320, 240, [0, 0, 0]);
