@@ -457,10 +457,10 @@ pub fn place_views(views: &[ViewImage<'_>], cfg: &PlaceConfig) -> Placement {
             )
         })
         .collect();
-    let refine = |tracks: &[Track], init: &[Pose], rc: &RefineConfig| {
+    let solve = |tracks: &[Track], init: &[Pose], rc: &RefineConfig| {
         refine_with_rotation_priors(tracks, &sub_k, init, &priors, rc)
     };
-    let mut result = refine(&sub_tracks, &sub_init, &cfg.refine);
+    let mut result = solve(&sub_tracks, &sub_init, &cfg.refine);
     // Drop observations far off after the first pass and refine again.
     // Two thirds of the PnP gate, scaled with the width like it (4 px at 640 px by default).
     let width_scale = views.iter().map(|v| v.rgb.width).max().unwrap_or(640) as f64 / 640.0;
@@ -487,7 +487,7 @@ pub fn place_views(views: &[ViewImage<'_>], cfg: &PlaceConfig) -> Placement {
         })
         .collect();
     if cleaned.len() < sub_tracks.len() && !cleaned.is_empty() {
-        result = refine(&cleaned, &result.poses, &cfg.refine);
+        result = solve(&cleaned, &result.poses, &cfg.refine);
     }
     let tracks = if cleaned.is_empty() {
         sub_tracks
@@ -504,7 +504,7 @@ pub fn place_views(views: &[ViewImage<'_>], cfg: &PlaceConfig) -> Placement {
                 depth_sigma: sigma,
                 ..cfg.refine.clone()
             };
-            result = refine(&tracks, &result.poses, &adapted);
+            result = solve(&tracks, &result.poses, &adapted);
             depth_sigma = sigma;
         }
     }
