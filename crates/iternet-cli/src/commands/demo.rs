@@ -179,7 +179,8 @@ fn run_in(args: &DemoArgs, data: &Path, t_all: Instant) -> Result<()> {
             title: Some(format!("IterNet demo — {} (generated scene {scene_id})", scene_info.room_type.replace('_', " "))),
             note: Some(format!(
                 "A room rendered by the built-in path tracer (seed {}). Only the photos and their intrinsics went into the reconstruction: \
-                 depth and labels were predicted by {}, poses estimated by the joint global + local registration. \
+                 depth and labels were predicted by {}, the views placed from image features and the room's vanishing points, \
+                 polished by the paper's joint global + local registration where the features allow it. \
                  The generator's ground truth is used only for the scores below.",
                 args.seed, r.model
             )),
