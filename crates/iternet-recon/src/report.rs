@@ -552,7 +552,7 @@ fn render_html(r: &Reconstruction, summary: &Summary, opts: &WriteOptions) -> St
              predicted depth is corrected by the fitted scale and shift before fusion; the 7D \
              ICP may only polish within the guard.</p><table><tr><th>view</th><th>placed by</th>\
              <th>confidence</th><th>keypoints</th><th>median reprojection (px)</th>\
-             <th>depth correction</th><th>ICP polish</th></tr>",
+             <th>depth correction</th><th>room frame (vanishing points)</th><th>ICP polish</th></tr>",
         );
         for (v, pv) in summary.views.iter().zip(&p.views) {
             let by = match &pv.placed_by {
@@ -582,7 +582,8 @@ fn render_html(r: &Reconstruction, summary: &Summary, opts: &WriteOptions) -> St
             };
             h.push_str(&format!(
                 "<tr><td>{}</td><td style=\"text-align:left\">{}</td><td>{}</td><td>{}</td><td>{}</td>\
-                 <td>d′ = {:.3}·d {:+.3} m</td><td style=\"text-align:left\">{}</td></tr>",
+                 <td>d′ = {:.3}·d {:+.3} m</td><td style=\"text-align:left\">{}</td>\
+                 <td style=\"text-align:left\">{}</td></tr>",
                 esc(&v.name),
                 esc(&by),
                 pv.confidence,
@@ -591,6 +592,15 @@ fn render_html(r: &Reconstruction, summary: &Summary, opts: &WriteOptions) -> St
                     .map_or("—".into(), |e| format!("{e:.2}")),
                 pv.correction.scale,
                 pv.correction.shift,
+                esc(&pv.room_frame.map_or("none found".to_string(), |f| {
+                    format!(
+                        "{} wall segments, {:.0} % of segments explained{}",
+                        f.wall_segments,
+                        100.0 * f.explained,
+                        f.rotation_prior_deg
+                            .map_or(String::new(), |s| format!("; rotation held to it (σ {s}°)"))
+                    )
+                })),
                 esc(pv.polish.as_ref().map_or("—", |p| p.reason.as_str()))
             ));
         }

@@ -82,6 +82,8 @@ pub struct FeaturePlacement {
     /// Reached only over a pair whose rotation came from the Manhattan frames
     /// ([`crate::manhattan::structure_pose`]): its pose is that pair's, not refined.
     pub by_structure: bool,
+    /// The photo's Manhattan frame from its vanishing points, when it has one.
+    pub room_frame: Option<RoomFrameReport>,
     pub correction: DepthCorrection,
     /// The spanning-tree parent and the inliers of that edge.
     pub parent: Option<usize>,
@@ -104,6 +106,17 @@ impl FeaturePlacement {
     pub fn move_mahalanobis(&self, candidate: &Pose) -> Option<f64> {
         crate::refine::move_mahalanobis(&self.pose?, &self.pose_covariance?, candidate)
     }
+}
+
+/// What a view's vanishing points gave ([`crate::lines::vanishing_frame`]).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct RoomFrameReport {
+    /// Line segments along the wall direction.
+    pub wall_segments: usize,
+    /// Fraction of the segments that the frame's three directions explain.
+    pub explained: f64,
+    /// The joint refinement held the view's rotation to the frame's (σ in degrees).
+    pub rotation_prior_deg: Option<f64>,
 }
 
 /// The descriptor matches of views `i < j` (keypoint indices), before any verification.
@@ -550,6 +563,13 @@ pub fn place_views(views: &[ViewImage<'_>], cfg: &PlaceConfig) -> Placement {
             FeaturePlacement {
                 pose: final_pose[v],
                 by_structure: !placed && final_pose[v].is_some(),
+                room_frame: frames[v].map(|f| RoomFrameReport {
+                    wall_segments: f.wall_normals,
+                    explained: f.wall_support,
+                    rotation_prior_deg: cfg
+                        .rotation_prior_sigma_deg
+                        .filter(|_| placed && priors[k].is_some()),
+                }),
                 correction: if placed {
                     result.corrections[k]
                 } else {

@@ -227,6 +227,8 @@ pub struct ViewPlacement {
     pub keypoints: usize,
     pub median_reprojection_px: Option<f64>,
     pub polish: Option<PolishReport>,
+    /// The photo's Manhattan frame from its vanishing points, when it has one.
+    pub room_frame: Option<crate::place::RoomFrameReport>,
 }
 
 /// The fused scene with every view's placement.
@@ -449,6 +451,7 @@ pub fn place_and_fuse(
         keypoints: placement.views[0].keypoints,
         median_reprojection_px: placement.views[0].median_reprojection_px,
         polish: None,
+        room_frame: placement.views[0].room_frame,
     });
     // Feature-placed views first (their poses are the evidence), then the rest.
     let order: Vec<usize> = (1..n)
@@ -474,6 +477,7 @@ pub fn place_and_fuse(
                 keypoints: fp.keypoints,
                 median_reprojection_px: None,
                 polish: None,
+                room_frame: fp.room_frame,
             });
             continue;
         };
@@ -573,6 +577,7 @@ pub fn place_and_fuse(
             keypoints: fp.keypoints,
             median_reprojection_px: fp.median_reprojection_px,
             polish,
+            room_frame: fp.room_frame,
         });
     }
     Ok(SceneResult {
@@ -613,6 +618,7 @@ mod tests {
             .map(|v| FeaturePlacement {
                 pose: Some(r.poses[v]),
                 by_structure: false,
+                room_frame: None,
                 correction: r.corrections[v],
                 parent: (v > 0).then_some(0),
                 parent_inliers: 100,
