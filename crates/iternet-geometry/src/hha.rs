@@ -17,6 +17,10 @@ use crate::GeometryError;
 use iternet_core::{DepthMap, ImageBuf, Intrinsics};
 use nalgebra::{Matrix3, SymmetricEigen, Vector3};
 
+/// The reference's gravity-estimation stages, `(threshold in degrees, iterations)`: 5
+/// iterations at 45°, then 5 at 15° ([`estimate_gravity`]).
+pub const REFERENCE_GRAVITY_STAGES: [(f64, usize); 2] = [(45.0, 5), (15.0, 5)];
+
 /// Settings of the HHA encoder. [`HhaConfig::default`] is the reference (MATLAB) behaviour.
 #[derive(Debug, Clone, PartialEq)]
 pub struct HhaConfig {
@@ -37,7 +41,7 @@ impl Default for HhaConfig {
         HhaConfig {
             normal_radius: 3,
             gravity_radius: 10,
-            gravity_stages: vec![(45.0, 5), (15.0, 5)],
+            gravity_stages: REFERENCE_GRAVITY_STAGES.to_vec(),
             one_based_pixels: true,
         }
     }

@@ -31,6 +31,32 @@ fn options() -> TrainOptions {
     o
 }
 
+/// The first epoch's training loss of a one-epoch run of `stage` in `dir/name`, with `configure`
+/// applied to the options.
+fn first_epoch_loss(
+    dir: &Path,
+    data: &Path,
+    name: &str,
+    stage: Stage,
+    configure: impl Fn(&mut TrainOptions),
+) -> f64 {
+    let mut o = options();
+    o.stages = vec![stage];
+    o.epochs = Some(1);
+    configure(&mut o);
+    let never = AtomicBool::new(false);
+    let state = train(
+        &dir.join(name),
+        Some(o),
+        TrainData::one(data),
+        false,
+        &never,
+        &mut |_| {},
+    )
+    .unwrap();
+    state.history[0].train_loss
+}
+
 /// Everything but the timings is reproducible (up to summation order in the last digits).
 fn same_epoch(a: &iternet_net::train::EpochRecord, b: &iternet_net::train::EpochRecord) {
     assert_eq!(
@@ -68,22 +94,10 @@ fn depth_stages_can_train_the_semantic_branch_on_predicted_labels() {
     let tmp = tempfile::tempdir().unwrap();
     let data = tmp.path().join("data");
     tiny_dataset(&data);
-    let never = AtomicBool::new(false);
     let run = |name: &str, fraction: f64| {
-        let mut o = options();
-        o.stages = vec![Stage::DepthSem];
-        o.epochs = Some(1);
-        o.predicted_labels = fraction;
-        let state = train(
-            &tmp.path().join(name),
-            Some(o),
-            TrainData::one(&data),
-            false,
-            &never,
-            &mut |_| {},
-        )
-        .unwrap();
-        state.history[0].train_loss
+        first_epoch_loss(tmp.path(), &data, name, Stage::DepthSem, |o| {
+            o.predicted_labels = fraction
+        })
     };
     let ground_truth = run("gt", 0.0);
     let predicted = run("pred", 1.0);
@@ -285,22 +299,10 @@ fn seg_ft_can_train_on_the_hha_of_later_iterations() {
     let tmp = tempfile::tempdir().unwrap();
     let data = tmp.path().join("data");
     tiny_dataset(&data);
-    let never = AtomicBool::new(false);
     let run = |name: &str, iterations: usize| {
-        let mut o = options();
-        o.stages = vec![Stage::SegFt];
-        o.epochs = Some(1);
-        o.predicted_hha_iterations = iterations;
-        let state = train(
-            &tmp.path().join(name),
-            Some(o),
-            TrainData::one(&data),
-            false,
-            &never,
-            &mut |_| {},
-        )
-        .unwrap();
-        state.history[0].train_loss
+        first_epoch_loss(tmp.path(), &data, name, Stage::SegFt, |o| {
+            o.predicted_hha_iterations = iterations
+        })
     };
     let first = run("first", 0);
     let later = run("later", 2);

@@ -43,7 +43,7 @@ impl Default for GlobalConfig {
 pub fn view_gravity(cloud: &PointCloud) -> Vector3<f64> {
     let normals = estimate_normals(cloud, 16, Point3::origin());
     let n: Vec<Vector3<f64>> = normals.iter().map(|v| v.cast::<f64>()).collect();
-    iternet_geometry::hha::estimate_gravity(&n, &[(45.0, 5), (15.0, 5)])
+    iternet_geometry::hha::estimate_gravity(&n, &iternet_geometry::hha::REFERENCE_GRAVITY_STAGES)
 }
 
 /// Estimates `T_target_from_source` without a prior. `gravity` = (source, target) down

@@ -20,7 +20,7 @@ use crate::features::Features;
 use crate::twoview::Correspondences;
 use iternet_core::{DepthMap, Intrinsics, LabelMap, Pose, is_valid_depth};
 use iternet_geometry::SplitMix64;
-use iternet_geometry::hha::estimate_gravity;
+use iternet_geometry::hha::{REFERENCE_GRAVITY_STAGES, estimate_gravity};
 use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
 
 /// A view's Manhattan frame in its camera frame.
@@ -66,6 +66,9 @@ impl Default for ManhattanConfig {
 /// by construction, unlike furniture that may stand at any angle.
 const SHELL: [u8; 3] = [1, 2, 22];
 
+/// A normal of the depth map and the label at its pixel.
+type LabelledNormal = (Vector3<f64>, Option<u8>);
+
 /// Normals of the depth map on a grid (central differences `step` pixels apart; no normal
 /// across a depth edge), oriented towards the camera, with the label at each.
 fn depth_normals(
@@ -73,7 +76,7 @@ fn depth_normals(
     k: &Intrinsics,
     labels: Option<&LabelMap>,
     step: usize,
-) -> Vec<(Vector3<f64>, Option<u8>)> {
+) -> Vec<LabelledNormal> {
     let (w, h) = depth.size();
     let point = |u: usize, v: usize| -> Option<Vector3<f64>> {
         let d = *depth.get(u, v);
@@ -115,17 +118,29 @@ fn depth_normals(
     out
 }
 
+/// The depth's normals (with labels) and gravity ("down", camera frame) from them by the HHA
+/// estimator; `None` when the depth has too few valid normals.
+fn normals_and_down(
+    depth: &DepthMap,
+    k: &Intrinsics,
+    labels: Option<&LabelMap>,
+    cfg: &ManhattanConfig,
+) -> Option<(Vec<LabelledNormal>, Vector3<f64>)> {
+    let step = ((k.width as f64 * cfg.normal_step).round() as usize).max(1);
+    let normals = depth_normals(depth, k, labels, step);
+    if normals.len() < cfg.min_wall_normals {
+        return None;
+    }
+    let all: Vec<Vector3<f64>> = normals.iter().map(|(n, _)| *n).collect();
+    let down = estimate_gravity(&all, &REFERENCE_GRAVITY_STAGES).normalize();
+    Some((normals, down))
+}
+
 /// Gravity ("down", camera frame) from the depth's normals by the HHA estimator; `None` when
 /// the depth has too few valid normals. Rough on predicted depth (2–11° on the generated wide
 /// rooms), enough to tell which vanishing direction is vertical ([`crate::lines`]).
 pub fn depth_down(depth: &DepthMap, k: &Intrinsics, cfg: &ManhattanConfig) -> Option<Vector3<f64>> {
-    let step = ((k.width as f64 * cfg.normal_step).round() as usize).max(1);
-    let normals: Vec<Vector3<f64>> = depth_normals(depth, k, None, step)
-        .into_iter()
-        .map(|(n, _)| n)
-        .collect();
-    (normals.len() >= cfg.min_wall_normals)
-        .then(|| estimate_gravity(&normals, &[(45.0, 5), (15.0, 5)]).normalize())
+    normals_and_down(depth, k, None, cfg).map(|(_, down)| down)
 }
 
 /// The Manhattan frame of one view from its (predicted) depth and labels; `None` when the
@@ -136,13 +151,7 @@ pub fn manhattan_frame(
     labels: Option<&LabelMap>,
     cfg: &ManhattanConfig,
 ) -> Option<ManhattanFrame> {
-    let step = ((k.width as f64 * cfg.normal_step).round() as usize).max(1);
-    let normals = depth_normals(depth, k, labels, step);
-    if normals.len() < cfg.min_wall_normals {
-        return None;
-    }
-    let all: Vec<Vector3<f64>> = normals.iter().map(|(n, _)| *n).collect();
-    let down = estimate_gravity(&all, &[(45.0, 5), (15.0, 5)]).normalize();
+    let (normals, down) = normals_and_down(depth, k, labels, cfg)?;
     // Horizontal basis: the camera's x axis made horizontal, and down × it.
     let x = Vector3::x();
     let e1 = (x - down * down.dot(&x)).try_normalize(1e-9)?;
@@ -301,28 +310,26 @@ pub fn structure_pose(
     let swapped: Vec<(usize, usize)> = matches.iter().map(|&(a, b)| (b, a)).collect();
     let forward = Correspondences::new(matches, (fi, di, ki), fj);
     let backward = Correspondences::new(&swapped, (fj, dj, kj), fi);
-    let scale = ki.width.max(kj.width) as f64 / 640.0;
-    // Per candidate: (verified count, j_from_i, inliers, rotation change, from_i).
-    let mut results: Vec<(usize, Pose, Vec<usize>, f64, bool)> = Vec::new();
+    let scale = crate::twoview::width_scale(ki, kj);
+    // Per rotation candidate, its better direction (`runner_up` is filled in at the end).
+    let mut results: Vec<Option<StructurePose>> = Vec::new();
     for r in relative_rotations(mi, mj) {
-        let mut best: Option<(usize, Pose, Vec<usize>, f64, bool)> = None;
+        let mut best: Option<StructurePose> = None;
         for (corr, k_dst, rotation, from_i) in
             [(&forward, kj, r, true), (&backward, ki, r.inverse(), false)]
         {
             let loose = k_dst.fx.min(k_dst.fy) * cfg.loose_deg.to_radians().tan();
-            let Some((pose, loose_inliers)) =
+            let Some((mut pose, mut subset)) =
                 known_rotation_translation(&rotation, corr, k_dst, loose, cfg.iterations, cfg.seed)
             else {
                 continue;
             };
-            if loose_inliers.len() < 4 {
+            if subset.len() < 4 {
                 continue;
             }
             // Refine on the matches within a gate that shrinks from the loose one to the PnP
             // gate, so the outliers a loose gate admits let go as the pose sharpens.
             let sigma = cfg.rotation_sigma_deg.to_radians();
-            let mut pose = pose;
-            let mut subset = loose_inliers.clone();
             for gate in [loose / 2.0, loose / 4.0, threshold_px, threshold_px] {
                 if subset.len() < 3 {
                     break;
@@ -332,36 +339,38 @@ pub fn structure_pose(
                 );
                 subset = corr.inliers(k_dst, &pose, gate.max(threshold_px));
             }
-            let tight = subset;
             let change = UnitQuaternion::from_rotation_matrix(&rotation)
                 .angle_to(&pose.rotation)
                 .to_degrees();
             if change > cfg.max_rotation_change_deg {
                 continue;
             }
-            let j_from_i = if from_i { pose } else { pose.inverse() };
-            let verified: Vec<usize> = tight.iter().map(|&q| corr.index[q]).collect();
-            if best.as_ref().is_none_or(|b| verified.len() > b.0) {
-                best = Some((verified.len(), j_from_i, verified, change, from_i));
+            let inliers: Vec<usize> = subset.iter().map(|&q| corr.index[q]).collect();
+            if best
+                .as_ref()
+                .is_none_or(|b| inliers.len() > b.inliers.len())
+            {
+                best = Some(StructurePose {
+                    j_from_i: if from_i { pose } else { pose.inverse() },
+                    inliers,
+                    runner_up: 0,
+                    rotation_change_deg: change,
+                    from_i,
+                });
             }
         }
-        results.push(best.unwrap_or((0, Pose::identity(), Vec::new(), 0.0, true)));
+        results.push(best);
     }
-    results.sort_by_key(|r| std::cmp::Reverse(r.0));
-    let runner_up = results.get(1).map_or(0, |r| r.0);
-    let (count, j_from_i, inliers, change, from_i) = results.into_iter().next()?;
-    (count >= cfg.min_inliers && count as f64 >= cfg.margin * runner_up as f64).then_some(
-        StructurePose {
-            j_from_i,
-            inliers,
-            runner_up,
-            rotation_change_deg: change,
-            from_i,
-        },
-    )
+    let count = |p: &Option<StructurePose>| p.as_ref().map_or(0, |p| p.inliers.len());
+    results.sort_by_key(|p| std::cmp::Reverse(count(p)));
+    let runner_up = results.get(1).map_or(0, count);
+    let mut best = results.into_iter().next().flatten()?;
+    best.runner_up = runner_up;
+    let n = best.inliers.len();
+    (n >= cfg.min_inliers && n as f64 >= cfg.margin * runner_up as f64).then_some(best)
 }
 
-/// Gauss–Newton on the full pose `T_dst_from_src` over the correspondences `subset`:
+/// Levenberg–Marquardt on the full pose `T_dst_from_src` over the correspondences `subset`:
 /// reprojection residuals (pixels, Huber at 2 px scaled with the width) and a prior pulling the
 /// rotation towards `candidate` with σ `sigma` (radians) — the frames fix the rotation
 /// roughly, the few matches of a wide pair fix the rest; without the prior a handful of matches
@@ -737,16 +746,18 @@ mod tests {
         let mi = Rotation3::from_euler_angles(0.05, 0.3, 0.0);
         let mj = truth.rotation.to_rotation_matrix() * mi;
         let cfg = StructureConfig::default();
-        let got = structure_pose(
-            &matches,
-            (&fi, &fj),
-            (&k, &k),
-            (&depth, &depth),
-            (&frame(mi), &frame(mj)),
-            3.0,
-            &cfg,
-        )
-        .expect("placed");
+        let place = |mj: Rotation3<f64>| {
+            structure_pose(
+                &matches,
+                (&fi, &fj),
+                (&k, &k),
+                (&depth, &depth),
+                (&frame(mi), &frame(mj)),
+                3.0,
+                &cfg,
+            )
+        };
+        let got = place(mj).expect("placed");
         let rot = got.j_from_i.rotation.angle_to(&truth.rotation).to_degrees();
         let tr = (got.j_from_i.translation.vector - truth.translation.vector).norm();
         assert!(rot < 0.1 && tr < 0.01, "{rot}° {tr} m");
@@ -756,15 +767,7 @@ mod tests {
             got.inliers
         );
         let off = Rotation3::from_axis_angle(&Vector3::x_axis(), 20f64.to_radians()) * mj;
-        let wrong = structure_pose(
-            &matches,
-            (&fi, &fj),
-            (&k, &k),
-            (&depth, &depth),
-            (&frame(mi), &frame(off)),
-            3.0,
-            &cfg,
-        );
+        let wrong = place(off);
         assert!(wrong.is_none(), "{wrong:?}");
     }
 }

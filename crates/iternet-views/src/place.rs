@@ -12,7 +12,9 @@ use crate::refine::{
     pose_covariance, project, ray_point, refine_with_rotation_priors, reprojection_errors,
     view_reprojection_errors,
 };
-use crate::twoview::{PairGeometry, PairReport, TwoViewConfig, sample_depth, two_view};
+use crate::twoview::{
+    PairGeometry, PairReport, TwoViewConfig, add_structure, sample_depth, two_view,
+};
 use iternet_core::{DepthMap, Intrinsics, LabelMap, Pose, RgbImage};
 use iternet_geometry::median;
 use nalgebra::{Matrix6, Point3};
@@ -343,30 +345,22 @@ pub fn place_views(views: &[ViewImage<'_>], cfg: &PlaceConfig) -> Placement {
     // First pass: full PnP only. The structure path (rotation from the Manhattan frames)
     // then runs only on the match-starved pairs of views that pass left unconnected to view 0,
     // so it can add views but not disturb those the features placed.
-    let feature_only = TwoViewConfig {
-        structure: None,
-        ..cfg.two_view.clone()
-    };
-    let geometry = |i: usize, j: usize, m: &[(usize, usize)], tv: &TwoViewConfig| {
-        two_view(
-            (i, j),
-            &features[i],
-            &features[j],
-            &views[i].intrinsics,
-            &views[j].intrinsics,
-            views[i].depth,
-            views[j].depth,
-            (frames[i].as_ref(), frames[j].as_ref()),
-            m,
-            tv,
-        )
-    };
     let (mut pairs, raw): (Vec<PairGeometry>, Vec<PairMatches>) = pair_ids
         .par_iter()
         .map(|&(i, j)| {
             let labels = views[i].labels.zip(views[j].labels);
             let m = match_features(&features[i], &features[j], labels, &cfg.features);
-            let g = geometry(i, j, &m, &feature_only);
+            let g = two_view(
+                (i, j),
+                &features[i],
+                &features[j],
+                &views[i].intrinsics,
+                &views[j].intrinsics,
+                views[i].depth,
+                views[j].depth,
+                &m,
+                &cfg.two_view,
+            );
             (g, PairMatches { i, j, matches: m })
         })
         .unzip();
@@ -386,22 +380,27 @@ pub fn place_views(views: &[ViewImage<'_>], cfg: &PlaceConfig) -> Placement {
     let (mut initial, mut links) = spanning_tree_poses(n, &edges_of(&pairs));
     let first_reached: Vec<bool> = initial.iter().map(Option::is_some).collect();
     if cfg.two_view.structure.is_some() && initial.iter().any(Option::is_none) {
-        let retry: Vec<usize> = (0..pairs.len())
-            .filter(|&q| {
-                let r = &pairs[q].report;
+        pairs
+            .par_iter_mut()
+            .zip(&raw)
+            .filter(|(g, _)| {
+                let r = &g.report;
                 !r.accepted && (initial[r.i].is_none() || initial[r.j].is_none())
             })
-            .collect();
-        let redone: Vec<(usize, PairGeometry)> = retry
-            .par_iter()
-            .map(|&q| {
-                let (i, j) = (raw[q].i, raw[q].j);
-                (q, geometry(i, j, &raw[q].matches, &cfg.two_view))
-            })
-            .collect();
-        for (q, g) in redone {
-            pairs[q] = g;
-        }
+            .for_each(|(g, m)| {
+                let (i, j) = (m.i, m.j);
+                if let (Some(fi), Some(fj)) = (&frames[i], &frames[j]) {
+                    add_structure(
+                        g,
+                        (&features[i], &features[j]),
+                        (&views[i].intrinsics, &views[j].intrinsics),
+                        (views[i].depth, views[j].depth),
+                        (fi, fj),
+                        &m.matches,
+                        &cfg.two_view,
+                    );
+                }
+            });
         (initial, links) = spanning_tree_poses(n, &edges_of(&pairs));
     }
     for p in &pairs {

@@ -48,6 +48,15 @@ pub struct TwoViewConfig {
     pub seed: u64,
 }
 
+impl TwoViewConfig {
+    /// PnP inliers a pair of `matches` matches needs: [`Self::min_inliers`] and
+    /// [`Self::min_inlier_ratio`] of them.
+    pub fn needed_inliers(&self, matches: usize) -> usize {
+        self.min_inliers
+            .max((self.min_inlier_ratio * matches as f64).ceil() as usize)
+    }
+}
+
 impl Default for TwoViewConfig {
     fn default() -> Self {
         TwoViewConfig {
@@ -100,6 +109,13 @@ pub struct PairGeometry {
     pub report: PairReport,
     pub j_from_i: Option<Pose>,
     pub verified: Vec<(usize, usize)>,
+    /// The epipolar check, when the pair got that far (kept for [`add_structure`]).
+    pub epipolar: Option<EpipolarCheck>,
+}
+
+/// Pixel thresholds are set for a 640 px wide photo; the factor for a pair.
+pub(crate) fn width_scale(ki: &Intrinsics, kj: &Intrinsics) -> f64 {
+    ki.width.max(kj.width) as f64 / 640.0
 }
 
 /// The predicted depth at a sub-pixel position: bilinear where the four neighbours are valid
@@ -301,6 +317,7 @@ fn pnp(
 
 /// The pair's epipolar geometry from pixels alone: the 5-point essential matrix's rotations
 /// and the homography (planar / pure-rotation degeneracy, COLMAP's rule).
+#[derive(Debug, Clone)]
 pub struct EpipolarCheck {
     pub essential_inliers: Option<usize>,
     pub homography_inliers: Option<usize>,
@@ -315,7 +332,7 @@ impl EpipolarCheck {
         (ki, kj): (&Intrinsics, &Intrinsics),
         cfg: &TwoViewConfig,
     ) -> Self {
-        let scale = ki.width.max(kj.width) as f64 / 640.0;
+        let scale = width_scale(ki, kj);
         let x1: Vec<Vec2F64> = matches
             .iter()
             .map(|&(a, _)| Vec2F64::new(fi.pixels[a][0], fi.pixels[a][1]))
@@ -374,9 +391,8 @@ impl EpipolarCheck {
     }
 }
 
-/// Estimates and verifies the geometry of views `i` and `j` from their matches: full PnP
-/// checked by the essential matrix, else (when both views have a Manhattan frame) the
-/// structure path of [`crate::manhattan::structure_pose`].
+/// Estimates and verifies the geometry of views `i` and `j` from their matches: full PnP from
+/// either view's depth, checked by the essential matrix and the homography.
 #[allow(clippy::too_many_arguments)]
 pub fn two_view(
     (i, j): (usize, usize),
@@ -386,35 +402,50 @@ pub fn two_view(
     kj: &Intrinsics,
     di: &DepthMap,
     dj: &DepthMap,
-    frames: (Option<&ManhattanFrame>, Option<&ManhattanFrame>),
     matches: &[(usize, usize)],
     cfg: &TwoViewConfig,
 ) -> PairGeometry {
     let mut epipolar = None;
     let mut g = feature_two_view((i, j), fi, fj, ki, kj, di, dj, matches, cfg, &mut epipolar);
-    let (Some(structure), (Some(mi), Some(mj))) = (&cfg.structure, frames) else {
-        return g;
+    g.epipolar = epipolar;
+    g
+}
+
+/// Gives a pair that [`two_view`] left match-starved (too few PnP inliers) a second chance: the
+/// structure path of [`crate::manhattan::structure_pose`] from the two views' Manhattan
+/// frames, vetoed by a well-supported essential matrix. A pair that full PnP placed but the
+/// essential matrix contradicted keeps its verdict (measured on the generated narrow rooms,
+/// letting the structure path overrule those placed 1–2 fewer views of 54). Does nothing
+/// unless `cfg.structure` is set.
+#[allow(clippy::too_many_arguments)]
+pub fn add_structure(
+    g: &mut PairGeometry,
+    (fi, fj): (&Features, &Features),
+    (ki, kj): (&Intrinsics, &Intrinsics),
+    (di, dj): (&DepthMap, &DepthMap),
+    (mi, mj): (&ManhattanFrame, &ManhattanFrame),
+    matches: &[(usize, usize)],
+    cfg: &TwoViewConfig,
+) {
+    let Some(structure) = &cfg.structure else {
+        return;
     };
-    // Only a match-starved pair (too few PnP inliers): one that full PnP placed but the
-    // essential matrix contradicted keeps its verdict (measured on the generated narrow rooms,
-    // letting the structure path overrule those placed 1–2 fewer views of 54).
-    let needed = cfg
-        .min_inliers
-        .max((cfg.min_inlier_ratio * matches.len() as f64).ceil() as usize);
-    if g.report.accepted || matches.len() < structure.min_inliers || g.report.pnp_inliers >= needed
+    if g.report.accepted
+        || matches.len() < structure.min_inliers
+        || g.report.pnp_inliers >= cfg.needed_inliers(matches.len())
     {
-        return g;
+        return;
     }
-    let scale = ki.width.max(kj.width) as f64 / 640.0;
-    let epipolar =
-        epipolar.get_or_insert_with(|| EpipolarCheck::new(matches, (fi, fj), (ki, kj), cfg));
+    let epipolar = g
+        .epipolar
+        .get_or_insert_with(|| EpipolarCheck::new(matches, (fi, fj), (ki, kj), cfg));
     let found = structure_pose(
         matches,
         (fi, fj),
         (ki, kj),
         (di, dj),
         (mi, mj),
-        cfg.pnp_threshold_px * scale,
+        cfg.pnp_threshold_px * width_scale(ki, kj),
         structure,
     );
     // The essential matrix vetoes a rotation it contradicts when it is well supported.
@@ -444,7 +475,7 @@ pub fn two_view(
             g.report.from_structure = true;
             g.report.structure_runner_up = Some(p.runner_up);
             g.report.pnp_inliers = p.inliers.len();
-            g.report.pnp_from = if p.from_i { i } else { j };
+            g.report.pnp_from = if p.from_i { g.report.i } else { g.report.j };
             g.report.reason = None;
             g.report.j_from_i = Some(p.j_from_i);
             g.j_from_i = Some(p.j_from_i);
@@ -456,7 +487,6 @@ pub fn two_view(
             }
         }
     }
-    g
 }
 
 /// Full PnP from either view's depth, verified by the essential matrix and the homography
@@ -474,7 +504,7 @@ fn feature_two_view(
     cfg: &TwoViewConfig,
     epipolar: &mut Option<EpipolarCheck>,
 ) -> PairGeometry {
-    let scale = ki.width.max(kj.width) as f64 / 640.0;
+    let scale = width_scale(ki, kj);
     let mut report = PairReport {
         i,
         j,
@@ -497,6 +527,7 @@ fn feature_two_view(
             report,
             j_from_i: None,
             verified: Vec::new(),
+            epipolar: None,
         }
     };
     if matches.len() < cfg.min_inliers {
@@ -521,9 +552,7 @@ fn feature_two_view(
     report.homography_inliers = epipolar.homography_inliers;
     report.degenerate = epipolar.degenerate;
     report.rotation_disagreement_deg = epipolar.disagreement(&j_from_i);
-    let needed = cfg
-        .min_inliers
-        .max((cfg.min_inlier_ratio * matches.len() as f64).ceil() as usize);
+    let needed = cfg.needed_inliers(matches.len());
     if inliers.len() < needed {
         let why = format!(
             "{} PnP inliers of {} matches (need {needed})",
@@ -553,5 +582,6 @@ fn feature_two_view(
         report,
         j_from_i: Some(j_from_i),
         verified,
+        epipolar: None,
     }
 }
