@@ -119,14 +119,16 @@ impl IterationScorer {
     }
 }
 
-/// Runs the study on every frame of `split` (ground truth at the dataset's resolution).
+/// Runs the study on every frame of `split` (ground truth at the dataset's resolution) with
+/// `options`' iterations and mirror averaging; F-S and F-D switch off their part of it.
 pub fn run_ablation(
     model: &IterNet,
     root: &Path,
     split: &str,
-    iterations: usize,
+    options: InferenceOptions,
     on_frame: &mut dyn FnMut(usize, usize),
 ) -> Result<Ablation, NetError> {
+    let iterations = options.iterations;
     let data_err = |cause: String| NetError::Data {
         path: root.to_path_buf(),
         cause,
@@ -154,8 +156,9 @@ pub fn run_ablation(
             &frame.rgb,
             k,
             InferenceOptions {
-                iterations,
-                ..Default::default()
+                semantic_branch: true,
+                depth_for_seg: true,
+                ..options
             },
         )?;
         per_iteration.add(&full, &frame.depth, Some(gt_labels))?;
@@ -163,17 +166,17 @@ pub fn run_ablation(
             (
                 &mut no_sem,
                 InferenceOptions {
-                    iterations,
                     semantic_branch: false,
                     depth_for_seg: true,
+                    ..options
                 },
             ),
             (
                 &mut no_depth,
                 InferenceOptions {
-                    iterations,
                     semantic_branch: true,
                     depth_for_seg: false,
+                    ..options
                 },
             ),
         ];

@@ -50,6 +50,10 @@ pub struct InferenceOptions {
     pub semantic_branch: bool,
     /// Feed HHA(depth) to SegNet (off: zero HHA, the F-D ablation).
     pub depth_for_seg: bool,
+    /// Test-time mirror averaging: every pass also runs on the mirrored photo, and the depth
+    /// and class scores of the two are averaged (the mirror's flipped back) before the next
+    /// pass — about twice the network time.
+    pub mirror_average: bool,
 }
 
 impl Default for InferenceOptions {
@@ -58,6 +62,7 @@ impl Default for InferenceOptions {
             iterations: 3,
             semantic_branch: true,
             depth_for_seg: true,
+            mirror_average: false,
         }
     }
 }
@@ -218,18 +223,20 @@ impl IterNet {
         Ok(model)
     }
 
-    /// DepthNet's cascade output (semantic branch off) for `rgb` resized to the preset, as
-    /// `[1, 1, h, w]` at the preset size.
-    fn depth_pass(&self, rgb: &RgbImage, device: &Device) -> Tensor<4> {
+    /// DepthNet's cascade output (semantic branch off) for each of `photos` resized to the
+    /// preset, as `[B, 1, h, w]` at the preset size.
+    fn depth_pass(&self, photos: &[&RgbImage], device: &Device) -> Tensor<4> {
         let [h, w] = self.config.depth_size;
-        let small = rgb.resized(w, h);
-        let input = tensors::normalise_rgb(&[&small], device);
-        let colour = tensors::colour_guidance(&[&small], device);
+        let small: Vec<RgbImage> = photos.iter().map(|p| p.resized(w, h)).collect();
+        let small: Vec<&RgbImage> = small.iter().collect();
+        let input = tensors::normalise_rgb(&small, device);
+        let colour = tensors::colour_guidance(&small, device);
         self.depth.forward(input, colour, None).depth
     }
 
-    /// Labels at the preset's seg size from the normalised seg-size RGB input and
-    /// (optionally) the depth map HHA is computed from (`None`: zero HHA, the F-D input).
+    /// Labels at the preset's seg size from the normalised seg-size RGB input of the photo
+    /// (and its mirror under mirror averaging) and (optionally) the depth map HHA is computed
+    /// from (`None`: zero HHA, the F-D input).
     fn seg_pass(
         &self,
         rgb_input: Tensor<4>,
@@ -238,14 +245,18 @@ impl IterNet {
         device: &Device,
     ) -> Result<LabelMap, NetError> {
         let [h, w] = self.config.seg_size;
+        let batch = rgb_input.dims()[0];
         let hha = match depth {
-            Some(d) => tensors::hha_input(
-                &[&hha_of(&d.resize_nearest(w, h), &k.scaled_to(w, h))?],
-                device,
+            Some(d) => mirrored_batch(
+                tensors::hha_input(
+                    &[&hha_of(&d.resize_nearest(w, h), &k.scaled_to(w, h))?],
+                    device,
+                ),
+                batch,
             ),
-            None => Tensor::zeros([1, 3, h, w], device),
+            None => Tensor::zeros([batch, 3, h, w], device),
         };
-        let scores = self.seg.forward(rgb_input, hha);
+        let scores = mirror_merged(self.seg.forward(rgb_input, hha));
         Ok(tensors::to_label_maps(scores).remove(0))
     }
 
@@ -278,22 +289,30 @@ impl IterNet {
         let to_preset = |t: Tensor<4>| tensors::to_depth_maps(t.mul_scalar(factor)).remove(0);
         let k_depth = intrinsics.scaled_to(dw, dh);
         // The cascade does not depend on the labels: compute it once, refine it per iteration.
-        let cascade = self.depth_pass(rgb, &device);
-        let mut depth_t = cascade.clone();
+        // Under mirror averaging every pass sees the batch [photo, mirrored photo].
+        let mirrored = options.mirror_average.then(|| rgb.flipped_horizontal());
+        let photos: Vec<&RgbImage> = std::iter::once(rgb).chain(mirrored.as_ref()).collect();
+        let cascade = self.depth_pass(&photos, &device);
+        let mut depth_t = mirror_merged(cascade.clone());
         let mut out = vec![Iteration {
             depth: to_input(depth_t.clone()),
             labels: None,
         }];
         // The seg network's RGB input is the same in every iteration.
         let [sh, sw] = self.config.seg_size;
-        let seg_rgb = tensors::normalise_rgb(&[&rgb.resized(sw, sh)], &device);
+        let seg_photos: Vec<RgbImage> = photos.iter().map(|p| p.resized(sw, sh)).collect();
+        let seg_rgb = tensors::normalise_rgb(&seg_photos.iter().collect::<Vec<_>>(), &device);
         for _ in 0..options.iterations {
             let depth_small = options.depth_for_seg.then(|| to_preset(depth_t.clone()));
             let labels_seg =
                 self.seg_pass(seg_rgb.clone(), depth_small.as_ref(), &k_depth, &device)?;
             if options.semantic_branch {
-                let ids = tensors::label_ids(&[&labels_seg.resize_nearest(dw, dh)], &device);
-                depth_t = self.depth.refine_with_labels(cascade.clone(), ids).1;
+                let small = labels_seg.resize_nearest(dw, dh);
+                let flipped = mirrored.as_ref().map(|_| small.flipped_horizontal());
+                let maps: Vec<&LabelMap> =
+                    std::iter::once(&small).chain(flipped.as_ref()).collect();
+                let ids = tensors::label_ids(&maps, &device);
+                depth_t = mirror_merged(self.depth.refine_with_labels(cascade.clone(), ids).1);
             }
             out.push(Iteration {
                 depth: to_input(depth_t.clone()),
@@ -302,6 +321,26 @@ impl IterNet {
         }
         Ok(out)
     }
+}
+
+/// `[2, C, H, W]` outputs for a photo and its mirror as one `[1, C, H, W]`: their mean with the
+/// mirror's flipped back (a batch of one is returned as it is).
+fn mirror_merged(t: Tensor<4>) -> Tensor<4> {
+    let [b, c, h, w] = t.dims();
+    if b < 2 {
+        return t;
+    }
+    let photo = t.clone().slice([0..1, 0..c, 0..h, 0..w]);
+    let mirror = t.slice([1..2, 0..c, 0..h, 0..w]).flip([3]);
+    (photo + mirror).div_scalar(2.0)
+}
+
+/// The input `[1, C, H, W]` of a photo as the batch of `batch` (1 or 2: with its mirror).
+fn mirrored_batch(t: Tensor<4>, batch: usize) -> Tensor<4> {
+    if batch < 2 {
+        return t;
+    }
+    Tensor::cat(vec![t.clone(), t.flip([3])], 0)
 }
 
 /// HHA image of a (predicted or ground-truth) depth map with 0-based intrinsics.

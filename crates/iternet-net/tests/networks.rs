@@ -325,3 +325,66 @@ fn inference_scales_depth_by_the_focal_ratio() {
     }
     assert!((model.metric_factor(&k) - 1.0).abs() < 1e-6);
 }
+
+/// Test-time mirror averaging: with it, the mirrored photo gives exactly the mirrored depth and
+/// labels (the network alone does not: a seeded net is not mirror-symmetric).
+#[test]
+fn mirror_averaging_makes_inference_mirror_symmetric() {
+    let dev = device();
+    let model = IterNet::new_seeded(&Preset::Tiny.config(), &dev, 5);
+    let (w, h) = (64usize, 48usize);
+    let rgb = iternet_core::RgbImage::from_vec(
+        w,
+        h,
+        (0..w * h)
+            .map(|i| [(i % w * 4) as u8, (i / w * 5) as u8, ((i * 7) % 251) as u8])
+            .collect(),
+    )
+    .unwrap();
+    let mirror = rgb.flipped_horizontal();
+    let k = iternet_core::Intrinsics::from_horizontal_fov(w, h, 60f64.to_radians());
+    // Zero HHA (F-D) keeps SegNet's input an exact mirror, so its labels must mirror too.
+    let run = |photo: &iternet_core::RgbImage, mirror_average: bool| {
+        let options = iternet_net::InferenceOptions {
+            iterations: 1,
+            depth_for_seg: false,
+            mirror_average,
+            ..Default::default()
+        };
+        model.infer(photo, &k, options).unwrap()
+    };
+    let largest_gap = |a: &[f32], b: &[f32]| {
+        a.iter()
+            .zip(b)
+            .map(|(x, y)| (x - y).abs() / x.abs().max(1e-6))
+            .fold(0f32, f32::max)
+    };
+    for mirror_average in [false, true] {
+        let (plain, flipped) = (run(&rgb, mirror_average), run(&mirror, mirror_average));
+        for it in 0..=1 {
+            let back = flipped[it].depth.flipped_horizontal();
+            let gap = largest_gap(&plain[it].depth.data, &back.data);
+            if mirror_average {
+                assert!(
+                    gap < 1e-5,
+                    "iteration {it}: mirrored depth differs by {gap}"
+                );
+            } else {
+                assert!(
+                    gap > 1e-4,
+                    "the net alone is mirror-symmetric (gap {gap}): test is void"
+                );
+            }
+        }
+        if mirror_average {
+            let a = plain[1].labels.as_ref().unwrap();
+            let b = flipped[1].labels.as_ref().unwrap().flipped_horizontal();
+            let same = a.data.iter().zip(&b.data).filter(|(x, y)| x == y).count();
+            assert!(
+                same as f64 >= 0.99 * a.data.len() as f64,
+                "{same} of {} labels mirror",
+                a.data.len()
+            );
+        }
+    }
+}

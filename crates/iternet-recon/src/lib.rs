@@ -73,6 +73,8 @@ pub struct ReconstructConfig {
     pub model: ModelChoice,
     /// K, the seg → depth rounds of the alternating inference.
     pub iterations: usize,
+    /// Test-time mirror averaging of every network pass ([`InferenceOptions::mirror_average`]).
+    pub mirror_average: bool,
     /// Registration method (the paper's joint 7D global + local method by default).
     pub method: MethodSpec,
     /// Also start each view from the FPFH + RANSAC global estimate (needed for sparse,
@@ -94,6 +96,7 @@ impl Default for ReconstructConfig {
         ReconstructConfig {
             model: ModelChoice::Bundled,
             iterations: 3,
+            mirror_average: true,
             method: MethodSpec::Iternet,
             global_init: true,
             cloud_width: 256,
@@ -417,6 +420,7 @@ impl Reconstructor {
         let mut outputs = Vec::with_capacity(views.len());
         let options = InferenceOptions {
             iterations: self.config.iterations,
+            mirror_average: self.config.mirror_average,
             ..Default::default()
         };
         for (i, v) in views.iter().enumerate() {

@@ -61,6 +61,11 @@ pub struct RealArgs {
     /// Rounds K of the alternating inference (the last one is scored).
     #[arg(long, default_value_t = 3, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(0..=10))]
     iterations: usize,
+    /// Skip test-time mirror averaging (by default every network pass also runs on the
+    /// mirrored photo and the two are averaged): half the network time, slightly worse depth
+    /// and labels.
+    #[arg(long)]
+    no_mirror_average: bool,
 }
 
 #[derive(Args, Debug)]
@@ -414,6 +419,11 @@ pub struct AblationArgs {
     /// K, the iterations of the alternating inference (1–20).
     #[arg(long, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..=20), default_value_t = 5)]
     iterations: usize,
+    /// Skip test-time mirror averaging (by default every network pass also runs on the
+    /// mirrored photo and the two are averaged): half the network time, slightly worse depth
+    /// and labels.
+    #[arg(long)]
+    no_mirror_average: bool,
     /// Write all metrics as JSON.
     #[arg(long)]
     json: Option<PathBuf>,
@@ -433,7 +443,11 @@ fn ablation(a: AblationArgs) -> Result<()> {
         &model,
         &a.data,
         &a.split,
-        a.iterations,
+        iternet_net::InferenceOptions {
+            iterations: a.iterations,
+            mirror_average: !a.no_mirror_average,
+            ..Default::default()
+        },
         &mut |i, n| {
             pb.set_length(n as u64);
             pb.set_position(i as u64);
@@ -519,6 +533,7 @@ fn real(args: RealArgs) -> Result<()> {
         .with_context(|| format!("creating {}", args.out.display()))?;
     let options = iternet_net::InferenceOptions {
         iterations: args.iterations,
+        mirror_average: !args.no_mirror_average,
         ..Default::default()
     };
     let pb = progress::bar(frames.len() as u64, "real frames");
