@@ -30,6 +30,8 @@ pub struct NetBench {
     pub seg_forward_ms: f64,
     /// Milliseconds of the full alternating inference (K = 3) on one 320×240 photo.
     pub iternet_k3_ms: f64,
+    /// The same with test-time mirror averaging (what `reconstruct` runs by default).
+    pub iternet_k3_mirror_ms: f64,
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -121,11 +123,16 @@ pub fn bench_preset(preset: Preset, batch: usize, iters: usize) -> NetBench {
     )
     .expect("size");
     let k = Intrinsics::from_horizontal_fov(320, 240, 60f64.to_radians());
-    let iternet_k3_ms = timed(&|| {
-        inference
-            .infer(&photo, &k, InferenceOptions::default())
-            .expect("inference");
-    });
+    let iternet_k3 = |mirror_average: bool| {
+        let options = InferenceOptions {
+            mirror_average,
+            ..Default::default()
+        };
+        timed(&|| {
+            inference.infer(&photo, &k, options).expect("inference");
+        })
+    };
+    let (iternet_k3_ms, iternet_k3_mirror_ms) = (iternet_k3(false), iternet_k3(true));
     NetBench {
         preset,
         parameters,
@@ -135,5 +142,6 @@ pub fn bench_preset(preset: Preset, batch: usize, iters: usize) -> NetBench {
         depth_forward_ms,
         seg_forward_ms,
         iternet_k3_ms,
+        iternet_k3_mirror_ms,
     }
 }

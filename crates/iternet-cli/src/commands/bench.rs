@@ -287,7 +287,7 @@ fn net(a: NetBenchArgs) -> Result<()> {
         tracing::info!("measuring preset {}", p.name());
         let r = iternet_net::bench::bench_preset(p, a.batch, a.iters);
         println!(
-            "{:>6}: {:>9} params | train img/s: depth {:.2}, seg {:.2} (batch {}) | forward ms/img: depth {:.1}, seg {:.1} | IterNet K=3 on 320x240: {:.0} ms",
+            "{:>6}: {:>9} params | train img/s: depth {:.2}, seg {:.2} (batch {}) | forward ms/img: depth {:.1}, seg {:.1} | IterNet K=3 on 320x240: {:.0} ms ({:.0} ms mirror-averaged)",
             p.name(),
             r.parameters,
             r.depth_train_images_per_s,
@@ -295,7 +295,8 @@ fn net(a: NetBenchArgs) -> Result<()> {
             r.batch,
             r.depth_forward_ms,
             r.seg_forward_ms,
-            r.iternet_k3_ms
+            r.iternet_k3_ms,
+            r.iternet_k3_mirror_ms
         );
         results.push(r);
     }
