@@ -10,8 +10,9 @@ use iternet_core::dataset::Dataset;
 use iternet_experiments::scene::{DepthSource, LabelSource, load_scene};
 use nalgebra::{DMatrix, DVector};
 
-/// Basis functions of the field: scale terms (times d) of degree ≤ `degree`, then a shift.
-fn basis(d: f64, u: f64, v: f64, degree: usize) -> Vec<f64> {
+/// Basis functions of the field: scale terms (times d) of degree ≤ `degree`, then a shift if
+/// `shift`.
+fn basis(d: f64, u: f64, v: f64, degree: usize, shift: bool) -> Vec<f64> {
     let mut b = vec![d];
     if degree >= 1 {
         b.extend([d * u, d * v]);
@@ -19,21 +20,22 @@ fn basis(d: f64, u: f64, v: f64, degree: usize) -> Vec<f64> {
     if degree >= 2 {
         b.extend([d * u * u, d * u * v, d * v * v]);
     }
-    b.push(1.0);
+    if shift {
+        b.push(1.0);
+    }
     b
 }
 
+/// `|row · x − truth|`: one sample's error under the fitted field.
+fn residual(row: &[f64], x: &DVector<f64>, truth: f64) -> f64 {
+    (row.iter().zip(x.iter()).map(|(a, b)| a * b).sum::<f64>() - truth).abs()
+}
+
 /// Least squares with a few reweighting passes (Huber-like, 10 cm), returning the mean abs error.
-fn fit_error(samples: &[(f64, f64, f64, f64)], degree: Option<usize>, shift: bool) -> f64 {
+fn fit_error(samples: &[(f64, f64, f64, f64)], degree: usize, shift: bool) -> f64 {
     let rows: Vec<Vec<f64>> = samples
         .iter()
-        .map(|&(d, u, v, _)| {
-            let mut b = basis(d, u, v, degree.unwrap_or(0));
-            if !shift {
-                b.pop();
-            }
-            b
-        })
+        .map(|&(d, u, v, _)| basis(d, u, v, degree, shift))
         .collect();
     let n = rows[0].len();
     let mut w = vec![1.0; samples.len()];
@@ -51,13 +53,13 @@ fn fit_error(samples: &[(f64, f64, f64, f64)], degree: Option<usize>, shift: boo
         }
         x = ata.lu().solve(&atb).unwrap_or(x);
         for ((r, s), wi) in rows.iter().zip(samples).zip(w.iter_mut()) {
-            let e = (r.iter().zip(x.iter()).map(|(a, b)| a * b).sum::<f64>() - s.3).abs();
+            let e = residual(r, &x, s.3);
             *wi = if e < 0.1 { 1.0 } else { 0.1 / e };
         }
     }
     rows.iter()
         .zip(samples)
-        .map(|(r, s)| (r.iter().zip(x.iter()).map(|(a, b)| a * b).sum::<f64>() - s.3).abs())
+        .map(|(r, s)| residual(r, &x, s.3))
         .sum::<f64>()
         / samples.len() as f64
 }
@@ -98,10 +100,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             let raw = samples.iter().map(|s| (s.0 - s.3).abs()).sum::<f64>() / samples.len() as f64;
             let errs = [
                 raw,
-                fit_error(&samples, None, false),
-                fit_error(&samples, None, true),
-                fit_error(&samples, Some(1), true),
-                fit_error(&samples, Some(2), true),
+                fit_error(&samples, 0, false),
+                fit_error(&samples, 0, true),
+                fit_error(&samples, 1, true),
+                fit_error(&samples, 2, true),
             ];
             println!(
                 "{:<24} {}",

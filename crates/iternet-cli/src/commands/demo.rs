@@ -49,11 +49,8 @@ pub struct DemoArgs {
     /// K: iterations of the alternating inference (1–20).
     #[arg(long, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..=20), default_value_t = 3)]
     iterations: usize,
-    /// Skip test-time mirror averaging (by default every network pass also runs on the
-    /// mirrored photo and the two are averaged): half the network time, slightly worse depth
-    /// and labels.
-    #[arg(long)]
-    no_mirror_average: bool,
+    #[command(flatten)]
+    mirror: super::netio::MirrorArgs,
 }
 
 pub fn run(args: DemoArgs) -> Result<()> {
@@ -135,7 +132,7 @@ fn run_in(args: &DemoArgs, data: &Path, t_all: Instant) -> Result<()> {
             .clone()
             .map_or(ModelChoice::Bundled, ModelChoice::File),
         iterations: args.iterations,
-        mirror_average: !args.no_mirror_average,
+        mirror_average: args.mirror.enabled(),
         ..ReconstructConfig::default()
     })?;
     let r = super::reconstruct::run_with_progress(&reconstructor, &views)?;

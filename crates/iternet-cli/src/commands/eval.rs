@@ -61,11 +61,8 @@ pub struct RealArgs {
     /// Rounds K of the alternating inference (the last one is scored).
     #[arg(long, default_value_t = 3, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(0..=10))]
     iterations: usize,
-    /// Skip test-time mirror averaging (by default every network pass also runs on the
-    /// mirrored photo and the two are averaged): half the network time, slightly worse depth
-    /// and labels.
-    #[arg(long)]
-    no_mirror_average: bool,
+    #[command(flatten)]
+    mirror: super::netio::MirrorArgs,
 }
 
 #[derive(Args, Debug)]
@@ -419,11 +416,8 @@ pub struct AblationArgs {
     /// K, the iterations of the alternating inference (1–20).
     #[arg(long, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..=20), default_value_t = 5)]
     iterations: usize,
-    /// Skip test-time mirror averaging (by default every network pass also runs on the
-    /// mirrored photo and the two are averaged): half the network time, slightly worse depth
-    /// and labels.
-    #[arg(long)]
-    no_mirror_average: bool,
+    #[command(flatten)]
+    mirror: super::netio::MirrorArgs,
     /// Write all metrics as JSON.
     #[arg(long)]
     json: Option<PathBuf>,
@@ -445,7 +439,7 @@ fn ablation(a: AblationArgs) -> Result<()> {
         &a.split,
         iternet_net::InferenceOptions {
             iterations: a.iterations,
-            mirror_average: !a.no_mirror_average,
+            mirror_average: a.mirror.enabled(),
             ..Default::default()
         },
         &mut |i, n| {
@@ -533,7 +527,7 @@ fn real(args: RealArgs) -> Result<()> {
         .with_context(|| format!("creating {}", args.out.display()))?;
     let options = iternet_net::InferenceOptions {
         iterations: args.iterations,
-        mirror_average: !args.no_mirror_average,
+        mirror_average: args.mirror.enabled(),
         ..Default::default()
     };
     let pb = progress::bar(frames.len() as u64, "real frames");

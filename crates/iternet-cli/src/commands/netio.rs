@@ -1,5 +1,5 @@
 //! What the network commands share: loading a model (a file, a run directory or the bundled
-//! one) and choosing intrinsics for a photo.
+//! one), choosing intrinsics for a photo and the `--no-mirror-average` switch.
 
 use std::path::Path;
 
@@ -8,6 +8,23 @@ use iternet_core::Intrinsics;
 use iternet_core::io::{self, Photo};
 use iternet_net::IterNet;
 use iternet_recon::ModelChoice;
+
+/// `--no-mirror-average`, flattened into every command that runs the networks.
+#[derive(clap::Args, Debug, Clone, Copy)]
+pub struct MirrorArgs {
+    /// Skip test-time mirror averaging (by default every network pass also runs on the
+    /// mirrored photo and the two are averaged): half the network time, slightly worse depth
+    /// and labels.
+    #[arg(long)]
+    no_mirror_average: bool,
+}
+
+impl MirrorArgs {
+    /// `InferenceOptions::mirror_average` / `ReconstructConfig::mirror_average`.
+    pub fn enabled(self) -> bool {
+        !self.no_mirror_average
+    }
+}
 
 /// Loads `--model` (a `.bpk` file or a training run directory holding `model.bpk`), or the
 /// bundled model when none is given. Returns the model and a description for logs/reports.

@@ -39,11 +39,8 @@ pub struct PredictArgs {
     /// K: segmentation → depth rounds after the initial depth (the paper: no gain after 3).
     #[arg(long, default_value_t = 3)]
     iterations: usize,
-    /// Skip test-time mirror averaging (by default every network pass also runs on the
-    /// mirrored photo and the two are averaged): half the network time, slightly worse depth
-    /// and labels.
-    #[arg(long)]
-    no_mirror_average: bool,
+    #[command(flatten)]
+    mirror: netio::MirrorArgs,
     /// Intrinsics fx,fy,cx,cy in pixels of the photo (default: EXIF, else 60° FOV).
     #[arg(long, conflicts_with = "fov")]
     intrinsics: Option<String>,
@@ -82,7 +79,7 @@ pub fn run(args: PredictArgs) -> Result<()> {
                 &k,
                 InferenceOptions {
                     iterations: args.iterations,
-                    mirror_average: !args.no_mirror_average,
+                    mirror_average: args.mirror.enabled(),
                     ..Default::default()
                 },
             )
@@ -134,7 +131,7 @@ fn predict_dataset(
             &frame.camera.intrinsics,
             InferenceOptions {
                 iterations: args.iterations,
-                mirror_average: !args.no_mirror_average,
+                mirror_average: args.mirror.enabled(),
                 ..Default::default()
             },
         )?;

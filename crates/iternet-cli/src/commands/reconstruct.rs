@@ -48,11 +48,8 @@ pub struct ReconstructArgs {
     /// K: segmentation → depth rounds of the alternating inference (1–20).
     #[arg(long, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..=20), default_value_t = 3)]
     iterations: usize,
-    /// Skip test-time mirror averaging (by default every network pass also runs on the
-    /// mirrored photo and the two are averaged): half the network time, slightly worse depth
-    /// and labels.
-    #[arg(long)]
-    no_mirror_average: bool,
+    #[command(flatten)]
+    mirror: super::netio::MirrorArgs,
     /// Horizontal field of view of every photo, degrees (between 10 and 170).
     #[arg(long, conflicts_with = "intrinsics")]
     fov: Option<f64>,
@@ -113,7 +110,7 @@ pub fn run(args: ReconstructArgs) -> Result<()> {
             .clone()
             .map_or(ModelChoice::Bundled, ModelChoice::File),
         iterations: args.iterations,
-        mirror_average: !args.no_mirror_average,
+        mirror_average: args.mirror.enabled(),
         method,
         global_init: !args.no_global_init,
         ..ReconstructConfig::default()
