@@ -89,6 +89,9 @@ pub struct ReconstructConfig {
     pub max_depth: f32,
     /// Relative depth jump that marks a flying pixel at an object boundary.
     pub flying_pixel_jump: f32,
+    /// Refine the placed views' depth by multi-view stereo before fusion
+    /// (`iternet_views::stereo`; feature-based placement only).
+    pub stereo: bool,
 }
 
 impl Default for ReconstructConfig {
@@ -103,6 +106,7 @@ impl Default for ReconstructConfig {
             voxel: 0.02,
             max_depth: 8.0,
             flying_pixel_jump: 0.06,
+            stereo: true,
         }
     }
 }
@@ -234,6 +238,8 @@ pub struct Timings {
     pub features: f64,
     /// Matching, two-view geometry and the joint refinement.
     pub view_geometry: f64,
+    /// Multi-view stereo refinement of the placed views' depth and its fusion.
+    pub stereo: f64,
     /// Everything from the predictions to the fused cloud (features, geometry, polish, fusion).
     pub registration: f64,
     pub total: f64,
@@ -472,6 +478,10 @@ impl Reconstructor {
             let scene_cfg = SceneConfig {
                 registration: cfg,
                 cloud: self.cloud_config(),
+                stereo: self
+                    .config
+                    .stereo
+                    .then(iternet_views::stereo::StereoConfig::default),
                 ..SceneConfig::default()
             };
             let scene = place_and_fuse(&images, &scene_cfg).map_err(|e| match e {
@@ -483,6 +493,7 @@ impl Reconstructor {
             })?;
             timings.features = scene.seconds_features;
             timings.view_geometry = scene.seconds_geometry;
+            timings.stereo = scene.seconds_stereo;
             for (o, c) in outputs.iter_mut().zip(scene.clouds) {
                 if let Some(c) = c {
                     o.cloud = c;

@@ -252,6 +252,7 @@ fn write_into(r: &Reconstruction, out: &Path, opts: &WriteOptions) -> Result<Sum
             cloud_per_view: r.timings.cloud_per_view.clone(),
             features: r.timings.features,
             view_geometry: r.timings.view_geometry,
+            stereo: r.timings.stereo,
             registration: r.timings.registration,
             total: r.timings.total,
             per_view_end_to_end: r.timings.total / n_views,
@@ -549,10 +550,12 @@ fn render_html(r: &Reconstruction, summary: &Summary, opts: &WriteOptions) -> St
     if let Some(p) = &summary.placement {
         h.push_str(
             "<h2>How each view was placed</h2><p>Image features place the views; each view's \
-             predicted depth is corrected by the fitted scale and shift before fusion; the 7D \
-             ICP may only polish within the guard.</p><table><tr><th>view</th><th>placed by</th>\
+             predicted depth is corrected by the fitted scale and shift; the 7D ICP may only \
+             polish within the guard; then the placed photos are matched densely (multi-view \
+             stereo with the corrected depth as the prior) and the pixels where the match is \
+             sure take the stereo depth before fusion.</p><table><tr><th>view</th><th>placed by</th>\
              <th>confidence</th><th>keypoints</th><th>median reprojection (px)</th>\
-             <th>depth correction</th><th>room frame (vanishing points)</th><th>ICP polish</th></tr>",
+             <th>depth correction</th><th>stereo depth</th><th>room frame (vanishing points)</th><th>ICP polish</th></tr>",
         );
         for (v, pv) in summary.views.iter().zip(&p.views) {
             let by = match &pv.placed_by {
@@ -582,7 +585,7 @@ fn render_html(r: &Reconstruction, summary: &Summary, opts: &WriteOptions) -> St
             };
             h.push_str(&format!(
                 "<tr><td>{}</td><td style=\"text-align:left\">{}</td><td>{}</td><td>{}</td><td>{}</td>\
-                 <td>d′ = {:.3}·d {:+.3} m</td><td style=\"text-align:left\">{}</td>\
+                 <td>d′ = {:.3}·d {:+.3} m</td><td>{}</td><td style=\"text-align:left\">{}</td>\
                  <td style=\"text-align:left\">{}</td></tr>",
                 esc(&v.name),
                 esc(&by),
@@ -592,6 +595,12 @@ fn render_html(r: &Reconstruction, summary: &Summary, opts: &WriteOptions) -> St
                     .map_or("—".into(), |e| format!("{e:.2}")),
                 pv.correction.scale,
                 pv.correction.shift,
+                pv.stereo.map_or("—".to_string(), |st| format!(
+                    "{:.0} % of pixels (median change {:.1} %; {} other views)",
+                    100.0 * st.accepted_fraction,
+                    100.0 * st.median_change,
+                    st.sources
+                )),
                 esc(&pv.room_frame.map_or("none found".to_string(), |f| {
                     format!(
                         "{} wall segments, {:.0} % of segments explained{}",

@@ -106,6 +106,9 @@ pub struct TimingSummary {
     /// Matching, two-view geometry and the joint refinement.
     #[serde(default)]
     pub view_geometry: f64,
+    /// Multi-view stereo refinement of the placed views' depth and its fusion.
+    #[serde(default)]
+    pub stereo: f64,
     pub registration: f64,
     pub total: f64,
     pub per_view_end_to_end: f64,

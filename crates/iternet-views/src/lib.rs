@@ -17,6 +17,8 @@
 //!   with a per-view depth scale and shift as unknowns (hand-written: kornia's bundle
 //!   adjustment has one camera for all views and a depth scale but no shift).
 //! - [`place`]: the whole feature pipeline ([`place::place_views`]).
+//! - [`stereo`]: multi-view stereo (plane sweep, ZNCC) on the placed views, with each view's
+//!   corrected predicted depth as the prior; refines the depth that is fused.
 //!
 //! The crate reads no files; it works on in-memory photos, depth maps and intrinsics.
 pub mod features;
@@ -26,4 +28,5 @@ pub mod manhattan;
 pub mod place;
 pub mod refine;
 pub mod scene;
+pub mod stereo;
 pub mod twoview;

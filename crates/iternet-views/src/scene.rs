@@ -13,9 +13,10 @@
 //! is convincing (fitness ≥ [`Guard::min_fallback_fitness`]); otherwise it is reported as
 //! unplaced with the reason, and left out of the fused cloud.
 
+use crate::stereo::{StereoConfig, StereoStats, StereoView, refine_depth};
 use crate::place::{PlaceConfig, Placement, ViewImage, place_views};
 use crate::refine::DepthCorrection;
-use iternet_core::{PointCloud, Pose};
+use iternet_core::{DepthMap, Intrinsics, PointCloud, Pose, luma};
 use iternet_geometry::backproject::{backproject, remove_flying_pixels};
 use iternet_geometry::rigid::pose_error;
 use iternet_geometry::voxel::voxel_downsample;
@@ -61,17 +62,17 @@ pub enum SceneError {
     Empty,
 }
 
-/// The camera-frame cloud of one view from its predicted depth under `correction`.
-pub fn view_cloud(
+/// One view's predicted depth under `correction` at the back-projection resolution (0 beyond
+/// `max_depth` and on flying pixels), with the intrinsics of that resolution.
+pub fn corrected_depth(
     view: &ViewImage<'_>,
     correction: &DepthCorrection,
     cfg: &CloudConfig,
-) -> Result<PointCloud, String> {
+) -> (DepthMap, Intrinsics) {
     let (w, h) = view.rgb.size();
     let cw = cfg.width.min(w).max(8);
     let ch = ((h as f64 * cw as f64 / w as f64).round() as usize).max(8);
     let k = view.intrinsics.scaled_to(cw, ch);
-    let rgb = view.rgb.resized(cw, ch);
     let max = cfg.max_depth;
     let depth = view.depth.resize_nearest(cw, ch).map(|&d| {
         if d > 0.0 && d.is_finite() {
@@ -81,9 +82,32 @@ pub fn view_cloud(
             0.0
         }
     });
-    let depth = remove_flying_pixels(&depth, cfg.flying_pixel_jump);
+    (remove_flying_pixels(&depth, cfg.flying_pixel_jump), k)
+}
+
+/// The camera-frame cloud of one view from its predicted depth under `correction`.
+pub fn view_cloud(
+    view: &ViewImage<'_>,
+    correction: &DepthCorrection,
+    cfg: &CloudConfig,
+) -> Result<PointCloud, String> {
+    let (depth, k) = corrected_depth(view, correction, cfg);
+    cloud_from_depth(view, &depth, &k, cfg)
+}
+
+/// The camera-frame cloud of one view from a depth map at the back-projection resolution
+/// (as [`corrected_depth`] makes it) with its intrinsics `k`.
+pub fn cloud_from_depth(
+    view: &ViewImage<'_>,
+    depth: &DepthMap,
+    k: &Intrinsics,
+    cfg: &CloudConfig,
+) -> Result<PointCloud, String> {
+    let (cw, ch) = depth.size();
+    let rgb = view.rgb.resized(cw, ch);
+    let max = cfg.max_depth;
     let labels = view.labels.map(|l| l.resize_nearest(cw, ch));
-    let cloud = backproject(&depth, &k, Some(&rgb), labels.as_ref()).map_err(|e| e.to_string())?;
+    let cloud = backproject(depth, k, Some(&rgb), labels.as_ref()).map_err(|e| e.to_string())?;
     let cloud = voxel_downsample(&cloud, cfg.voxel).map_err(|e| e.to_string())?;
     if cloud.len() < 200 {
         return Err(format!(
@@ -154,6 +178,9 @@ pub struct SceneConfig {
     pub polish: bool,
     pub guard: Guard,
     pub cloud: CloudConfig,
+    /// Multi-view stereo refinement of the placed views' depth before fusion
+    /// ([`crate::stereo`]); `None` fuses the corrected predicted depth.
+    pub stereo: Option<StereoConfig>,
 }
 
 impl Default for SceneConfig {
@@ -167,6 +194,7 @@ impl Default for SceneConfig {
             polish: true,
             guard: Guard::default(),
             cloud: CloudConfig::default(),
+            stereo: Some(StereoConfig::default()),
         }
     }
 }
@@ -229,6 +257,8 @@ pub struct ViewPlacement {
     pub polish: Option<PolishReport>,
     /// The photo's Manhattan frame from its vanishing points, when it has one.
     pub room_frame: Option<crate::place::RoomFrameReport>,
+    /// What the multi-view stereo refinement did to the view's depth (`None`: not refined).
+    pub stereo: Option<StereoStats>,
 }
 
 /// The fused scene with every view's placement.
@@ -244,6 +274,8 @@ pub struct SceneResult {
     pub seconds_features: f64,
     pub seconds_geometry: f64,
     pub seconds_fusion: f64,
+    /// Seconds of the stereo refinement and the fusion of its depth (0 when off).
+    pub seconds_stereo: f64,
 }
 
 /// The guard's decision on an ICP update `candidate` of view `view`, whose feature pose is
@@ -452,6 +484,7 @@ pub fn place_and_fuse(
         median_reprojection_px: placement.views[0].median_reprojection_px,
         polish: None,
         room_frame: placement.views[0].room_frame,
+        stereo: None,
     });
     // Feature-placed views first (their poses are the evidence), then the rest.
     let order: Vec<usize> = (1..n)
@@ -478,6 +511,7 @@ pub fn place_and_fuse(
                 median_reprojection_px: None,
                 polish: None,
                 room_frame: fp.room_frame,
+                stereo: None,
             });
             continue;
         };
@@ -578,9 +612,80 @@ pub fn place_and_fuse(
             median_reprojection_px: fp.median_reprojection_px,
             polish,
             room_frame: fp.room_frame,
+            stereo: None,
         });
     }
+    // Multi-view stereo on the placed views, then fusion of the refined depth with the same
+    // poses and per-label transforms.
+    let started = Instant::now();
+    let mut clouds = clouds;
+    let mut stereo_stats: Vec<Option<StereoStats>> = vec![None; n];
+    let placed: Vec<usize> = (0..n)
+        .filter(|&v| poses[v].is_some() && clouds[v].is_some())
+        .collect();
+    if let (Some(sc), true) = (&cfg.stereo, placed.len() >= 2) {
+        let stereo_views: Vec<StereoView> = placed
+            .iter()
+            .map(|&v| {
+                let (depth, intrinsics) =
+                    corrected_depth(&views[v], &placement.views[v].correction, &cfg.cloud);
+                let (w, h) = depth.size();
+                StereoView {
+                    gray: views[v].rgb.resized(w, h).data.iter().map(luma).collect(),
+                    depth,
+                    intrinsics,
+                    pose: poses[v].expect("placed"),
+                }
+            })
+            .collect();
+        let refined: Vec<(usize, PointCloud)> = placed
+            .iter()
+            .enumerate()
+            .filter_map(|(j, &v)| {
+                let (depth, stats) = refine_depth(&stereo_views, j, sc);
+                stereo_stats[v] = Some(stats);
+                let cloud =
+                    cloud_from_depth(&views[v], &depth, &stereo_views[j].intrinsics, &cfg.cloud)
+                        .ok()?;
+                Some((
+                    v,
+                    match &reg.filter {
+                        Some(f) => filter_view(&cloud, f).0,
+                        None => cloud,
+                    },
+                ))
+            })
+            .collect();
+        if refined.first().is_some_and(|(v, _)| *v == 0) {
+            let mut refused = PointCloud::with_capacity(0);
+            let mut refused_weights = Vec::new();
+            for (v, cloud) in refined {
+                let local = &results[v].as_ref().expect("visited").local_labels;
+                let mut registered = apply_local(&cloud, &poses[v].expect("placed"), local);
+                registered.set_view(v as u8);
+                if refused.is_empty() {
+                    refused_weights = vec![1; registered.len()];
+                    refused = registered;
+                } else {
+                    fuse(&mut refused, &mut refused_weights, &registered, reg.fusion_radius);
+                }
+                clouds[v] = Some(cloud);
+            }
+            fused = refused;
+        }
+        tracing::debug!(
+            "stereo refinement of {} views: {:.2} s",
+            placed.len(),
+            started.elapsed().as_secs_f64()
+        );
+    }
+    for (r, s) in reports.iter_mut().zip(stereo_stats) {
+        if let Some(r) = r {
+            r.stereo = s;
+        }
+    }
     Ok(SceneResult {
+        seconds_stereo: started.elapsed().as_secs_f64(),
         registration: PipelineResult {
             fused,
             views: results

@@ -51,6 +51,8 @@ pub struct DemoArgs {
     iterations: usize,
     #[command(flatten)]
     mirror: super::netio::MirrorArgs,
+    #[command(flatten)]
+    stereo: super::reconstruct::StereoArgs,
 }
 
 pub fn run(args: DemoArgs) -> Result<()> {
@@ -133,6 +135,7 @@ fn run_in(args: &DemoArgs, data: &Path, t_all: Instant) -> Result<()> {
             .map_or(ModelChoice::Bundled, ModelChoice::File),
         iterations: args.iterations,
         mirror_average: args.mirror.enabled(),
+        stereo: args.stereo.enabled(),
         ..ReconstructConfig::default()
     })?;
     let r = super::reconstruct::run_with_progress(&reconstructor, &views)?;

@@ -13,6 +13,24 @@ use iternet_register::MethodSpec;
 use super::netio;
 use crate::progress;
 
+/// `--no-stereo`, flattened into `reconstruct` and `demo`.
+#[derive(Args, Debug, Clone, Copy)]
+pub struct StereoArgs {
+    /// Fuse each view's predicted depth as the feature placement corrected it, without the
+    /// multi-view stereo refinement (by default the placed photos are matched densely — a
+    /// plane sweep with the predicted depth as the prior — and the textured parts of every
+    /// view take the stereo depth).
+    #[arg(long)]
+    no_stereo: bool,
+}
+
+impl StereoArgs {
+    /// `ReconstructConfig::stereo`.
+    pub fn enabled(self) -> bool {
+        !self.no_stereo
+    }
+}
+
 #[derive(Args, Debug)]
 #[command(
     after_help = "Writes into --out (created atomically: complete or absent):
@@ -50,6 +68,8 @@ pub struct ReconstructArgs {
     iterations: usize,
     #[command(flatten)]
     mirror: super::netio::MirrorArgs,
+    #[command(flatten)]
+    stereo: StereoArgs,
     /// Horizontal field of view of every photo, degrees (between 10 and 170).
     #[arg(long, conflicts_with = "intrinsics")]
     fov: Option<f64>,
@@ -111,6 +131,7 @@ pub fn run(args: ReconstructArgs) -> Result<()> {
             .map_or(ModelChoice::Bundled, ModelChoice::File),
         iterations: args.iterations,
         mirror_average: args.mirror.enabled(),
+        stereo: args.stereo.enabled(),
         method,
         global_init: !args.no_global_init,
         ..ReconstructConfig::default()
