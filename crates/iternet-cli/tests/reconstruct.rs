@@ -153,7 +153,25 @@ fn reconstruct_redwood_photos_and_view_the_report_in_chromium() {
         .iter()
         .fold((f32::MAX, f32::MIN), |(a, b), p| (a.min(p.z), b.max(p.z)));
     assert!(lo > 0.0 && hi < 8.0, "depth range {lo}..{hi}");
+    // Every placed photo's depth went through the multi-view stereo refinement: textured
+    // parts of these photos take stereo depth, and the summary says how much.
+    for (i, v) in summary["placement"]["views"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .enumerate()
+    {
+        let accepted = v["stereo"]["accepted_fraction"].as_f64();
+        assert!(
+            accepted.is_some_and(|a| a > 0.02 && a <= 1.0),
+            "view {i}: stereo {}",
+            v["stereo"]
+        );
+        assert_eq!(v["stereo"]["sources"], 2);
+    }
+    assert!(summary["timings_s"]["stereo"].as_f64().unwrap() > 0.0);
     let html = std::fs::read_to_string(out.join("report.html")).unwrap();
+    assert!(html.contains("stereo depth") && html.contains("% of pixels (median change"));
     // Every view's placement and depth correction are shown (issue #10).
     assert!(html.contains("How each view was placed") && html.contains("features: "));
     assert!(

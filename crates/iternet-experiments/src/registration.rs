@@ -30,21 +30,29 @@ use iternet_views::scene::{CloudConfig, SceneConfig, place_and_fuse};
 /// method), fusion. Clouds at the frames' resolution on `voxel`-metre voxels, like the
 /// depth-only methods' clouds. With `sensor_depth` (the dataset's exact depth) the placement
 /// is [`iternet_views::place::PlaceConfig::sensor_depth`]: the refinement measures the depth
-/// prior's σ from the data instead of assuming the loose σ of monocular predictions, and the
-/// structure path is off.
+/// prior's σ from the data instead of assuming the loose σ of monocular predictions, the
+/// structure path is off, and so is the stereo refinement (exact depth needs none). With
+/// `stereo`, predicted depth is refined by [`iternet_views::stereo`] before fusion; with
+/// `dense`, the placement's refinement gets the dense correspondences of
+/// [`iternet_views::dense`].
 fn place_scene(
     loaded: &SceneViews,
     polish: PipelineConfig,
     voxel: f64,
     sensor_depth: bool,
+    stereo: bool,
+    dense: bool,
 ) -> Result<PipelineResult, RegisterError> {
     let images = loaded.images();
     let width = images.iter().map(|v| v.rgb.width).max().unwrap_or(0);
-    let place = if sensor_depth {
+    let mut place = if sensor_depth {
         iternet_views::place::PlaceConfig::sensor_depth()
     } else {
         iternet_views::place::PlaceConfig::default()
     };
+    if !dense {
+        place.dense = None;
+    }
     let cfg = SceneConfig {
         place,
         registration: polish,
@@ -53,6 +61,7 @@ fn place_scene(
             voxel,
             ..CloudConfig::default()
         },
+        stereo: (stereo && !sensor_depth).then(iternet_views::stereo::StereoConfig::default),
         ..SceneConfig::default()
     };
     place_and_fuse(&images, &cfg)
@@ -122,6 +131,10 @@ pub struct RegistrationExperiment {
     pub voxel: f64,
     /// A global initialiser for every method (else each method's own).
     pub global_init: Option<GlobalConfig>,
+    /// Refine predicted depth by multi-view stereo before fusion (`iternet` method only).
+    pub stereo: bool,
+    /// Dense correspondences in the placement's refinement (`iternet` method only).
+    pub dense: bool,
 }
 
 /// Runs every method on every scene of `scenes`; `on_scene` is called before each scene.
@@ -174,6 +187,8 @@ pub fn evaluate(
                     cfg,
                     exp.voxel,
                     matches!(exp.depth, DepthSource::GroundTruth),
+                    exp.stereo,
+                    exp.dense,
                 )
             } else {
                 register_views(&clouds, &cfg)

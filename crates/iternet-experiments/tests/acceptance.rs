@@ -37,6 +37,8 @@ fn experiment(global_init: Option<GlobalConfig>) -> RegistrationExperiment {
         labels: LabelSource::GroundTruth,
         voxel: 0.02,
         global_init,
+        stereo: true,
+        dense: true,
     }
 }
 

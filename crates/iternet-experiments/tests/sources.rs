@@ -61,6 +61,8 @@ fn predicted_depth_without_predicted_labels_is_an_error_naming_the_file() {
         labels,
         voxel: 0.05,
         global_init: None,
+        stereo: true,
+        dense: true,
     };
     assert!(matches!(
         evaluate(&ds, std::slice::from_ref(&scene), &exp, &|_| {}),
@@ -142,6 +144,8 @@ fn scenes_with_one_view_are_listed_as_skipped() {
         labels: LabelSource::GroundTruth,
         voxel: 0.05,
         global_init: None,
+        stereo: true,
+        dense: true,
     };
     let r = evaluate(&ds, &scenes, &exp, &|_| {}).unwrap();
     assert_eq!(r.scenes, vec![scenes[0].clone()]);

@@ -16,11 +16,14 @@
 //! - [`refine`]: one joint refinement of all views — reprojection + robust depth residuals
 //!   with a per-view depth scale and shift as unknowns (hand-written: kornia's bundle
 //!   adjustment has one camera for all views and a depth scale but no shift).
+//! - [`dense`]: dense patch correspondences between placed photos (corners tracked by ZNCC
+//!   from the geometry's prediction) for a second pass of the refinement.
 //! - [`place`]: the whole feature pipeline ([`place::place_views`]).
 //! - [`stereo`]: multi-view stereo (plane sweep, ZNCC) on the placed views, with each view's
 //!   corrected predicted depth as the prior; refines the depth that is fused.
 //!
 //! The crate reads no files; it works on in-memory photos, depth maps and intrinsics.
+pub mod dense;
 pub mod features;
 pub mod graph;
 pub mod lines;

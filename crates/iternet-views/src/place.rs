@@ -3,6 +3,7 @@
 //! graph's maximum spanning tree for initial poses, then one joint refinement of all poses,
 //! per-view depth corrections and track depths ([`crate::refine`]).
 
+use crate::dense::{DenseConfig, dense_tracks};
 use crate::features::{FeatureConfig, Features, extract, match_features};
 use crate::graph::{Edge, spanning_tree_poses};
 use crate::lines::{LineConfig, detect_segments, vanishing_frame};
@@ -46,6 +47,9 @@ pub struct PlaceConfig {
     pub rotation_prior_gate_deg: f64,
     pub two_view: TwoViewConfig,
     pub refine: RefineConfig,
+    /// Dense correspondences between the placed photos for a second refinement pass
+    /// ([`crate::dense`]); `None`: the feature tracks only.
+    pub dense: Option<DenseConfig>,
 }
 
 impl PlaceConfig {
@@ -72,6 +76,7 @@ impl Default for PlaceConfig {
             rotation_prior_gate_deg: 8.0,
             two_view: TwoViewConfig::default(),
             refine: RefineConfig::default(),
+            dense: Some(DenseConfig::default()),
         }
     }
 }
@@ -519,6 +524,59 @@ pub fn place_views(views: &[ViewImage<'_>], cfg: &PlaceConfig) -> Placement {
             result = solve(&tracks, &result.poses, &adapted);
             depth_sigma = sigma;
         }
+    }
+    // Further passes with dense correspondences between the placed photos: each finds them
+    // from the poses of the pass before and solves; the last drops those its solution does
+    // not explain (reprojection beyond the cleaning threshold) and solves again.
+    let mut tracks = tracks;
+    if let (Some(dc), true) = (&cfg.dense, reached.len() >= 2) {
+        let started = Instant::now();
+        let sub_views: Vec<&ViewImage<'_>> = reached.iter().map(|&v| &views[v]).collect();
+        let rc = RefineConfig {
+            depth_sigma,
+            ..cfg.refine.clone()
+        };
+        let feature_tracks = tracks.clone();
+        let mut found = 0;
+        for pass in 0..dc.passes {
+            let dense = dense_tracks(&sub_views, &result.poses, &result.corrections, dc);
+            found = dense.len();
+            if dense.is_empty() {
+                break;
+            }
+            let mut all = feature_tracks.clone();
+            all.extend(dense);
+            let solved = solve(&all, &result.poses, &rc);
+            if pass + 1 < dc.passes {
+                // The next pass matches again from these poses.
+                result = solved;
+                continue;
+            }
+            let kept: Vec<Track> = all
+                .iter()
+                .zip(&solved.track_depths)
+                .filter(|(t, d)| {
+                    let x = crate::refine::track_point(t, **d, &solved.poses, &sub_k);
+                    t.others.iter().all(|o| {
+                        project(&sub_k[o.view], &(solved.poses[o.view].inverse() * x)).is_some_and(
+                            |q| (q[0] - o.pixel[0]).hypot(q[1] - o.pixel[1]) < threshold,
+                        )
+                    })
+                })
+                .map(|(t, _)| t.clone())
+                .collect();
+            result = if kept.len() < all.len() {
+                solve(&kept, &solved.poses, &rc)
+            } else {
+                solved
+            };
+            tracks = kept;
+        }
+        tracing::debug!(
+            "dense correspondences: {found} (last pass), {} tracks kept, {:.2} s",
+            tracks.len(),
+            started.elapsed().as_secs_f64()
+        );
     }
     // The covariance of the final solution only (the guard's evidence).
     let covariance = pose_covariance(

@@ -13,9 +13,9 @@
 //! is convincing (fitness ≥ [`Guard::min_fallback_fitness`]); otherwise it is reported as
 //! unplaced with the reason, and left out of the fused cloud.
 
-use crate::stereo::{StereoConfig, StereoStats, StereoView, refine_depth};
 use crate::place::{PlaceConfig, Placement, ViewImage, place_views};
 use crate::refine::DepthCorrection;
+use crate::stereo::{StereoConfig, StereoStats, StereoView, refine_depth};
 use iternet_core::{DepthMap, Intrinsics, PointCloud, Pose, luma};
 use iternet_geometry::backproject::{backproject, remove_flying_pixels};
 use iternet_geometry::rigid::pose_error;
@@ -667,7 +667,12 @@ pub fn place_and_fuse(
                     refused_weights = vec![1; registered.len()];
                     refused = registered;
                 } else {
-                    fuse(&mut refused, &mut refused_weights, &registered, reg.fusion_radius);
+                    fuse(
+                        &mut refused,
+                        &mut refused_weights,
+                        &registered,
+                        reg.fusion_radius,
+                    );
                 }
                 clouds[v] = Some(cloud);
             }

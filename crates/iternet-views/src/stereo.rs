@@ -40,7 +40,10 @@ pub struct StereoConfig {
     /// Smallest standard deviation of the reference window (grey levels of 255).
     pub min_texture: f32,
     /// Smallest shift (px) of the window in the source that moves most between the two ends
-    /// of the searched range: below it the baseline does not resolve depth there.
+    /// of the searched range: below it the baseline does not resolve depth there. 6 px: on
+    /// the Redwood photos (5–10 cm baselines, poses ≈ 2 cm off) 4 px let stereo worsen the
+    /// fused depth (median-scaled rel 0.180 → 0.199), 6 px leaves it at 0.182 and keeps the
+    /// demo room's gain (fused accuracy 11.9 → 8.2 cm).
     pub min_range_shift_px: f64,
     /// σ (px) of the normalised convolution that spreads the stereo / prior ratio.
     pub spread_sigma_px: f64,
@@ -52,13 +55,13 @@ pub struct StereoConfig {
 impl Default for StereoConfig {
     fn default() -> Self {
         StereoConfig {
-            planes: 96,
+            planes: 64,
             window_radius: 3,
             prior_range: 0.3,
             min_score: 0.8,
             min_uniqueness: 0.05,
             min_texture: 4.0,
-            min_range_shift_px: 4.0,
+            min_range_shift_px: 6.0,
             spread_sigma_px: 6.0,
             spread_prior_weight: 1.0,
         }
@@ -89,32 +92,42 @@ pub struct StereoStats {
 }
 
 /// Box sums of a `w × h` image over `(2r+1)²` windows (clamped at the borders: the window
-/// shrinks), and the window's pixel count.
-fn box_sum(img: &[f32], w: usize, h: usize, r: usize) -> (Vec<f32>, Vec<f32>) {
-    // Integral image in f64 to keep the products' sums exact enough.
-    let mut ii = vec![0f64; (w + 1) * (h + 1)];
+/// shrinks), separable: a sliding sum along each row (a row is short enough that the f32
+/// running total does not drift measurably on grey levels about 128), then the rows added.
+fn box_sum(img: &[f32], w: usize, h: usize, r: usize) -> Vec<f32> {
+    let mut rows = vec![0f32; w * h];
     for y in 0..h {
-        let mut row = 0f64;
-        for x in 0..w {
-            row += img[y * w + x] as f64;
-            ii[(y + 1) * (w + 1) + x + 1] = ii[y * (w + 1) + x + 1] + row;
+        let line = &img[y * w..(y + 1) * w];
+        let dst = &mut rows[y * w..(y + 1) * w];
+        let mut acc: f32 = line[..(r + 1).min(w)].iter().sum();
+        dst[0] = acc;
+        for x in 1..w {
+            if x + r < w {
+                acc += line[x + r];
+            }
+            if x > r {
+                acc -= line[x - r - 1];
+            }
+            dst[x] = acc;
         }
     }
-    let mut sum = vec![0f32; w * h];
-    let mut count = vec![0f32; w * h];
+    let mut out = vec![0f32; w * h];
     for y in 0..h {
-        let y0 = y.saturating_sub(r);
-        let y1 = (y + r + 1).min(h);
-        for x in 0..w {
-            let x0 = x.saturating_sub(r);
-            let x1 = (x + r + 1).min(w);
-            let s = ii[y1 * (w + 1) + x1] - ii[y0 * (w + 1) + x1] - ii[y1 * (w + 1) + x0]
-                + ii[y0 * (w + 1) + x0];
-            sum[y * w + x] = s as f32;
-            count[y * w + x] = ((y1 - y0) * (x1 - x0)) as f32;
+        let (y0, y1) = (y.saturating_sub(r), (y + r + 1).min(h));
+        let dst = &mut out[y * w..(y + 1) * w];
+        for yy in y0..y1 {
+            for (d, v) in dst.iter_mut().zip(&rows[yy * w..(yy + 1) * w]) {
+                *d += v;
+            }
         }
     }
-    (sum, count)
+    out
+}
+
+/// The number of pixels of each clamped `(2r+1)²` window of a `w × h` image.
+fn box_count(w: usize, h: usize, r: usize) -> Vec<f32> {
+    let span = |i: usize, n: usize| ((i + r + 1).min(n) - i.saturating_sub(r)) as f32;
+    (0..w * h).map(|i| span(i % w, w) * span(i / w, h)).collect()
 }
 
 fn bilinear(img: &[f32], w: usize, h: usize, x: f64, y: f64) -> Option<f32> {
@@ -153,6 +166,10 @@ fn kmat(k: &Intrinsics) -> Matrix3<f64> {
 /// every pixel (NaN where the window leaves the source or has no texture).
 struct Reference<'a> {
     view: &'a StereoView,
+    /// Grey levels − 128.
+    centred: Vec<f32>,
+    /// Pixels per window.
+    count: Vec<f32>,
     mean: Vec<f32>,
     std: Vec<f32>,
     r: usize,
@@ -161,9 +178,12 @@ struct Reference<'a> {
 impl<'a> Reference<'a> {
     fn new(view: &'a StereoView, r: usize) -> Self {
         let (w, h) = view.depth.size();
-        let (s, n) = box_sum(&view.gray, w, h, r);
-        let sq: Vec<f32> = view.gray.iter().map(|g| g * g).collect();
-        let (s2, _) = box_sum(&sq, w, h, r);
+        // Grey levels about 128: ZNCC does not change, the f32 sums of squares stay small.
+        let centred: Vec<f32> = view.gray.iter().map(|g| g - 128.0).collect();
+        let n = box_count(w, h, r);
+        let s = box_sum(&centred, w, h, r);
+        let sq: Vec<f32> = centred.iter().map(|g| g * g).collect();
+        let s2 = box_sum(&sq, w, h, r);
         let mean: Vec<f32> = s.iter().zip(&n).map(|(s, n)| s / n).collect();
         let std: Vec<f32> = s2
             .iter()
@@ -171,7 +191,14 @@ impl<'a> Reference<'a> {
             .zip(&mean)
             .map(|((s2, n), m)| (s2 / n - m * m).max(0.0).sqrt())
             .collect();
-        Reference { view, mean, std, r }
+        Reference {
+            view,
+            centred,
+            count: n,
+            mean,
+            std,
+            r,
+        }
     }
 
     /// Homography reference pixel → source pixel of the plane `z = d` (reference frame).
@@ -196,36 +223,33 @@ impl<'a> Reference<'a> {
                     continue;
                 }
                 if let Some(g) = bilinear(&source.gray, sw, sh, p.x / p.z, p.y / p.z) {
-                    warped[y * w + x] = g;
+                    warped[y * w + x] = g - 128.0;
                     valid[y * w + x] = 1.0;
                 }
             }
         }
         let r = self.r;
-        let (sv, n) = box_sum(&valid, w, h, r);
-        let (sw_, _) = box_sum(&warped, w, h, r);
+        let n = &self.count;
+        let sv = box_sum(&valid, w, h, r);
+        let sw_ = box_sum(&warped, w, h, r);
         let sq: Vec<f32> = warped.iter().map(|g| g * g).collect();
-        let (sw2, _) = box_sum(&sq, w, h, r);
+        let sw2 = box_sum(&sq, w, h, r);
         let cross: Vec<f32> = warped
             .iter()
-            .zip(&self.view.gray)
+            .zip(&self.centred)
             .map(|(a, b)| a * b)
             .collect();
-        let (sx, _) = box_sum(&cross, w, h, r);
+        let sx = box_sum(&cross, w, h, r);
         (0..w * h)
             .map(|i| {
-                if sv[i] < n[i] {
+                if sv[i] < n[i] - 0.5 {
                     return f32::NAN;
                 }
                 let m = sw_[i] / n[i];
                 let var = (sw2[i] / n[i] - m * m).max(0.0);
                 let cov = sx[i] / n[i] - m * self.mean[i];
                 let denom = var.sqrt() * self.std[i];
-                if denom < 1e-3 {
-                    f32::NAN
-                } else {
-                    cov / denom
-                }
+                if denom < 1e-3 { f32::NAN } else { cov / denom }
             })
             .collect()
     }
@@ -355,7 +379,10 @@ pub fn refine_depth(
                 continue;
             }
             let range_shift = {
-                let (a, b) = (kf(prior * (1.0 + cfg.prior_range)), kf(prior / (1.0 + cfg.prior_range)));
+                let (a, b) = (
+                    kf(prior * (1.0 + cfg.prior_range)),
+                    kf(prior / (1.0 + cfg.prior_range)),
+                );
                 shift * (a - b).abs()
             };
             if range_shift < cfg.min_range_shift_px {
@@ -449,15 +476,17 @@ pub fn refine_depth(
     (out, stats)
 }
 
+/// A synthetic textured scene rendered from any pose (tests of this module and
+/// [`crate::dense`]).
 #[cfg(test)]
-mod tests {
+pub(crate) mod testing {
     use super::*;
     use nalgebra::{Point3, Translation3, UnitQuaternion};
 
-    const W: usize = 120;
-    const H: usize = 90;
+    pub const W: usize = 120;
+    pub const H: usize = 90;
 
-    fn k() -> Intrinsics {
+    pub fn k() -> Intrinsics {
         Intrinsics {
             fx: 100.0,
             fy: 100.0,
@@ -469,7 +498,7 @@ mod tests {
     }
 
     /// Grey level of a surface point: smooth, non-periodic texture.
-    fn texture(p: &Point3<f64>) -> f32 {
+    pub fn texture(p: &Point3<f64>) -> f32 {
         let (x, y) = (p.x + 0.3 * p.z, p.y - 0.2 * p.z);
         (128.0
             + 40.0 * (9.0 * x).sin() * (7.0 * y + 1.0).sin()
@@ -479,7 +508,7 @@ mod tests {
 
     /// A wall at z = 3 and a box face at z = 2 (|x|, |y| < 0.4) in the first camera's frame:
     /// the first hit of the ray from `origin` along `dir`.
-    fn hit(origin: &Point3<f64>, dir: &Vector3<f64>) -> Point3<f64> {
+    pub fn hit(origin: &Point3<f64>, dir: &Vector3<f64>) -> Point3<f64> {
         let t_box = (2.0 - origin.z) / dir.z;
         let p = origin + dir * t_box;
         if t_box > 0.0 && p.x.abs() < 0.4 && p.y.abs() < 0.4 {
@@ -489,7 +518,7 @@ mod tests {
     }
 
     /// A rendered view at `pose` with its true depth.
-    fn view(pose: Pose) -> (StereoView, DepthMap) {
+    pub fn view(pose: Pose) -> (StereoView, DepthMap) {
         let ki = kinv(&k());
         let mut gray = vec![0f32; W * H];
         let mut depth = DepthMap::filled(W, H, 0.0);
@@ -511,12 +540,18 @@ mod tests {
         (sv, depth)
     }
 
-    fn pose(x: f64, yaw_deg: f64) -> Pose {
+    pub fn pose(x: f64, yaw_deg: f64) -> Pose {
         Pose::from_parts(
             Translation3::new(x, 0.02 * x, 0.0),
             UnitQuaternion::from_euler_angles(0.0, yaw_deg.to_radians(), 0.0),
         )
     }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::testing::*;
+    use super::*;
 
     fn mean_rel(a: &DepthMap, truth: &DepthMap) -> f64 {
         let n = a.data.len() as f64;
@@ -532,7 +567,7 @@ mod tests {
     fn the_sweep_recovers_depth_a_scaled_prior_got_wrong() {
         let mut views: Vec<StereoView> = Vec::new();
         let mut truth = Vec::new();
-        for (x, yaw) in [(0.0, 0.0), (0.3, -2.0), (-0.3, 2.5)] {
+        for (x, yaw) in [(0.0, 0.0), (0.45, -2.0), (-0.45, 2.5)] {
             let (v, t) = view(pose(x, yaw));
             views.push(v);
             truth.push(t);
@@ -545,12 +580,19 @@ mod tests {
         assert_eq!(stats.sources, 2);
         assert!(stats.accepted_fraction > 0.8, "{stats:?}");
         assert!((before - 0.15).abs() < 1e-3);
-        assert!(after < 0.01, "mean rel {before:.3} → {after:.3} ({stats:?})");
+        assert!(
+            after < 0.01,
+            "mean rel {before:.3} → {after:.3} ({stats:?})"
+        );
         // Both depths of the scene are found, not one plane: the box face and the wall.
         let box_px = (44 * W + 60, 2.0f32);
         let wall_px = (10 * W + 5, 3.0f32);
         for (i, z) in [box_px, wall_px] {
-            assert!((refined.data[i] - z).abs() < 0.05, "pixel {i}: {}", refined.data[i]);
+            assert!(
+                (refined.data[i] - z).abs() < 0.05,
+                "pixel {i}: {}",
+                refined.data[i]
+            );
         }
     }
 

@@ -100,6 +100,12 @@ pub struct RegistrationArgs {
     /// global (also try the FPFH + RANSAC initialiser, for wide baselines).
     #[arg(long, default_value = "identity", value_parser = ["identity", "global"])]
     init: String,
+    #[command(flatten)]
+    stereo: super::reconstruct::StereoArgs,
+    /// Place the views from the SIFT tracks alone, without the dense correspondences of the
+    /// refinement's later passes (an ablation of the `iternet` method).
+    #[arg(long)]
+    no_dense: bool,
     /// Write the results as JSON.
     #[arg(long)]
     json: Option<PathBuf>,
@@ -317,6 +323,8 @@ fn registration(args: RegistrationArgs) -> Result<()> {
         labels,
         voxel: args.voxel,
         global_init: (args.init == "global").then(iternet_register::global::GlobalConfig::default),
+        stereo: args.stereo.enabled(),
+        dense: !args.no_dense,
     };
     let report = evaluate(&ds, &scenes, &exp, &|_| pb.inc(1))?;
     pb.finish_and_clear();
