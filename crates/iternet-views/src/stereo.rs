@@ -43,7 +43,7 @@ pub struct StereoConfig {
     /// of the searched range: below it the baseline does not resolve depth there. 6 px: on
     /// the Redwood photos (5–10 cm baselines, poses ≈ 2 cm off) 4 px let stereo worsen the
     /// fused depth (median-scaled rel 0.180 → 0.199), 6 px leaves it at 0.182 and keeps the
-    /// demo room's gain (fused accuracy 11.9 → 8.2 cm).
+    /// demo room's gain (fused accuracy 11.9 → 8.1 cm).
     pub min_range_shift_px: f64,
     /// σ (px) of the normalised convolution that spreads the stereo / prior ratio.
     pub spread_sigma_px: f64,
@@ -127,7 +127,9 @@ fn box_sum(img: &[f32], w: usize, h: usize, r: usize) -> Vec<f32> {
 /// The number of pixels of each clamped `(2r+1)²` window of a `w × h` image.
 fn box_count(w: usize, h: usize, r: usize) -> Vec<f32> {
     let span = |i: usize, n: usize| ((i + r + 1).min(n) - i.saturating_sub(r)) as f32;
-    (0..w * h).map(|i| span(i % w, w) * span(i / w, h)).collect()
+    (0..w * h)
+        .map(|i| span(i % w, w) * span(i / w, h))
+        .collect()
 }
 
 fn bilinear(img: &[f32], w: usize, h: usize, x: f64, y: f64) -> Option<f32> {
