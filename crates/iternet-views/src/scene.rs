@@ -643,40 +643,46 @@ pub fn place_and_fuse(
             .enumerate()
             .filter_map(|(j, &v)| {
                 let (depth, stats) = refine_depth(&stereo_views, j, sc);
-                stereo_stats[v] = Some(stats);
-                let cloud =
-                    cloud_from_depth(&views[v], &depth, &stereo_views[j].intrinsics, &cfg.cloud)
-                        .ok()?;
-                Some((
-                    v,
-                    match &reg.filter {
-                        Some(f) => filter_view(&cloud, f).0,
-                        None => cloud,
-                    },
-                ))
+                // A refined depth that leaves no usable cloud keeps the view's corrected one.
+                let cloud = match cloud_from_depth(
+                    &views[v],
+                    &depth,
+                    &stereo_views[j].intrinsics,
+                    &cfg.cloud,
+                ) {
+                    Ok(c) => {
+                        stereo_stats[v] = Some(stats);
+                        match &reg.filter {
+                            Some(f) => filter_view(&c, f).0,
+                            None => c,
+                        }
+                    }
+                    Err(_) => clouds[v].clone()?,
+                };
+                Some((v, cloud))
             })
             .collect();
         if refined.first().is_some_and(|(v, _)| *v == 0) {
-            let mut refused = PointCloud::with_capacity(0);
-            let mut refused_weights = Vec::new();
+            let mut fused_again = PointCloud::with_capacity(0);
+            let mut weights_again = Vec::new();
             for (v, cloud) in refined {
                 let local = &results[v].as_ref().expect("visited").local_labels;
                 let mut registered = apply_local(&cloud, &poses[v].expect("placed"), local);
                 registered.set_view(v as u8);
-                if refused.is_empty() {
-                    refused_weights = vec![1; registered.len()];
-                    refused = registered;
+                if fused_again.is_empty() {
+                    weights_again = vec![1; registered.len()];
+                    fused_again = registered;
                 } else {
                     fuse(
-                        &mut refused,
-                        &mut refused_weights,
+                        &mut fused_again,
+                        &mut weights_again,
                         &registered,
                         reg.fusion_radius,
                     );
                 }
                 clouds[v] = Some(cloud);
             }
-            fused = refused;
+            fused = fused_again;
         }
         tracing::debug!(
             "stereo refinement of {} views: {:.2} s",
