@@ -124,6 +124,8 @@ fn reconstruct_redwood_photos_and_view_the_report_in_chromium() {
         "report.html",
         "views/00_00000_rgb.png",
         "views/02_00004_labels_k3_color.png",
+        "views/01_00002_depth_fused.png",
+        "views/01_00002_depth_fused_color.png",
     ] {
         assert!(out.join(f).exists(), "missing {f}");
     }
@@ -153,25 +155,27 @@ fn reconstruct_redwood_photos_and_view_the_report_in_chromium() {
         .iter()
         .fold((f32::MAX, f32::MIN), |(a, b), p| (a.min(p.z), b.max(p.z)));
     assert!(lo > 0.0 && hi < 8.0, "depth range {lo}..{hi}");
-    // Every placed photo's depth went through the multi-view stereo refinement: textured
-    // parts of these photos take stereo depth, and the summary says how much.
-    for (i, v) in summary["placement"]["views"]
+    // Every placed photo's depth went through the multi-view stereo refinement and the
+    // summary says how much of it took stereo depth: the outer photos (10 cm apart) some, the
+    // middle one (5 cm from each) none — too short a baseline for the stereo's rule.
+    let accepted: Vec<f64> = summary["placement"]["views"]
         .as_array()
         .unwrap()
         .iter()
-        .enumerate()
-    {
-        let accepted = v["stereo"]["accepted_fraction"].as_f64();
-        assert!(
-            accepted.is_some_and(|a| a > 0.02 && a <= 1.0),
-            "view {i}: stereo {}",
-            v["stereo"]
-        );
-        assert_eq!(v["stereo"]["sources"], 2);
-    }
+        .map(|v| {
+            assert_eq!(v["stereo"]["sources"], 2, "{}", v["stereo"]);
+            v["stereo"]["accepted_fraction"].as_f64().unwrap()
+        })
+        .collect();
+    assert!(
+        accepted.iter().all(|a| (0.0..=1.0).contains(a)),
+        "{accepted:?}"
+    );
+    assert!(accepted[0] > 0.02 && accepted[2] > 0.02, "{accepted:?}");
     assert!(summary["timings_s"]["stereo"].as_f64().unwrap() > 0.0);
     let html = std::fs::read_to_string(out.join("report.html")).unwrap();
     assert!(html.contains("stereo depth") && html.contains("% of pixels (median change"));
+    assert!(html.contains("depth fused into the scene"));
     // Every view's placement and depth correction are shown (issue #10).
     assert!(html.contains("How each view was placed") && html.contains("features: "));
     assert!(

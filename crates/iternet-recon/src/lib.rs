@@ -26,7 +26,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use iternet_core::io::{Photo, read_photo};
-use iternet_core::{Intrinsics, PointCloud, Pose, RgbImage};
+use iternet_core::{DepthMap, Intrinsics, PointCloud, Pose, RgbImage};
 use iternet_net::{InferenceOptions, IterNet, Iteration};
 use iternet_register::MethodSpec;
 use iternet_register::fusion::{PipelineConfig, PipelineResult, register_views};
@@ -263,6 +263,10 @@ pub struct ViewOutput {
     pub iterations: Vec<Iteration>,
     /// The camera-frame cloud that entered registration.
     pub cloud: PointCloud,
+    /// The depth the fused scene took from this view (feature placement only): the
+    /// prediction corrected by the view's scale and shift, refined by multi-view stereo where
+    /// the photos allow it; at the back-projection resolution.
+    pub fused_depth: Option<DepthMap>,
 }
 
 #[derive(Debug, Clone)]
@@ -451,6 +455,7 @@ impl Reconstructor {
                 input: v.clone(),
                 iterations,
                 cloud,
+                fused_depth: None,
             });
         }
         progress(ReconEvent::Register { views: views.len() });
@@ -494,10 +499,11 @@ impl Reconstructor {
             timings.features = scene.seconds_features;
             timings.view_geometry = scene.seconds_geometry;
             timings.stereo = scene.seconds_stereo;
-            for (o, c) in outputs.iter_mut().zip(scene.clouds) {
+            for ((o, c), d) in outputs.iter_mut().zip(scene.clouds).zip(scene.depths) {
                 if let Some(c) = c {
                     o.cloud = c;
                 }
+                o.fused_depth = d;
             }
             placement = Some(PlacementSummary {
                 views: scene.views,

@@ -207,6 +207,18 @@ fn write_into(r: &Reconstruction, out: &Path, opts: &WriteOptions) -> Result<Sum
             &v.input.rgb,
         )?;
         write_iterations(&out.join("views"), &stem, &v.iterations)?;
+        if let Some(d) = &v.fused_depth {
+            let range = v.iterations.last().map(|it| depth_range(&it.depth));
+            io::write_depth_png(
+                &out.join("views").join(format!("{stem}_depth_fused.png")),
+                d,
+            )?;
+            io::write_rgb_png(
+                &out.join("views")
+                    .join(format!("{stem}_depth_fused_color.png")),
+                &io::colorize_depth(d, range),
+            )?;
+        }
         let k = &v.input.intrinsics;
         poses.push(json!({ "view": v.input.name, "T_first_from_view": reg.pose.as_ref().map(pose_to_rows) }));
         views.push(ViewSummary {
@@ -456,6 +468,13 @@ fn render_html(r: &Reconstruction, summary: &Summary, opts: &WriteOptions) -> St
             range.0,
             range.1
         ));
+        if let Some(d) = &v.fused_depth {
+            h.push_str(&format!(
+                "<figure><img src=\"{}\"><figcaption>depth fused into the scene (corrected; \
+                 multi-view stereo where the photos are sure), same colours</figcaption></figure>",
+                data_uri(&thumb(&io::colorize_depth(d, Some(range)), 320))
+            ));
+        }
         if let Some(l) = &last.labels {
             h.push_str(&format!(
                 "<figure><img src=\"{}\"><figcaption>labels</figcaption></figure>",

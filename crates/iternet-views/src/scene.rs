@@ -276,6 +276,9 @@ pub struct SceneResult {
     pub seconds_fusion: f64,
     /// Seconds of the stereo refinement and the fusion of its depth (0 when off).
     pub seconds_stereo: f64,
+    /// The depth each placed view's fused cloud came from, at the back-projection resolution:
+    /// the corrected prediction, refined by stereo where it ran; `None` for unplaced views.
+    pub depths: Vec<Option<DepthMap>>,
 }
 
 /// The guard's decision on an ICP update `candidate` of view `view`, whose feature pose is
@@ -620,6 +623,12 @@ pub fn place_and_fuse(
     let started = Instant::now();
     let mut clouds = clouds;
     let mut stereo_stats: Vec<Option<StereoStats>> = vec![None; n];
+    let mut depths: Vec<Option<DepthMap>> = (0..n)
+        .map(|v| {
+            (poses[v].is_some() && clouds[v].is_some())
+                .then(|| corrected_depth(&views[v], &placement.views[v].correction, &cfg.cloud).0)
+        })
+        .collect();
     let placed: Vec<usize> = (0..n)
         .filter(|&v| poses[v].is_some() && clouds[v].is_some())
         .collect();
@@ -638,34 +647,35 @@ pub fn place_and_fuse(
                 }
             })
             .collect();
-        let refined: Vec<(usize, PointCloud)> = placed
+        let refined: Vec<(usize, PointCloud, DepthMap)> = placed
             .iter()
             .enumerate()
-            .filter_map(|(j, &v)| {
+            .map(|(j, &v)| {
                 let (depth, stats) = refine_depth(&stereo_views, j, sc);
-                // A refined depth that leaves no usable cloud keeps the view's corrected one.
-                let cloud = match cloud_from_depth(
-                    &views[v],
-                    &depth,
-                    &stereo_views[j].intrinsics,
-                    &cfg.cloud,
-                ) {
+                let refined =
+                    cloud_from_depth(&views[v], &depth, &stereo_views[j].intrinsics, &cfg.cloud);
+                match refined {
                     Ok(c) => {
                         stereo_stats[v] = Some(stats);
-                        match &reg.filter {
+                        let cloud = match &reg.filter {
                             Some(f) => filter_view(&c, f).0,
                             None => c,
-                        }
+                        };
+                        (v, cloud, depth)
                     }
-                    Err(_) => clouds[v].clone()?,
-                };
-                Some((v, cloud))
+                    // A refined depth that leaves no usable cloud keeps the corrected one.
+                    Err(_) => (
+                        v,
+                        clouds[v].clone().expect("placed views have a cloud"),
+                        stereo_views[j].depth.clone(),
+                    ),
+                }
             })
             .collect();
-        if refined.first().is_some_and(|(v, _)| *v == 0) {
+        if refined.first().is_some_and(|(v, _, _)| *v == 0) {
             let mut fused_again = PointCloud::with_capacity(0);
             let mut weights_again = Vec::new();
-            for (v, cloud) in refined {
+            for (v, cloud, depth) in refined {
                 let local = &results[v].as_ref().expect("visited").local_labels;
                 let mut registered = apply_local(&cloud, &poses[v].expect("placed"), local);
                 registered.set_view(v as u8);
@@ -681,6 +691,7 @@ pub fn place_and_fuse(
                     );
                 }
                 clouds[v] = Some(cloud);
+                depths[v] = Some(depth);
             }
             fused = fused_again;
         }
@@ -697,6 +708,7 @@ pub fn place_and_fuse(
     }
     Ok(SceneResult {
         seconds_stereo: started.elapsed().as_secs_f64(),
+        depths,
         registration: PipelineResult {
             fused,
             views: results
