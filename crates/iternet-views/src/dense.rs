@@ -12,10 +12,9 @@
 //! eigenvalue is large (Shi & Tomasi 1994), on a grid so that they spread over the image.
 
 use crate::place::ViewImage;
-use crate::refine::{DepthCorrection, Observation, Track};
+use crate::refine::{DepthCorrection, Observation, Track, project, ray_point};
 use crate::twoview::sample_depth;
 use iternet_core::{Intrinsics, Pose, luma};
-use nalgebra::Vector3;
 use rayon::prelude::*;
 
 /// Settings of [`dense_tracks`].
@@ -246,19 +245,12 @@ pub fn dense_tracks(
                 if d <= 0.05 {
                     return None;
                 }
-                let ray = Vector3::new(
-                    (x as f64 - ga.k.cx) / ga.k.fx,
-                    (y as f64 - ga.k.cy) / ga.k.fy,
-                    1.0,
-                );
-                let q = b_from_a * nalgebra::Point3::from(ray * d);
+                let q = b_from_a * ray_point(&ga.k, [x as f64, y as f64], d);
                 if q.z <= 0.05 {
                     return None;
                 }
-                let pred = (
-                    (gb.k.fx * q.x / q.z + gb.k.cx).round() as isize,
-                    (gb.k.fy * q.y / q.z + gb.k.cy).round() as isize,
-                );
+                let [u, v] = project(&gb.k, &q)?;
+                let pred = (u.round() as isize, v.round() as isize);
                 let patch = ga.patch(x as isize, y as isize, r)?;
                 let (found, _) = search(gb, &patch, pred, cfg.search_radius, cfg)?;
                 // The reverse search from the found position must come back.

@@ -81,6 +81,21 @@ impl Default for PlaceConfig {
     }
 }
 
+/// Whether the solution (`poses`, the track's refined `depth`) reprojects the track's point
+/// within `threshold` pixels of observation `o`.
+fn explains(
+    track: &Track,
+    depth: f64,
+    o: &Observation,
+    poses: &[Pose],
+    k: &[Intrinsics],
+    threshold: f64,
+) -> bool {
+    let x = crate::refine::track_point(track, depth, poses, k);
+    project(&k[o.view], &(poses[o.view].inverse() * x))
+        .is_some_and(|q| (q[0] - o.pixel[0]).hypot(q[1] - o.pixel[1]) < threshold)
+}
+
 /// How one view was placed by the feature geometry.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct FeaturePlacement {
@@ -486,15 +501,10 @@ pub fn place_views(views: &[ViewImage<'_>], cfg: &PlaceConfig) -> Placement {
         .iter()
         .zip(&result.track_depths)
         .filter_map(|(t, &d)| {
-            let x = crate::refine::track_point(t, d, &result.poses, &sub_k);
             let others: Vec<Observation> = t
                 .others
                 .iter()
-                .filter(|o| {
-                    let p = result.poses[o.view].inverse() * x;
-                    project(&sub_k[o.view], &p)
-                        .is_some_and(|q| (q[0] - o.pixel[0]).hypot(q[1] - o.pixel[1]) < threshold)
-                })
+                .filter(|o| explains(t, d, o, &result.poses, &sub_k, threshold))
                 .copied()
                 .collect();
             (!others.is_empty()).then_some(Track {
@@ -556,12 +566,9 @@ pub fn place_views(views: &[ViewImage<'_>], cfg: &PlaceConfig) -> Placement {
                 .iter()
                 .zip(&solved.track_depths)
                 .filter(|(t, d)| {
-                    let x = crate::refine::track_point(t, **d, &solved.poses, &sub_k);
-                    t.others.iter().all(|o| {
-                        project(&sub_k[o.view], &(solved.poses[o.view].inverse() * x)).is_some_and(
-                            |q| (q[0] - o.pixel[0]).hypot(q[1] - o.pixel[1]) < threshold,
-                        )
-                    })
+                    t.others
+                        .iter()
+                        .all(|o| explains(t, **d, o, &solved.poses, &sub_k, threshold))
                 })
                 .map(|(t, _)| t.clone())
                 .collect();

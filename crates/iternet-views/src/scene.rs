@@ -443,11 +443,17 @@ pub fn place_and_fuse(
         ),
         ..cfg.registration.clone()
     };
-    let clouds: Vec<Option<PointCloud>> = views
+    // Each view's corrected depth, made once: its cloud now, the stereo's prior later.
+    let corrected: Vec<(DepthMap, Intrinsics)> = views
         .iter()
         .zip(&placement.views)
-        .map(|(v, p)| {
-            view_cloud(v, &p.correction, &cfg.cloud)
+        .map(|(v, p)| corrected_depth(v, &p.correction, &cfg.cloud))
+        .collect();
+    let clouds: Vec<Option<PointCloud>> = views
+        .iter()
+        .zip(&corrected)
+        .map(|(v, (depth, k))| {
+            cloud_from_depth(v, depth, k, &cfg.cloud)
                 .ok()
                 .map(|c| match &reg.filter {
                     Some(f) => filter_view(&c, f).0,
@@ -623,21 +629,18 @@ pub fn place_and_fuse(
     let started = Instant::now();
     let mut clouds = clouds;
     let mut stereo_stats: Vec<Option<StereoStats>> = vec![None; n];
-    let mut depths: Vec<Option<DepthMap>> = (0..n)
-        .map(|v| {
-            (poses[v].is_some() && clouds[v].is_some())
-                .then(|| corrected_depth(&views[v], &placement.views[v].correction, &cfg.cloud).0)
-        })
-        .collect();
     let placed: Vec<usize> = (0..n)
         .filter(|&v| poses[v].is_some() && clouds[v].is_some())
         .collect();
+    let mut depths: Vec<Option<DepthMap>> = vec![None; n];
+    for &v in &placed {
+        depths[v] = Some(corrected[v].0.clone());
+    }
     if let (Some(sc), true) = (&cfg.stereo, placed.len() >= 2) {
         let stereo_views: Vec<StereoView> = placed
             .iter()
             .map(|&v| {
-                let (depth, intrinsics) =
-                    corrected_depth(&views[v], &placement.views[v].correction, &cfg.cloud);
+                let (depth, intrinsics) = corrected[v].clone();
                 let (w, h) = depth.size();
                 StereoView {
                     gray: views[v].rgb.resized(w, h).data.iter().map(luma).collect(),
@@ -679,17 +682,13 @@ pub fn place_and_fuse(
                 let local = &results[v].as_ref().expect("visited").local_labels;
                 let mut registered = apply_local(&cloud, &poses[v].expect("placed"), local);
                 registered.set_view(v as u8);
-                if fused_again.is_empty() {
-                    weights_again = vec![1; registered.len()];
-                    fused_again = registered;
-                } else {
-                    fuse(
-                        &mut fused_again,
-                        &mut weights_again,
-                        &registered,
-                        reg.fusion_radius,
-                    );
-                }
+                // Into the empty cloud the first view goes whole.
+                fuse(
+                    &mut fused_again,
+                    &mut weights_again,
+                    &registered,
+                    reg.fusion_radius,
+                );
                 clouds[v] = Some(cloud);
                 depths[v] = Some(depth);
             }

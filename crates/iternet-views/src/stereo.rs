@@ -160,10 +160,6 @@ fn kinv(k: &Intrinsics) -> Matrix3<f64> {
     )
 }
 
-fn kmat(k: &Intrinsics) -> Matrix3<f64> {
-    Matrix3::new(k.fx, 0.0, k.cx, 0.0, k.fy, k.cy, 0.0, 0.0, 1.0)
-}
-
 /// ZNCC of the reference against one source warped through the plane at depth `d`, for
 /// every pixel (NaN where the window leaves the source or has no texture).
 struct Reference<'a> {
@@ -209,7 +205,7 @@ impl<'a> Reference<'a> {
         let rot = s_from_r.rotation.to_rotation_matrix().into_inner();
         let t = s_from_r.translation.vector;
         let n = Vector3::new(0.0, 0.0, 1.0);
-        kmat(&source.intrinsics) * (rot + t * n.transpose() / d) * kinv(&self.view.intrinsics)
+        source.intrinsics.matrix() * (rot + t * n.transpose() / d) * kinv(&self.view.intrinsics)
     }
 
     fn zncc(&self, source: &StereoView, d: f64) -> Vec<f32> {
@@ -255,6 +251,25 @@ impl<'a> Reference<'a> {
             })
             .collect()
     }
+}
+
+/// One pass of a zero-padded 1-D filter `kernel` (odd length, centred) over a `w × h` image
+/// along rows (`step` 1) or columns (`step` w).
+fn gaussian_pass(img: &[f64], w: usize, h: usize, kernel: &[f64], step: usize) -> Vec<f64> {
+    let radius = (kernel.len() / 2) as isize;
+    let len = if step == 1 { w } else { h } as isize;
+    (0..w * h)
+        .map(|i| {
+            let at = if step == 1 { i % w } else { i / w } as isize;
+            kernel
+                .iter()
+                .enumerate()
+                .map(|(j, kv)| (at + j as isize - radius, kv))
+                .filter(|(p, _)| *p >= 0 && *p < len)
+                .map(|(p, kv)| kv * img[(i as isize + (p - at) * step as isize) as usize])
+                .sum()
+        })
+        .collect()
 }
 
 /// Refines `views[reference]`'s depth by the plane sweep against the other views (see the
@@ -324,14 +339,17 @@ pub fn refine_depth(
         .collect();
 
     // Per pixel: the peak within the prior's range.
+    let source_from_reference: Vec<Pose> =
+        sources.iter().map(|s| s.pose.inverse() * rv.pose).collect();
+    let reference_kinv = kinv(&rv.intrinsics);
     let shift_at = |x: usize, y: usize, k: usize| -> f64 {
         // Largest window shift between planes k and k+1 over the sources.
         let (d0, d1) = (depth_of(k as f64), depth_of((k + 1) as f64));
-        let pr = kinv(&rv.intrinsics) * Vector3::new(x as f64, y as f64, 1.0);
+        let pr = reference_kinv * Vector3::new(x as f64, y as f64, 1.0);
         sources
             .iter()
-            .map(|s| {
-                let s_from_r = s.pose.inverse() * rv.pose;
+            .zip(&source_from_reference)
+            .map(|(s, s_from_r)| {
                 let project = |d: f64| {
                     let q = s_from_r * nalgebra::Point3::from(pr * d);
                     let k = &s.intrinsics;
@@ -421,35 +439,7 @@ pub fn refine_depth(
             den[i] = wgt;
         }
     }
-    let blur = |img: &[f64]| -> Vec<f64> {
-        let mut tmp = vec![0f64; w * h];
-        for y in 0..h {
-            for x in 0..w {
-                let mut s = 0.0;
-                for (j, kv) in kernel.iter().enumerate() {
-                    let xx = x as isize + j as isize - radius;
-                    if xx >= 0 && (xx as usize) < w {
-                        s += kv * img[y * w + xx as usize];
-                    }
-                }
-                tmp[y * w + x] = s;
-            }
-        }
-        let mut out = vec![0f64; w * h];
-        for y in 0..h {
-            for x in 0..w {
-                let mut s = 0.0;
-                for (j, kv) in kernel.iter().enumerate() {
-                    let yy = y as isize + j as isize - radius;
-                    if yy >= 0 && (yy as usize) < h {
-                        s += kv * tmp[yy as usize * w + x];
-                    }
-                }
-                out[y * w + x] = s;
-            }
-        }
-        out
-    };
+    let blur = |img: &[f64]| gaussian_pass(&gaussian_pass(img, w, h, &kernel, 1), w, h, &kernel, w);
     let num = blur(&num);
     let den = blur(&den);
     let mut out = rv.depth.clone();
