@@ -115,7 +115,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 r.homography_inliers,
                 r.rotation_disagreement_deg,
                 r.reason.clone().unwrap_or_else(|| "ok".into()),
-                if r.from_structure { "STRUCTURE" } else { "" },
+                if r.from_structure {
+                    "STRUCTURE"
+                } else if r.from_essential {
+                    "ESSENTIAL"
+                } else {
+                    ""
+                },
                 err
             );
         }

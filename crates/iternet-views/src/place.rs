@@ -57,11 +57,15 @@ impl PlaceConfig {
     /// σ from the data ([`RefineConfig::adapt_depth_sigma`]) and the structure path is off —
     /// such depth registers a match-starved view precisely by itself (FPFH + 7D ICP), where
     /// the structure path's pose would stand unpolished: on the generated wide rooms with exact
-    /// depth it placed 13 instead of 17 of 18 views within 5° / 10 cm.
+    /// depth it placed 13 instead of 17 of 18 views within 5° / 10 cm. Nor is PnP's rotation
+    /// overruled by the essential matrix's ([`TwoViewConfig::essential_fallback`]): exact depth
+    /// does not bend PnP, so a disagreement means a poor E (with it on, those rooms placed 15
+    /// instead of 18 of 18).
     pub fn sensor_depth() -> Self {
         let mut cfg = PlaceConfig::default();
         cfg.refine.adapt_depth_sigma = true;
         cfg.two_view.structure = None;
+        cfg.two_view.essential_fallback = false;
         cfg
     }
 }

@@ -38,6 +38,10 @@ pub struct TwoViewConfig {
     /// depth it let in two pairs of 20–24 inliers whose PnP was 5–9° wrong (14 of 18 placed
     /// instead of 17): an unplaced view is better than a wrong one.
     pub max_rotation_disagreement_deg: f64,
+    /// A pair whose PnP the essential matrix contradicts is given E's rotation and the
+    /// translation from the depth ([`essential_pose`]) instead of being rejected, when that
+    /// pose explains enough matches: PnP's rotation is the one a warped monocular depth bends.
+    pub essential_fallback: bool,
     /// Homography inliers above this fraction of E's mark a planar / pure-rotation pair
     /// (COLMAP's rule), where E's rotation check is skipped.
     pub homography_ratio: f64,
@@ -68,6 +72,7 @@ impl Default for TwoViewConfig {
             min_inliers: 20,
             min_inlier_ratio: 0.15,
             max_rotation_disagreement_deg: 5.0,
+            essential_fallback: true,
             homography_ratio: 0.8,
             structure: Some(StructureConfig::default()),
             seed: 0,
@@ -95,6 +100,9 @@ pub struct PairReport {
     /// The pose's rotation came from the Manhattan frames (vanishing points), the pair having
     /// failed full PnP ([`crate::manhattan::structure_pose`]).
     pub from_structure: bool,
+    /// The pose's rotation came from the essential matrix, PnP's having disagreed with it
+    /// ([`TwoViewConfig::essential_fallback`]); then `rotation_disagreement_deg` is PnP's.
+    pub from_essential: bool,
     /// Verified matches of the best other rotation candidate, when the structure path ran.
     pub structure_runner_up: Option<usize>,
     /// Why it was rejected, when it was.
@@ -382,6 +390,17 @@ impl EpipolarCheck {
         }
     }
 
+    /// The essential matrix's rotation nearest `pose`'s.
+    pub fn nearest_rotation(&self, pose: &Pose) -> Option<UnitQuaternion<f64>> {
+        self.rotations
+            .iter()
+            .min_by(|a, b| {
+                a.angle_to(&pose.rotation)
+                    .total_cmp(&b.angle_to(&pose.rotation))
+            })
+            .copied()
+    }
+
     /// Angle (degrees) between `pose`'s rotation and the nearest of the essential matrix's.
     pub fn disagreement(&self, pose: &Pose) -> Option<f64> {
         self.rotations
@@ -409,6 +428,78 @@ pub fn two_view(
     let mut g = feature_two_view((i, j), fi, fj, ki, kj, di, dj, matches, cfg, &mut epipolar);
     g.epipolar = epipolar;
     g
+}
+
+/// σ of the prior that holds an essential-matrix pose's rotation to E's while its translation
+/// is refined: 1° let the refinement bend it back towards PnP's (2.3° off the truth against E's
+/// 0.6° in the unit test below); 0.3°, 0.1° and 1° place the same views on the generated rooms.
+const ESSENTIAL_ROTATION_SIGMA_DEG: f64 = 0.3;
+
+/// The pose of a pair whose PnP the essential matrix contradicts, with E's rotation (the
+/// candidate nearest PnP's) and the translation from the depth of the view PnP used
+/// ([`crate::manhattan::known_rotation_translation`], refined with the rotation held to E's);
+/// `None` unless it explains at least `needed` matches.
+#[allow(clippy::too_many_arguments)]
+fn essential_pose(
+    matches: &[(usize, usize)],
+    (fi, fj): (&Features, &Features),
+    (ki, kj): (&Intrinsics, &Intrinsics),
+    (di, dj): (&DepthMap, &DepthMap),
+    from_i: bool,
+    epipolar: &EpipolarCheck,
+    pnp_j_from_i: &Pose,
+    needed: usize,
+    cfg: &TwoViewConfig,
+    scale: f64,
+) -> Option<(Pose, Vec<(usize, usize)>)> {
+    let r_j_from_i = epipolar.nearest_rotation(pnp_j_from_i)?;
+    let threshold = cfg.pnp_threshold_px * scale;
+    let (corr, k_dst, rotation, oriented) = if from_i {
+        (
+            Correspondences::new(matches, (fi, di, ki), fj),
+            kj,
+            r_j_from_i,
+            matches.to_vec(),
+        )
+    } else {
+        let swapped: Vec<(usize, usize)> = matches.iter().map(|&(a, b)| (b, a)).collect();
+        (
+            Correspondences::new(&swapped, (fj, dj, kj), fi),
+            ki,
+            r_j_from_i.inverse(),
+            swapped,
+        )
+    };
+    let rot = rotation.to_rotation_matrix();
+    let (mut pose, mut subset) = crate::manhattan::known_rotation_translation(
+        &rot, &corr, k_dst, threshold, 2000, cfg.seed,
+    )?;
+    for _ in 0..2 {
+        if subset.len() < 3 {
+            return None;
+        }
+        pose = crate::manhattan::refine_with_rotation_prior(
+            &corr,
+            k_dst,
+            &pose,
+            &rot,
+            &subset,
+            ESSENTIAL_ROTATION_SIGMA_DEG.to_radians(),
+            scale,
+        );
+        subset = corr.inliers(k_dst, &pose, threshold);
+    }
+    if subset.len() < needed {
+        return None;
+    }
+    let verified = subset
+        .iter()
+        .map(|&q| {
+            let (a, b) = oriented[corr.index[q]];
+            if from_i { (a, b) } else { (b, a) }
+        })
+        .collect();
+    Some((if from_i { pose } else { pose.inverse() }, verified))
 }
 
 /// Gives a pair that [`two_view`] left match-starved (too few PnP inliers) a second chance: the
@@ -517,6 +608,7 @@ fn feature_two_view(
         degenerate: false,
         accepted: false,
         from_structure: false,
+        from_essential: false,
         structure_runner_up: None,
         reason: None,
         j_from_i: None,
@@ -567,6 +659,31 @@ fn feature_two_view(
             .essential_inliers
             .is_some_and(|n| n >= cfg.min_inliers)
     {
+        if cfg.essential_fallback
+            && let Some((pose, verified)) = essential_pose(
+                matches,
+                (fi, fj),
+                (ki, kj),
+                (di, dj),
+                from == i,
+                epipolar,
+                &j_from_i,
+                needed,
+                cfg,
+                scale,
+            )
+        {
+            report.accepted = true;
+            report.from_essential = true;
+            report.j_from_i = Some(pose);
+            report.pnp_inliers = verified.len();
+            return PairGeometry {
+                report,
+                j_from_i: Some(pose),
+                verified,
+                epipolar: None,
+            };
+        }
         let why = format!(
             "essential-matrix and PnP rotations disagree by {d:.1}° (> {}°)",
             cfg.max_rotation_disagreement_deg
@@ -583,5 +700,147 @@ fn feature_two_view(
         j_from_i: Some(j_from_i),
         verified,
         epipolar: None,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use iternet_geometry::SplitMix64;
+    use iternet_geometry::rigid::pose_error;
+
+    fn k() -> Intrinsics {
+        Intrinsics {
+            fx: 250.0,
+            fy: 250.0,
+            cx: 159.5,
+            cy: 119.5,
+            width: 320,
+            height: 240,
+        }
+    }
+
+    /// True depth of view i: 2–4.4 m, far from planar (a plane makes E ill-conditioned).
+    fn surface(u: f64, v: f64) -> f64 {
+        3.2 + 0.6 * (u / 320.0) + 0.9 * (u / 45.0).sin() * (v / 38.0).cos()
+    }
+
+    /// A wide pair (0.8 m, 25° apart) of exact, lightly noisy pixels, with view i's depth
+    /// warped by `tilt` (relative change from the top edge to the bottom) as monocular depth
+    /// is; view j has no depth (only PnP from i is possible).
+    fn pair(
+        tilt: f64,
+    ) -> (
+        Features,
+        Features,
+        DepthMap,
+        DepthMap,
+        Vec<(usize, usize)>,
+        Pose,
+    ) {
+        let truth = Isometry3::from_parts(
+            Translation3::new(0.8, -0.05, 0.15),
+            UnitQuaternion::from_euler_angles(0.02, 0.44, -0.01),
+        );
+        let k = k();
+        let mut depth = DepthMap::filled(320, 240, 0.0);
+        for v in 0..240 {
+            for u in 0..320 {
+                let (x, y) = (u as f64, v as f64);
+                *depth.get_mut(u, v) = (surface(x, y) * (1.0 + tilt * (y / 240.0 - 0.5))) as f32;
+            }
+        }
+        let mut rng = SplitMix64::new(11);
+        let (mut fi, mut fj) = (Vec::new(), Vec::new());
+        while fi.len() < 80 {
+            let (u, v) = (rng.unit() * 319.0, rng.unit() * 239.0);
+            let x = k.backproject(u, v, surface(u, v));
+            let y = truth * nalgebra::Point3::new(x[0], x[1], x[2]);
+            let Some(p) = k.project([y.x, y.y, y.z]) else {
+                continue;
+            };
+            if !(0.0..320.0).contains(&p[0]) || !(0.0..240.0).contains(&p[1]) {
+                continue;
+            }
+            fi.push([u, v]);
+            fj.push([
+                p[0] + 0.3 * (rng.unit() - 0.5),
+                p[1] + 0.3 * (rng.unit() - 0.5),
+            ]);
+        }
+        let matches = (0..fi.len()).map(|m| (m, m)).collect();
+        let features = |pixels| Features {
+            pixels,
+            descriptors: Vec::new(),
+        };
+        (
+            features(fi),
+            features(fj),
+            depth,
+            DepthMap::filled(320, 240, 0.0),
+            matches,
+            truth,
+        )
+    }
+
+    #[test]
+    fn a_pnp_bent_by_warped_depth_takes_the_essential_rotation() {
+        let (fi, fj, di, dj, matches, truth) = pair(0.4);
+        // Stricter than the default 5° so that this mildly warped pair trips the check.
+        let on = TwoViewConfig {
+            max_rotation_disagreement_deg: 1.5,
+            ..TwoViewConfig::default()
+        };
+        let off = TwoViewConfig {
+            essential_fallback: false,
+            ..on.clone()
+        };
+        let g = two_view((0, 1), &fi, &fj, &k(), &k(), &di, &dj, &matches, &off);
+        let disagreement = g.report.rotation_disagreement_deg.expect("E was estimated");
+        assert!(!g.report.accepted, "{:?}", g.report);
+        assert!(disagreement > 3.0, "{:?}", g.report);
+
+        let g = two_view((0, 1), &fi, &fj, &k(), &k(), &di, &dj, &matches, &on);
+        assert!(
+            g.report.accepted && g.report.from_essential,
+            "{:?}",
+            g.report
+        );
+        let pose = g.j_from_i.expect("accepted");
+        let (rot, _) = pose_error(&pose, &truth);
+        // E's own rotation is 0.56° off here (pixel noise).
+        assert!(
+            rot < 1.0,
+            "rotation {rot:.2}° off (PnP's was {disagreement:.1}°)"
+        );
+        // The direction is the essential matrix's, the length the depth's (scaled by its
+        // warp, so only roughly).
+        let (t, tt) = (pose.translation.vector, truth.translation.vector);
+        assert!(t.angle(&tt).to_degrees() < 3.0, "{t} vs {tt}");
+        assert!((t.norm() / tt.norm() - 1.0).abs() < 0.2, "{t} vs {tt}");
+        assert!(g.verified.len() >= on.needed_inliers(matches.len()));
+    }
+
+    #[test]
+    fn a_pair_on_exact_depth_keeps_its_pnp() {
+        let (fi, fj, di, dj, matches, truth) = pair(0.0);
+        let g = two_view(
+            (0, 1),
+            &fi,
+            &fj,
+            &k(),
+            &k(),
+            &di,
+            &dj,
+            &matches,
+            &TwoViewConfig::default(),
+        );
+        assert!(
+            g.report.accepted && !g.report.from_essential,
+            "{:?}",
+            g.report
+        );
+        let (rot, tr) = pose_error(&g.j_from_i.expect("accepted"), &truth);
+        assert!(rot < 0.2 && tr < 0.01, "{rot:.3}° {tr:.4} m");
     }
 }
