@@ -101,7 +101,8 @@ pub struct PairReport {
     /// failed full PnP ([`crate::manhattan::structure_pose`]).
     pub from_structure: bool,
     /// The pose's rotation came from the essential matrix, PnP's having disagreed with it
-    /// ([`TwoViewConfig::essential_fallback`]); then `rotation_disagreement_deg` is PnP's.
+    /// ([`TwoViewConfig::essential_fallback`]); then `rotation_disagreement_deg` is PnP's and
+    /// `pnp_inliers` the matches the essential-matrix pose explains.
     pub from_essential: bool,
     /// Verified matches of the best other rotation candidate, when the structure path ran.
     pub structure_runner_up: Option<usize>,
@@ -454,12 +455,12 @@ fn essential_pose(
 ) -> Option<(Pose, Vec<(usize, usize)>)> {
     let r_j_from_i = epipolar.nearest_rotation(pnp_j_from_i)?;
     let threshold = cfg.pnp_threshold_px * scale;
-    let (corr, k_dst, rotation, oriented) = if from_i {
+    // Correspondence q is match corr.index[q] in either direction.
+    let (corr, k_dst, rotation) = if from_i {
         (
             Correspondences::new(matches, (fi, di, ki), fj),
             kj,
             r_j_from_i,
-            matches.to_vec(),
         )
     } else {
         let swapped: Vec<(usize, usize)> = matches.iter().map(|&(a, b)| (b, a)).collect();
@@ -467,12 +468,16 @@ fn essential_pose(
             Correspondences::new(&swapped, (fj, dj, kj), fi),
             ki,
             r_j_from_i.inverse(),
-            swapped,
         )
     };
     let rot = rotation.to_rotation_matrix();
     let (mut pose, mut subset) = crate::manhattan::known_rotation_translation(
-        &rot, &corr, k_dst, threshold, 2000, cfg.seed,
+        &rot,
+        &corr,
+        k_dst,
+        threshold,
+        cfg.pnp_iterations,
+        cfg.seed,
     )?;
     for _ in 0..2 {
         if subset.len() < 3 {
@@ -492,13 +497,7 @@ fn essential_pose(
     if subset.len() < needed {
         return None;
     }
-    let verified = subset
-        .iter()
-        .map(|&q| {
-            let (a, b) = oriented[corr.index[q]];
-            if from_i { (a, b) } else { (b, a) }
-        })
-        .collect();
+    let verified = subset.iter().map(|&q| matches[corr.index[q]]).collect();
     Some((if from_i { pose } else { pose.inverse() }, verified))
 }
 
