@@ -17,6 +17,8 @@ use iternet_core::outdir;
 use iternet_core::ply::{PlyFormat, write_ply};
 use iternet_core::{DepthMap, LabelMap, PointCloud, RgbImage};
 use iternet_net::Iteration;
+use iternet_views::scene::PlacedBy;
+use iternet_views::twoview::PairReport;
 use serde_json::json;
 
 use crate::summary::{
@@ -280,6 +282,47 @@ fn write_into(r: &Reconstruction, out: &Path, opts: &WriteOptions) -> Result<Sum
 }
 
 /// A label map in colour with the final depth's colour map, scaled for the report.
+/// How view `view` was placed, in words (the report's "placed by" column); a feature-placed
+/// view whose spanning-tree pair took the essential matrix's rotation says so.
+fn placed_by_text(placed_by: &PlacedBy, view: usize, pairs: &[PairReport]) -> String {
+    match placed_by {
+        PlacedBy::Reference => "reference view".to_string(),
+        PlacedBy::Features {
+            parent,
+            inliers,
+            observations,
+        } => {
+            let essential = pairs
+                .iter()
+                .find(|p| (p.i, p.j) == (view.min(*parent), view.max(*parent)))
+                .filter(|p| p.from_essential)
+                .map_or(String::new(), |p| {
+                    format!(
+                        " (that pair's rotation from the essential matrix: PnP's disagreed by \
+                         {:.1}°)",
+                        p.rotation_disagreement_deg.unwrap_or(0.0)
+                    )
+                });
+            format!(
+                "features: {inliers} PnP inliers to view {parent}{essential}, {observations} \
+                 observations"
+            )
+        }
+        PlacedBy::Structure { parent, inliers } => format!(
+            "room structure: rotation from vanishing points, {inliers} matches to view {parent}"
+        ),
+        PlacedBy::DepthRegistration {
+            fitness,
+            matches_agreeing,
+            matches,
+        } => format!(
+            "depth-only registration (fitness {fitness:.2}; {matches_agreeing} of {matches} \
+             descriptor matches agree)"
+        ),
+        PlacedBy::Unplaced { reason } => format!("unplaced: {reason}"),
+    }
+}
+
 fn thumb(img: &RgbImage, width: usize) -> RgbImage {
     if img.width <= width {
         return img.clone();
@@ -576,32 +619,8 @@ fn render_html(r: &Reconstruction, summary: &Summary, opts: &WriteOptions) -> St
              <th>confidence</th><th>keypoints</th><th>median reprojection (px)</th>\
              <th>depth correction</th><th>stereo depth</th><th>room frame (vanishing points)</th><th>ICP polish</th></tr>",
         );
-        for (v, pv) in summary.views.iter().zip(&p.views) {
-            let by = match &pv.placed_by {
-                iternet_views::scene::PlacedBy::Reference => "reference view".to_string(),
-                iternet_views::scene::PlacedBy::Features {
-                    parent,
-                    inliers,
-                    observations,
-                } => format!(
-                    "features: {inliers} PnP inliers to view {parent}, {observations} observations"
-                ),
-                iternet_views::scene::PlacedBy::Structure { parent, inliers } => format!(
-                    "room structure: rotation from vanishing points, {inliers} matches to view \
-                     {parent}"
-                ),
-                iternet_views::scene::PlacedBy::DepthRegistration {
-                    fitness,
-                    matches_agreeing,
-                    matches,
-                } => format!(
-                    "depth-only registration (fitness {fitness:.2}; {matches_agreeing} of \
-                     {matches} descriptor matches agree)"
-                ),
-                iternet_views::scene::PlacedBy::Unplaced { reason } => {
-                    format!("unplaced: {reason}")
-                }
-            };
+        for (index, (v, pv)) in summary.views.iter().zip(&p.views).enumerate() {
+            let by = placed_by_text(&pv.placed_by, index, &p.pairs);
             h.push_str(&format!(
                 "<tr><td>{}</td><td style=\"text-align:left\">{}</td><td>{}</td><td>{}</td><td>{}</td>\
                  <td>d′ = {:.3}·d {:+.3} m</td><td>{}</td><td style=\"text-align:left\">{}</td>\
@@ -665,4 +684,50 @@ fn render_html(r: &Reconstruction, summary: &Summary, opts: &WriteOptions) -> St
     }
     h.push_str("</table><p>Files: <code>scene.ply</code> (x y z, red green blue, NYU-40 label, view; first camera's frame: x right, y down, z forward; opens in MeshLab, CloudCompare, Open3D), <code>poses.json</code>, <code>summary.json</code>, <code>views/</code> (per-view depth in millimetres and label ids for every iteration).</p></body></html>\n");
     h
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn pair(i: usize, j: usize, from_essential: bool) -> PairReport {
+        PairReport {
+            i,
+            j,
+            matches: 60,
+            pnp_inliers: 30,
+            pnp_from: i,
+            essential_inliers: Some(35),
+            homography_inliers: Some(10),
+            rotation_disagreement_deg: Some(7.3),
+            degenerate: false,
+            accepted: true,
+            from_structure: false,
+            from_essential,
+            structure_runner_up: None,
+            reason: None,
+            j_from_i: None,
+        }
+    }
+
+    #[test]
+    fn a_view_placed_over_an_essential_matrix_pair_says_so() {
+        let by = PlacedBy::Features {
+            parent: 0,
+            inliers: 30,
+            observations: 120,
+        };
+        let pairs = [pair(0, 1, false), pair(0, 2, true)];
+        let two = placed_by_text(&by, 2, &pairs);
+        assert!(
+            two.contains("essential matrix") && two.contains("7.3°"),
+            "{two}"
+        );
+        let one = placed_by_text(&by, 1, &pairs);
+        assert!(!one.contains("essential"), "{one}");
+        assert!(
+            one.starts_with("features: 30 PnP inliers to view 0"),
+            "{one}"
+        );
+    }
 }
