@@ -281,7 +281,6 @@ fn write_into(r: &Reconstruction, out: &Path, opts: &WriteOptions) -> Result<Sum
     Ok(summary)
 }
 
-/// A label map in colour with the final depth's colour map, scaled for the report.
 /// How view `view` was placed, in words (the report's "placed by" column); a feature-placed
 /// view whose spanning-tree pair took the essential matrix's rotation says so.
 fn placed_by_text(placed_by: &PlacedBy, view: usize, pairs: &[PairReport]) -> String {
@@ -323,6 +322,7 @@ fn placed_by_text(placed_by: &PlacedBy, view: usize, pairs: &[PairReport]) -> St
     }
 }
 
+/// A label map in colour with the final depth's colour map, scaled for the report.
 fn thumb(img: &RgbImage, width: usize) -> RgbImage {
     if img.width <= width {
         return img.clone();

@@ -449,17 +449,15 @@ pub fn place_and_fuse(
         .zip(&placement.views)
         .map(|(v, p)| corrected_depth(v, &p.correction, &cfg.cloud))
         .collect();
+    // The plane-constraint filter, for every cloud that enters fusion.
+    let filtered = |c: PointCloud| match &reg.filter {
+        Some(f) => filter_view(&c, f).0,
+        None => c,
+    };
     let clouds: Vec<Option<PointCloud>> = views
         .iter()
         .zip(&corrected)
-        .map(|(v, (depth, k))| {
-            cloud_from_depth(v, depth, k, &cfg.cloud)
-                .ok()
-                .map(|c| match &reg.filter {
-                    Some(f) => filter_view(&c, f).0,
-                    None => c,
-                })
-        })
+        .map(|(v, (depth, k))| cloud_from_depth(v, depth, k, &cfg.cloud).ok().map(filtered))
         .collect();
     tracing::debug!(
         "clouds of {} views (corrected depth, plane filter): {:.2} s",
@@ -660,11 +658,7 @@ pub fn place_and_fuse(
                 match refined {
                     Ok(c) => {
                         stereo_stats[v] = Some(stats);
-                        let cloud = match &reg.filter {
-                            Some(f) => filter_view(&c, f).0,
-                            None => c,
-                        };
-                        (v, cloud, depth)
+                        (v, filtered(c), depth)
                     }
                     // A refined depth that leaves no usable cloud keeps the corrected one.
                     Err(_) => (

@@ -652,51 +652,49 @@ fn feature_two_view(
         );
         return reject(report, why);
     }
+    // Verified matches: PnP's inliers (adding the essential matrix's own inliers let in
+    // matches along epipolar lines and placed fewer views: 4 vs 11 of 18 on generated rooms).
+    let mut accepted = (j_from_i, inliers.iter().map(|&m| matches[m]).collect());
     if let (Some(d), false) = (report.rotation_disagreement_deg, report.degenerate)
         && d > cfg.max_rotation_disagreement_deg
         && report
             .essential_inliers
             .is_some_and(|n| n >= cfg.min_inliers)
     {
-        if cfg.essential_fallback
-            && let Some((pose, verified)) = essential_pose(
-                matches,
-                (fi, fj),
-                (ki, kj),
-                (di, dj),
-                from == i,
-                epipolar,
-                &j_from_i,
-                needed,
-                cfg,
-                scale,
-            )
-        {
-            report.accepted = true;
-            report.from_essential = true;
-            report.j_from_i = Some(pose);
-            report.pnp_inliers = verified.len();
-            return PairGeometry {
-                report,
-                j_from_i: Some(pose),
-                verified,
-                epipolar: None,
-            };
-        }
-        let why = format!(
-            "essential-matrix and PnP rotations disagree by {d:.1}° (> {}°)",
-            cfg.max_rotation_disagreement_deg
-        );
-        return reject(report, why);
+        let fallback = cfg
+            .essential_fallback
+            .then(|| {
+                essential_pose(
+                    matches,
+                    (fi, fj),
+                    (ki, kj),
+                    (di, dj),
+                    from == i,
+                    epipolar,
+                    &j_from_i,
+                    needed,
+                    cfg,
+                    scale,
+                )
+            })
+            .flatten();
+        let Some(essential) = fallback else {
+            let why = format!(
+                "essential-matrix and PnP rotations disagree by {d:.1}° (> {}°)",
+                cfg.max_rotation_disagreement_deg
+            );
+            return reject(report, why);
+        };
+        report.from_essential = true;
+        report.pnp_inliers = essential.1.len();
+        accepted = essential;
     }
+    let (pose, verified) = accepted;
     report.accepted = true;
-    report.j_from_i = Some(j_from_i);
-    // Verified matches: PnP's inliers (adding the essential matrix's own inliers let in
-    // matches along epipolar lines and placed fewer views: 4 vs 11 of 18 on generated rooms).
-    let verified = inliers.iter().map(|&m| matches[m]).collect();
+    report.j_from_i = Some(pose);
     PairGeometry {
         report,
-        j_from_i: Some(j_from_i),
+        j_from_i: Some(pose),
         verified,
         epipolar: None,
     }
