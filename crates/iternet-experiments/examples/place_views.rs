@@ -56,6 +56,17 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         st.rotation_sigma_deg = env("STRUCT_SIGMA", st.rotation_sigma_deg);
         st.max_essential_disagreement_deg = env("STRUCT_EDIS", st.max_essential_disagreement_deg);
     }
+    if std::env::var("NO_GUIDED").is_ok() {
+        cfg.two_view.guided = None;
+    }
+    if let Some(g) = cfg.two_view.guided.as_mut() {
+        g.min_inliers = env("GUIDED_MIN", g.min_inliers);
+        g.margin = env("GUIDED_MARGIN", g.margin);
+        g.ratio = env("GUIDED_RATIO", g.ratio);
+        g.rival_radius = env("GUIDED_RIVAL", g.rival_radius);
+        g.depth_agreement = env("GUIDED_AGREE", g.depth_agreement);
+        g.iterations = env("GUIDED_ITERS", g.iterations);
+    }
     if std::env::var("NO_STRUCTURE").is_ok() {
         cfg.two_view.structure = None;
     }
@@ -119,6 +130,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                     "STRUCTURE"
                 } else if r.from_essential {
                     "ESSENTIAL"
+                } else if r.from_guided {
+                    "GUIDED"
                 } else {
                     ""
                 },

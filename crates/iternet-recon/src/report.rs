@@ -282,7 +282,8 @@ fn write_into(r: &Reconstruction, out: &Path, opts: &WriteOptions) -> Result<Sum
 }
 
 /// How view `view` was placed, in words (the report's "placed by" column); a feature-placed
-/// view whose spanning-tree pair took the essential matrix's rotation says so.
+/// view whose spanning-tree pair took the essential matrix's rotation, or came from guided
+/// matching, says so.
 fn placed_by_text(placed_by: &PlacedBy, view: usize, pairs: &[PairReport]) -> String {
     match placed_by {
         PlacedBy::Reference => "reference view".to_string(),
@@ -291,21 +292,27 @@ fn placed_by_text(placed_by: &PlacedBy, view: usize, pairs: &[PairReport]) -> St
             inliers,
             observations,
         } => {
-            let essential = pairs
+            let pair = pairs
                 .iter()
-                .find(|p| (p.i, p.j) == (view.min(*parent), view.max(*parent)))
-                .filter(|p| p.from_essential)
-                .map_or(String::new(), |p| {
-                    format!(
-                        " (that pair's rotation from the essential matrix: PnP's disagreed by \
-                         {:.1}°)",
-                        p.rotation_disagreement_deg.unwrap_or(0.0)
-                    )
-                });
-            format!(
-                "features: {inliers} PnP inliers to view {parent}{essential}, {observations} \
-                 observations"
-            )
+                .find(|p| (p.i, p.j) == (view.min(*parent), view.max(*parent)));
+            match pair {
+                Some(p) if p.from_guided => format!(
+                    "features: {inliers} guided matches to view {parent} (matched near where a \
+                     pose hypothesis put them; the best other pose explained {}), \
+                     {observations} observations",
+                    p.guided_runner_up.unwrap_or(0)
+                ),
+                Some(p) if p.from_essential => format!(
+                    "features: {inliers} PnP inliers to view {parent} (that pair's rotation \
+                     from the essential matrix: PnP's disagreed by {:.1}°), {observations} \
+                     observations",
+                    p.rotation_disagreement_deg.unwrap_or(0.0)
+                ),
+                _ => format!(
+                    "features: {inliers} PnP inliers to view {parent}, {observations} \
+                     observations"
+                ),
+            }
         }
         PlacedBy::Structure { parent, inliers } => format!(
             "room structure: rotation from vanishing points, {inliers} matches to view {parent}"
@@ -690,7 +697,7 @@ fn render_html(r: &Reconstruction, summary: &Summary, opts: &WriteOptions) -> St
 mod tests {
     use super::*;
 
-    fn pair(i: usize, j: usize, from_essential: bool) -> PairReport {
+    fn pair(i: usize, j: usize, from_essential: bool, from_guided: bool) -> PairReport {
         PairReport {
             i,
             j,
@@ -705,19 +712,25 @@ mod tests {
             from_structure: false,
             from_essential,
             structure_runner_up: None,
+            from_guided,
+            guided_runner_up: from_guided.then_some(9),
             reason: None,
             j_from_i: None,
         }
     }
 
     #[test]
-    fn a_view_placed_over_an_essential_matrix_pair_says_so() {
+    fn a_view_placed_over_an_essential_matrix_or_guided_pair_says_so() {
         let by = PlacedBy::Features {
             parent: 0,
             inliers: 30,
             observations: 120,
         };
-        let pairs = [pair(0, 1, false), pair(0, 2, true)];
+        let pairs = [
+            pair(0, 1, false, false),
+            pair(0, 2, true, false),
+            pair(0, 3, false, true),
+        ];
         let two = placed_by_text(&by, 2, &pairs);
         assert!(
             two.contains("essential matrix") && two.contains("7.3°"),
@@ -728,6 +741,12 @@ mod tests {
         assert!(
             one.starts_with("features: 30 PnP inliers to view 0"),
             "{one}"
+        );
+        let three = placed_by_text(&by, 3, &pairs);
+        assert!(
+            three.starts_with("features: 30 guided matches to view 0")
+                && three.contains("explained 9"),
+            "{three}"
         );
     }
 }

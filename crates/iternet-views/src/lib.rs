@@ -12,6 +12,9 @@
 //! - [`lines`], [`manhattan`]: each photo's Manhattan frame from the vanishing points of its
 //!   line segments; for pairs too match-starved for full PnP, the rotation from two frames'
 //!   candidates and the translation from two matches; rotation priors for the refinement.
+//! - [`guided`]: guided matching for pairs still unverified — keypoints matched near where a
+//!   pose hypothesis predicts them, the hypothesis kept when it explains clearly more matches
+//!   than any other.
 //! - [`graph`]: the view graph over all pairs and its maximum spanning tree (initial poses).
 //! - [`refine`]: one joint refinement of all views — reprojection + robust depth residuals
 //!   with a per-view depth scale and shift as unknowns (hand-written: kornia's bundle
@@ -26,6 +29,7 @@
 pub mod dense;
 pub mod features;
 pub mod graph;
+pub mod guided;
 pub mod lines;
 pub mod manhattan;
 pub mod place;

@@ -14,7 +14,7 @@ use crate::refine::{
     view_reprojection_errors,
 };
 use crate::twoview::{
-    PairGeometry, PairReport, TwoViewConfig, add_structure, sample_depth, two_view,
+    PairGeometry, PairReport, TwoViewConfig, add_guided, add_structure, sample_depth, two_view,
 };
 use iternet_core::{DepthMap, Intrinsics, LabelMap, Pose, RgbImage};
 use iternet_geometry::median;
@@ -388,9 +388,11 @@ pub fn place_views(views: &[ViewImage<'_>], cfg: &PlaceConfig) -> Placement {
             (g, PairMatches { i, j, matches: m })
         })
         .unzip();
-    let edges_of = |pairs: &[PairGeometry]| -> Vec<Edge> {
+    // The view graph's edges over the accepted pairs that `keep` admits.
+    let edges_where = |pairs: &[PairGeometry], keep: &dyn Fn(&PairReport) -> bool| -> Vec<Edge> {
         pairs
             .iter()
+            .filter(|p| keep(&p.report))
             .filter_map(|p| {
                 p.j_from_i.map(|pose| Edge {
                     i: p.report.i,
@@ -401,8 +403,10 @@ pub fn place_views(views: &[ViewImage<'_>], cfg: &PlaceConfig) -> Placement {
             })
             .collect()
     };
+    let edges_of = |pairs: &[PairGeometry]| edges_where(pairs, &|_| true);
     let (mut initial, mut links) = spanning_tree_poses(n, &edges_of(&pairs));
-    let first_reached: Vec<bool> = initial.iter().map(Option::is_some).collect();
+    // Views the joint refinement will move: those full PnP reached (and, below, guided pairs).
+    let mut first_reached: Vec<bool> = initial.iter().map(Option::is_some).collect();
     if cfg.two_view.structure.is_some() && initial.iter().any(Option::is_none) {
         pairs
             .par_iter_mut()
@@ -427,11 +431,43 @@ pub fn place_views(views: &[ViewImage<'_>], cfg: &PlaceConfig) -> Placement {
             });
         (initial, links) = spanning_tree_poses(n, &edges_of(&pairs));
     }
+    // Guided matching for the pairs of views still unplaced (match-starved wide pairs).
+    if cfg.two_view.guided.is_some() && initial.iter().any(Option::is_none) {
+        pairs
+            .par_iter_mut()
+            .zip(&raw)
+            .filter(|(g, _)| {
+                let r = &g.report;
+                !r.accepted && (initial[r.i].is_none() || initial[r.j].is_none())
+            })
+            .for_each(|(g, m)| {
+                let (i, j) = (m.i, m.j);
+                add_guided(
+                    g,
+                    (&features[i], &features[j]),
+                    (&views[i].intrinsics, &views[j].intrinsics),
+                    (views[i].depth, views[j].depth),
+                    frames[i].as_ref().zip(frames[j].as_ref()),
+                    &m.matches,
+                    &cfg.two_view,
+                );
+            });
+        (initial, links) = spanning_tree_poses(n, &edges_of(&pairs));
+        // Views reached over guided pairs join the refinement: their pairs carry 20–60
+        // verified matches (a structure pair's few do not hold a view; see below). Measured
+        // on the generated wide rooms RW: 11 → 13 of 18 views within 5° / 10 cm with them in
+        // the refinement, 11 with their tree poses kept.
+        let non_structure = edges_where(&pairs, &|r| !r.from_structure);
+        let (by_features, _) = spanning_tree_poses(n, &non_structure);
+        for (reached, pose) in first_reached.iter_mut().zip(&by_features) {
+            *reached |= pose.is_some();
+        }
+    }
     for p in &pairs {
         tracing::debug!("pair {:?}", p.report);
     }
-    // Only views the first pass reached are refined; the others keep no pose, or the pose
-    // of their structure edge: measured on the generated wide rooms, the joint refinement
+    // Only views full PnP or guided pairs reached are refined; the others keep no pose, or
+    // the pose of their structure edge: measured on the generated wide rooms, the joint refinement
     // turned a structure pair's 0.33° / 7 cm into 6.1° / 39 cm from its 19 observations.
     let reached: Vec<usize> = (0..n).filter(|&v| first_reached[v]).collect();
     let mut index_of = vec![usize::MAX; n];

@@ -4,6 +4,7 @@
 //! estimators from `kornia-3d`. Every decision is recorded in a [`PairReport`].
 
 use crate::features::Features;
+use crate::guided::{GuidedConfig, guided_pose};
 use crate::manhattan::{ManhattanFrame, StructureConfig, structure_pose};
 use iternet_core::{DepthMap, Intrinsics, Pose, is_valid_depth};
 use kornia_3d::pnp::{
@@ -49,6 +50,9 @@ pub struct TwoViewConfig {
     /// Manhattan frames ([`crate::manhattan::structure_pose`]) when both have one; `None`
     /// switches it off.
     pub structure: Option<StructureConfig>,
+    /// A pair still unverified after that, with a view the others left unplaced, is tried by
+    /// guided matching ([`crate::guided::guided_pose`]); `None` switches it off.
+    pub guided: Option<GuidedConfig>,
     pub seed: u64,
 }
 
@@ -75,6 +79,7 @@ impl Default for TwoViewConfig {
             essential_fallback: true,
             homography_ratio: 0.8,
             structure: Some(StructureConfig::default()),
+            guided: Some(GuidedConfig::default()),
             seed: 0,
         }
     }
@@ -106,6 +111,11 @@ pub struct PairReport {
     pub from_essential: bool,
     /// Verified matches of the best other rotation candidate, when the structure path ran.
     pub structure_runner_up: Option<usize>,
+    /// The pose came from guided matching ([`crate::guided::guided_pose`]); then
+    /// `pnp_inliers` counts the guided matches it explains.
+    pub from_guided: bool,
+    /// Guided matches of the best other, different pose, when guided matching ran.
+    pub guided_runner_up: Option<usize>,
     /// Why it was rejected, when it was.
     pub reason: Option<String>,
     /// The accepted `T_j_from_i`.
@@ -283,7 +293,7 @@ impl Correspondences {
 
 /// One PnP direction: 3-D points from `src` view's depth at its keypoints, pixels of `dst`.
 /// Returns `T_dst_from_src`, the inlier match indices.
-fn pnp(
+pub(crate) fn pnp(
     matches: &[(usize, usize)],
     src: (&Features, &DepthMap, &Intrinsics),
     dst: (&Features, &Intrinsics),
@@ -579,6 +589,93 @@ pub fn add_structure(
     }
 }
 
+/// Gives a pair that neither full PnP nor the structure path verified a last chance: guided
+/// matching ([`crate::guided::guided_pose`]) from PnP's poses on the ratio-test matches and
+/// from the Manhattan frames' rotation candidates, vetoed like the structure path by a
+/// well-supported essential matrix it contradicts. Does nothing unless `cfg.guided` is set.
+#[allow(clippy::too_many_arguments)]
+pub fn add_guided(
+    g: &mut PairGeometry,
+    (fi, fj): (&Features, &Features),
+    (ki, kj): (&Intrinsics, &Intrinsics),
+    (di, dj): (&DepthMap, &DepthMap),
+    frames: Option<(&ManhattanFrame, &ManhattanFrame)>,
+    matches: &[(usize, usize)],
+    cfg: &TwoViewConfig,
+) {
+    let Some(guided) = &cfg.guided else {
+        return;
+    };
+    if g.report.accepted {
+        return;
+    }
+    let scale = width_scale(ki, kj);
+    let swapped: Vec<(usize, usize)> = matches.iter().map(|&(a, b)| (b, a)).collect();
+    let hypotheses: Vec<Pose> = [
+        pnp(matches, (fi, di, ki), (fj, kj), cfg, scale).map(|p| p.0),
+        pnp(&swapped, (fj, dj, kj), (fi, ki), cfg, scale).map(|p| p.0.inverse()),
+    ]
+    .into_iter()
+    .flatten()
+    .collect();
+    let threshold = cfg.pnp_threshold_px * scale;
+    let found = guided_pose(
+        (fi, fj),
+        (ki, kj),
+        (di, dj),
+        frames,
+        &hypotheses,
+        threshold,
+        guided,
+    );
+    let veto = found.as_ref().and_then(|p| {
+        let epipolar = g
+            .epipolar
+            .get_or_insert_with(|| EpipolarCheck::new(matches, (fi, fj), (ki, kj), cfg));
+        let d = epipolar.disagreement(&p.j_from_i)?;
+        let limit = cfg
+            .structure
+            .as_ref()
+            .map_or(8.0, |s| s.max_essential_disagreement_deg);
+        (d > limit
+            && !epipolar.degenerate
+            && epipolar
+                .essential_inliers
+                .is_some_and(|n| n >= cfg.min_inliers))
+        .then_some(d)
+    });
+    match (found, veto) {
+        (Some(_), Some(d)) => {
+            if let Some(r) = &mut g.report.reason {
+                r.push_str(&format!(
+                    "; the guided pose and the essential matrix disagree by {d:.1}°"
+                ));
+            }
+        }
+        (Some(p), None) => {
+            g.report.rotation_disagreement_deg = g
+                .epipolar
+                .as_ref()
+                .and_then(|e| e.disagreement(&p.j_from_i));
+            g.report.accepted = true;
+            g.report.from_structure = false;
+            g.report.from_guided = true;
+            g.report.guided_runner_up = Some(p.runner_up);
+            g.report.pnp_inliers = p.verified.len();
+            g.report.pnp_from = if p.from_i { g.report.i } else { g.report.j };
+            g.report.reason = None;
+            g.report.j_from_i = Some(p.j_from_i);
+            g.j_from_i = Some(p.j_from_i);
+            g.verified = p.verified;
+        }
+        (None, _) => {
+            if let Some(r) = &mut g.report.reason {
+                r.push_str("; guided matching verified no pose");
+            }
+        }
+    }
+}
+
 /// Full PnP from either view's depth, verified by the essential matrix and the homography
 /// (computed into `epipolar` when the pair gets that far).
 #[allow(clippy::too_many_arguments)]
@@ -609,6 +706,8 @@ fn feature_two_view(
         from_structure: false,
         from_essential: false,
         structure_runner_up: None,
+        from_guided: false,
+        guided_runner_up: None,
         reason: None,
         j_from_i: None,
     };
