@@ -66,6 +66,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         g.rival_radius = env("GUIDED_RIVAL", g.rival_radius);
         g.depth_agreement = env("GUIDED_AGREE", g.depth_agreement);
         g.iterations = env("GUIDED_ITERS", g.iterations);
+        g.rotation_sigma_deg = env("GUIDED_SIGMA", g.rotation_sigma_deg);
+        g.prior_gate_deg = env("GUIDED_GATE", g.prior_gate_deg);
     }
     if std::env::var("NO_STRUCTURE").is_ok() {
         cfg.two_view.structure = None;

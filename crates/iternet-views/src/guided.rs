@@ -228,32 +228,39 @@ impl Direction<'_> {
             .radii_px
             .iter()
             .map(|r| (r * scale).max(threshold_px))
+            .chain([threshold_px])
             .collect();
+        let mut first = true;
         for &radius in &radii {
             let m: Vec<(usize, usize)> = self
                 .guided_matches(&pose, radius, cfg)
                 .iter()
                 .map(|m| (m.src, m.dst))
                 .collect();
-            // Every guided match lies within `radius` of its predicted segment (the epipolar
-            // line within the depth range); the refinement weighs them by reprojection (Huber),
-            // so a match whose depth is off pulls the translation little.
+            // The refinement takes the guided matches that the pose reprojects within the
+            // round's radius: a match elsewhere on its segment (another depth) is either a
+            // wrong one or one whose depth is off, and either pulls the pose away (from the
+            // true pose with exact depth, refining on all of them drifted 0.3–5°).
             let corr = Correspondences::new(&m, (fs, ds, ks), fd);
-            if corr.len() < 6 {
-                return None;
+            let subset = corr.inliers(kd, &pose, radius);
+            if subset.len() < 6 {
+                if first {
+                    return None;
+                }
+                break;
             }
-            let all: Vec<usize> = (0..corr.len()).collect();
+            first = false;
             pose = match prior {
                 Some(r) => refine_with_rotation_prior(
                     &corr,
                     kd,
                     &pose,
                     r,
-                    &all,
+                    &subset,
                     cfg.rotation_sigma_deg.to_radians(),
                     scale,
                 ),
-                None => corr.refine(kd, &pose, &all, scale),
+                None => corr.refine(kd, &pose, &subset, scale),
             };
         }
         Some(pose)

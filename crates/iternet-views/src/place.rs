@@ -60,12 +60,17 @@ impl PlaceConfig {
     /// depth it placed 13 instead of 17 of 18 views within 5° / 10 cm. Nor is PnP's rotation
     /// overruled by the essential matrix's ([`TwoViewConfig::essential_fallback`]): exact depth
     /// does not bend PnP, so a disagreement means a poor E (with it on, those rooms placed 15
-    /// instead of 18 of 18).
+    /// instead of 18 of 18). Nor guided matching ([`TwoViewConfig::guided`]): there the
+    /// views it would reach are better placed by the depth-only registration, whose ICP on
+    /// exact depth lands within 0.1°, while the feature pose and its covariance hold the guarded
+    /// polish back (wide rooms: 17 instead of 18 of 18, median 0.81° / 4.8 cm instead of
+    /// 0.13° / 0.7 cm).
     pub fn sensor_depth() -> Self {
         let mut cfg = PlaceConfig::default();
         cfg.refine.adapt_depth_sigma = true;
         cfg.two_view.structure = None;
         cfg.two_view.essential_fallback = false;
+        cfg.two_view.guided = None;
         cfg
     }
 }
