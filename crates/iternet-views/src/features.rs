@@ -21,6 +21,9 @@ pub struct FeatureConfig {
     /// the keypoints but places the views worse (2.75° / 18.5 cm vs 0.18° / 5.1 cm off for a
     /// 3° / 10 cm motion) and costs 4× the time.
     pub upsample_below_width: usize,
+    /// Photos wider than this are shrunk to it (area mean) for SIFT, the keypoints mapped back
+    /// to the photo's pixels: a phone's 4000 px photo costs SIFT ~4 s at its own size.
+    pub max_width: usize,
     /// Lowe's ratio (nearest / second nearest descriptor distance).
     pub ratio: f32,
     /// Keep only matches whose predicted labels agree (when both views have labels and both
@@ -34,6 +37,7 @@ impl Default for FeatureConfig {
             max_features: 3000,
             contrast_threshold: 0.01,
             upsample_below_width: 512,
+            max_width: 1600,
             ratio: 0.85,
             label_agreement: false,
         }
@@ -64,9 +68,20 @@ pub enum FeatureError {
     Sift(String),
 }
 
-/// SIFT on the luminance of `rgb`.
+/// SIFT on the luminance of `rgb` (shrunk to [`FeatureConfig::max_width`] first when wider);
+/// keypoints in `rgb`'s pixels.
 pub fn extract(rgb: &RgbImage, cfg: &FeatureConfig) -> Result<Features, FeatureError> {
     let (w, h) = rgb.size();
+    if cfg.max_width > 0 && w > cfg.max_width {
+        let s = w as f64 / cfg.max_width as f64;
+        let small_h = ((h as f64 / s).round() as usize).max(1);
+        let mut f = extract(&rgb.resized(cfg.max_width, small_h), cfg)?;
+        let (sx, sy) = (w as f64 / cfg.max_width as f64, h as f64 / small_h as f64);
+        for p in &mut f.pixels {
+            *p = [(p[0] + 0.5) * sx - 0.5, (p[1] + 0.5) * sy - 0.5];
+        }
+        return Ok(f);
+    }
     let gray: Vec<f32> = rgb.data.iter().map(iternet_core::luma).collect();
     let sift = SiftConfig {
         n_features: cfg.max_features,
@@ -201,5 +216,36 @@ mod tests {
             "{right} of {}",
             m.len()
         );
+    }
+
+    #[test]
+    fn a_large_photo_is_shrunk_and_its_keypoints_mapped_back() {
+        // The same photo at 2× with SIFT capped at the original width: the keypoints land
+        // at twice the original ones' positions.
+        let small = textured(320, 240, 0);
+        let big = small.resized(640, 480);
+        let cfg = FeatureConfig {
+            max_width: 320,
+            upsample_below_width: 0,
+            ..FeatureConfig::default()
+        };
+        let a = extract(&small, &cfg).unwrap();
+        let b = extract(&big, &cfg).unwrap();
+        assert!(
+            b.len() > 100 && b.len().abs_diff(a.len()) * 10 < a.len(),
+            "{} vs {}",
+            b.len(),
+            a.len()
+        );
+        let near = b
+            .pixels
+            .iter()
+            .filter(|q| {
+                a.pixels
+                    .iter()
+                    .any(|p| (q[0] - (2.0 * p[0] + 0.5)).hypot(q[1] - (2.0 * p[1] + 0.5)) < 1.0)
+            })
+            .count();
+        assert!(near * 10 > b.len() * 9, "{near} of {}", b.len());
     }
 }
