@@ -339,6 +339,27 @@ fn build_tracks(
     tracks
 }
 
+/// Drops the guided pairs of which neither view is reached by `by_features` (the spanning
+/// tree without structure edges): such a pair hangs off a structure-only view, and its pose
+/// would stand unrefined on top of that view's.
+fn drop_unanchored_guided(pairs: &mut [PairGeometry], by_features: &[Option<Pose>]) {
+    for g in pairs.iter_mut().filter(|g| g.report.from_guided) {
+        let (i, j) = (g.report.i, g.report.j);
+        if by_features[i].is_none() && by_features[j].is_none() {
+            g.report.accepted = false;
+            g.report.from_guided = false;
+            g.report.j_from_i = None;
+            g.j_from_i = None;
+            g.verified.clear();
+            g.report.reason = Some(format!(
+                "guided matching verified a pose ({} matches), dropped: neither view is placed \
+                 by feature pairs",
+                g.report.pnp_inliers
+            ));
+        }
+    }
+}
+
 /// Places `views` (see the module doc). View 0 defines the frame.
 pub fn place_views(views: &[ViewImage<'_>], cfg: &PlaceConfig) -> Placement {
     let n = views.len();
@@ -457,16 +478,19 @@ pub fn place_views(views: &[ViewImage<'_>], cfg: &PlaceConfig) -> Placement {
                     &cfg.two_view,
                 );
             });
-        (initial, links) = spanning_tree_poses(n, &edges_of(&pairs));
         // Views reached over guided pairs join the refinement: their pairs carry 20–60
         // verified matches (a structure pair's few do not hold a view; see below). Measured
-        // on the generated wide rooms RW: 11 → 13 of 18 views within 5° / 10 cm with them in
-        // the refinement, 11 with their tree poses kept.
+        // with feature placement alone on the generated wide rooms RW: 13 of 18 views within
+        // 5° / 10 cm with them in the refinement, 12 with their pairs' poses kept, 11 without
+        // guided matching. A guided pair that the tree without structure edges does not reach
+        // is dropped: chains of such unrefined poses put RW's scene 1 views 8–10° off.
         let non_structure = edges_where(&pairs, &|r| !r.from_structure);
         let (by_features, _) = spanning_tree_poses(n, &non_structure);
+        drop_unanchored_guided(&mut pairs, &by_features);
         for (reached, pose) in first_reached.iter_mut().zip(&by_features) {
             *reached |= pose.is_some();
         }
+        (initial, links) = spanning_tree_poses(n, &edges_of(&pairs));
     }
     for p in &pairs {
         tracing::debug!("pair {:?}", p.report);
@@ -720,5 +744,57 @@ pub fn place_views(views: &[ViewImage<'_>], cfg: &PlaceConfig) -> Placement {
         depth_sigma,
         seconds_features,
         seconds_geometry: t.elapsed().as_secs_f64(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn guided(i: usize, j: usize) -> PairGeometry {
+        PairGeometry {
+            report: PairReport {
+                i,
+                j,
+                matches: 30,
+                pnp_inliers: 25,
+                pnp_from: i,
+                essential_inliers: None,
+                homography_inliers: None,
+                rotation_disagreement_deg: None,
+                degenerate: false,
+                accepted: true,
+                from_structure: false,
+                from_essential: false,
+                structure_runner_up: None,
+                from_guided: true,
+                guided_runner_up: Some(5),
+                reason: None,
+                j_from_i: Some(Pose::identity()),
+            },
+            j_from_i: Some(Pose::identity()),
+            verified: vec![(0, 0); 25],
+            epipolar: None,
+        }
+    }
+
+    #[test]
+    fn a_guided_pair_off_the_feature_tree_is_dropped() {
+        // Views 0 and 1 placed by feature pairs; 2 only over a structure pair; 3 not at all.
+        let by_features = [Some(Pose::identity()), Some(Pose::identity()), None, None];
+        let mut pairs = vec![guided(1, 3), guided(2, 3)];
+        drop_unanchored_guided(&mut pairs, &by_features);
+        assert!(pairs[0].report.accepted && pairs[0].j_from_i.is_some());
+        let dropped = &pairs[1];
+        assert!(!dropped.report.accepted && dropped.j_from_i.is_none());
+        assert!(dropped.verified.is_empty() && !dropped.report.from_guided);
+        assert!(
+            dropped
+                .report
+                .reason
+                .as_deref()
+                .unwrap_or("")
+                .contains("dropped")
+        );
     }
 }
