@@ -32,6 +32,9 @@ def main():
     frames = [int(v["view"][-5:]) for v in views]
     first = np.linalg.inv(truth[frames[0]])
     for v, f in zip(views, frames):
+        if v["T_first_from_view"] is None:
+            print(f"{v['view']}: unplaced")
+            continue
         est = np.array(v["T_first_from_view"])
         d = np.linalg.inv(first @ truth[f]) @ est
         angle = np.degrees(np.arccos(np.clip((np.trace(d[:3, :3]) - 1) / 2, -1, 1)))

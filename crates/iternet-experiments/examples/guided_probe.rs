@@ -1,7 +1,7 @@
 //! How many correct SIFT correspondences a wide pair has, and how many matching could find:
 //! Lowe's global ratio test, mutual nearest neighbours without it, and matching guided by the
 //! true pose (with the true depth: an upper bound; with the predicted depth along the epipolar
-//! segment of its ±30 % range: what a right pose hypothesis buys).
+//! segment of 0.7–1.4 times it: what a right pose hypothesis buys).
 //!
 //! `cargo run --release -p iternet-experiments --example guided_probe -- DATASET pred:DIR`
 

@@ -1,6 +1,7 @@
 //! Keypoints, descriptors and matches between photos (DESIGN §6b): SIFT from `kornia-imgproc`
 //! on each photo at its own resolution (an upsampled first octave below
-//! [`FeatureConfig::upsample_below_width`]), then mutual nearest neighbours with Lowe's ratio
+//! [`FeatureConfig::upsample_below_width`]; photos wider than [`FeatureConfig::max_width`]
+//! shrunk to it), then mutual nearest neighbours with Lowe's ratio
 //! test by one matrix product per pair (the descriptor distances as a GEMM).
 
 use iternet_core::{LabelMap, RgbImage};
@@ -73,8 +74,7 @@ pub enum FeatureError {
 pub fn extract(rgb: &RgbImage, cfg: &FeatureConfig) -> Result<Features, FeatureError> {
     let (w, h) = rgb.size();
     if cfg.max_width > 0 && w > cfg.max_width {
-        let s = w as f64 / cfg.max_width as f64;
-        let small_h = ((h as f64 / s).round() as usize).max(1);
+        let small_h = ((h * cfg.max_width) as f64 / w as f64).round().max(1.0) as usize;
         let mut f = extract(&rgb.resized(cfg.max_width, small_h), cfg)?;
         let (sx, sy) = (w as f64 / cfg.max_width as f64, h as f64 / small_h as f64);
         for p in &mut f.pixels {
@@ -114,6 +114,14 @@ pub fn extract(rgb: &RgbImage, cfg: &FeatureConfig) -> Result<Features, FeatureE
     })
 }
 
+/// Squared distances of every descriptor pair (`a`'s keypoints in rows) by one matrix
+/// product: unit descriptors, ‖x − y‖² = 2 − 2 x·y.
+pub fn squared_distances(a: &Features, b: &Features) -> DMatrix<f32> {
+    let ma = DMatrix::<f32>::from_row_slice(a.len(), DESCR_LEN, &a.descriptors);
+    let mb = DMatrix::<f32>::from_row_slice(b.len(), DESCR_LEN, &b.descriptors);
+    (ma * mb.transpose()).map(|d| (2.0 - 2.0 * d).max(0.0))
+}
+
 /// Mutual nearest neighbours passing the ratio test: pairs `(index in a, index in b)`.
 pub fn match_features(
     a: &Features,
@@ -125,16 +133,13 @@ pub fn match_features(
     if na < 2 || nb < 2 {
         return Vec::new();
     }
-    let ma = DMatrix::<f32>::from_row_slice(na, DESCR_LEN, &a.descriptors);
-    let mb = DMatrix::<f32>::from_row_slice(nb, DESCR_LEN, &b.descriptors);
-    // Unit descriptors: ‖x − y‖² = 2 − 2 x·y.
-    let dot = &ma * mb.transpose();
+    let dist = squared_distances(a, b);
     let mut best_a = vec![(usize::MAX, f32::MAX, f32::MAX); na];
     let mut best_b = vec![(usize::MAX, f32::MAX); nb];
     for (j, best_j) in best_b.iter_mut().enumerate() {
-        let col = dot.column(j);
+        let col = dist.column(j);
         for i in 0..na {
-            let d = (2.0 - 2.0 * col[i]).max(0.0);
+            let d = col[i];
             let e = &mut best_a[i];
             if d < e.1 {
                 e.2 = e.1;
@@ -237,15 +242,27 @@ mod tests {
             b.len(),
             a.len()
         );
-        let near = b
+        // Each big keypoint's offset from the nearest small one mapped by the pixel-centre rule
+        // (2p + 0.5; 2p would be 0.7 px off): small, and centred on zero.
+        let offsets: Vec<[f64; 2]> = b
             .pixels
             .iter()
-            .filter(|q| {
+            .filter_map(|q| {
                 a.pixels
                     .iter()
-                    .any(|p| (q[0] - (2.0 * p[0] + 0.5)).hypot(q[1] - (2.0 * p[1] + 0.5)) < 1.0)
+                    .map(|p| [q[0] - (2.0 * p[0] + 0.5), q[1] - (2.0 * p[1] + 0.5)])
+                    .min_by(|x, y| x[0].hypot(x[1]).total_cmp(&y[0].hypot(y[1])))
             })
-            .count();
+            .collect();
+        let close: Vec<&[f64; 2]> = offsets.iter().filter(|o| o[0].hypot(o[1]) < 1.0).collect();
+        let near = close.len();
+        let mean = |c: usize| close.iter().map(|o| o[c]).sum::<f64>() / near.max(1) as f64;
+        assert!(
+            mean(0).abs() < 0.15 && mean(1).abs() < 0.15,
+            "{} {}",
+            mean(0),
+            mean(1)
+        );
         assert!(near * 10 > b.len() * 9, "{near} of {}", b.len());
     }
 }

@@ -8,7 +8,8 @@
 //! almost as alike; inside the search region that rival is usually gone.
 //!
 //! Measured on the generated wide rooms (RW2, 12 rooms × 4 views, bundled model's depth,
-//! `examples/guided_probe.rs`): over the 72 pairs the global ratio test keeps 1232 correct
+//! `examples/guided_probe.rs`, whose own matcher searches 6 px around the segment with the
+//! rival ring at 5×, without the one-to-one rule): over the 72 pairs the global ratio test keeps 1232 correct
 //! matches of 2873; matching guided by the true pose along the predicted depth's segment finds
 //! 1976 correct of 3295, and a hypothesis 10° off the truth gathers about a fifth as many
 //! matches — so the count after guided matching tells right hypotheses from wrong ones.
@@ -17,31 +18,35 @@
 //! few inliers to be accepted), and each rotation candidate of the two views' Manhattan frames
 //! with the translation from a two-point RANSAC over each keypoint's nearest descriptors
 //! ([`crate::manhattan::known_rotation_translation`]). Each is grown by rounds of guided
-//! matching and refinement with a shrinking search radius; the best is kept when it explains
-//! enough matches and clearly more than any other, different pose.
+//! matching and refinement with a shrinking search radius, then scored by the matches that
+//! guided matching from both views' depth finds at agreeing depth factors (`verify`); the
+//! best is kept when it explains enough matches and clearly more than any pose of another
+//! rotation.
 
-use crate::features::Features;
+use crate::features::{Features, squared_distances};
 use crate::manhattan::{
     ManhattanFrame, known_rotation_translation, refine_with_rotation_prior, relative_rotations,
 };
 use crate::twoview::{Correspondences, sample_depth, width_scale};
 use iternet_core::{DepthMap, Intrinsics, Pose};
-use kornia_imgproc::features::DESCR_LEN;
+use iternet_geometry::median;
 use nalgebra::{DMatrix, Point3, Rotation3, UnitQuaternion};
 
 /// Settings of guided matching; pixel sizes are for a 640 px wide photo and scale with the
 /// width.
 #[derive(Debug, Clone, PartialEq)]
 pub struct GuidedConfig {
-    /// Search radius of each round around the predicted segment, loose to tight.
+    /// Search radius of each round around the predicted segment, loose to tight; a last
+    /// round runs at the PnP gate.
     pub radii_px: Vec<f64>,
     /// The segment spans these factors of the keypoint's predicted depth.
     pub depth_range: (f64, f64),
     /// Lowe's ratio against the second nearest descriptor within `rival_radius` radii.
     pub ratio: f32,
     pub rival_radius: f64,
-    /// A verified match's depth factor (in either view) lies within this relative distance of
-    /// the pair's median one ([`verify`]).
+    /// A verified match's depth factor lies, in both views, within this relative distance of
+    /// the pair's median one (see `verify`; a view whose segment is shorter than two PnP gates
+    /// is exempt).
     pub depth_agreement: f64,
     /// Nearest descriptors per keypoint offered to the translation search of a Manhattan
     /// rotation candidate.
@@ -59,6 +64,9 @@ pub struct GuidedConfig {
     /// `distinct_deg`.
     pub margin: f64,
     pub distinct_deg: f64,
+    /// A well-supported essential matrix vetoes a pose whose rotation it contradicts by more
+    /// than this (degrees; [`crate::twoview::add_guided`]), as in the structure path.
+    pub max_essential_disagreement_deg: f64,
     pub seed: u64,
 }
 
@@ -77,17 +85,10 @@ impl Default for GuidedConfig {
             min_inliers: 20,
             margin: 1.5,
             distinct_deg: 10.0,
+            max_essential_disagreement_deg: 8.0,
             seed: 0,
         }
     }
-}
-
-/// Squared descriptor distances of every keypoint pair (`a` rows, `b` columns), unit
-/// descriptors: ‖x − y‖² = 2 − 2 x·y.
-fn descriptor_distances(a: &Features, b: &Features) -> DMatrix<f32> {
-    let ma = DMatrix::<f32>::from_row_slice(a.len(), DESCR_LEN, &a.descriptors);
-    let mb = DMatrix::<f32>::from_row_slice(b.len(), DESCR_LEN, &b.descriptors);
-    (ma * mb.transpose()).map(|d| (2.0 - 2.0 * d).max(0.0))
 }
 
 /// Distance from `q` to the segment `s0`–`s1`, and the parameter (0 at `s0`, 1 at `s1`) of
@@ -114,17 +115,31 @@ struct GuidedMatch {
     src: usize,
     dst: usize,
     depth_factor: f64,
+    /// Length of the searched segment (px): on a short one (near the epipole, or little
+    /// parallax) the factor is decided by keypoint noise.
+    segment_px: f64,
 }
 
-/// One pair direction: source view (features, depth, intrinsics), destination view, and their
-/// descriptor distances (source rows).
+/// One pair direction: source view (features, depth, intrinsics), destination view, and the
+/// pair's descriptor distances (view i's keypoints in rows; `transposed` when the source is
+/// view j, so both directions share one matrix).
 struct Direction<'a> {
     src: (&'a Features, &'a DepthMap, &'a Intrinsics),
     dst: (&'a Features, &'a Intrinsics),
-    distances: DMatrix<f32>,
+    distances: &'a DMatrix<f32>,
+    transposed: bool,
 }
 
 impl Direction<'_> {
+    /// Squared descriptor distance of source keypoint `a` and destination keypoint `b`.
+    fn distance(&self, a: usize, b: usize) -> f32 {
+        if self.transposed {
+            self.distances[(b, a)]
+        } else {
+            self.distances[(a, b)]
+        }
+    }
+
     /// Matches guided by `dst_from_src` (see the module doc), one-to-one (a destination
     /// keypoint keeps its nearest source descriptor).
     fn guided_matches(
@@ -140,7 +155,13 @@ impl Direction<'_> {
             let q = dst_from_src * Point3::new(x[0], x[1], x[2]);
             kd.project([q.x, q.y, q.z]).map(|r| [r[0], r[1]])
         };
-        let (lo, hi) = (cfg.depth_range.0.ln(), cfg.depth_range.1.ln());
+        let lo = cfg.depth_range.0.max(1e-3).ln();
+        let hi = cfg
+            .depth_range
+            .1
+            .max(cfg.depth_range.0 * (1.0 + 1e-6))
+            .max(1e-3)
+            .ln();
         let log_factors: Vec<f64> = (0..FACTOR_SAMPLES)
             .map(|k| lo + (hi - lo) * k as f64 / (FACTOR_SAMPLES - 1) as f64)
             .collect();
@@ -165,7 +186,7 @@ impl Direction<'_> {
                 if e > cfg.rival_radius * radius {
                     continue;
                 }
-                let d = self.distances[(a, b)];
+                let d = self.distance(a, b);
                 if e <= radius && d < d1 {
                     d2 = d2.min(d1);
                     (b1, t1, d1) = (b, t, d);
@@ -188,10 +209,16 @@ impl Direction<'_> {
                 .max(1);
             let w = ((t1 - ts[k - 1]) / (ts[k] - ts[k - 1]).max(1e-12)).clamp(0.0, 1.0);
             let log_factor = log_factors[k - 1] + w * (log_factors[k] - log_factors[k - 1]);
+            let segment_px = (s1[0] - s0[0]).hypot(s1[1] - s0[1]);
             let m = GuidedMatch {
                 src: a,
                 dst: b1,
-                depth_factor: log_factor.exp(),
+                depth_factor: if segment_px > 1e-6 {
+                    log_factor.exp()
+                } else {
+                    1.0
+                },
+                segment_px,
             };
             best_of_dst[b1] = Some((m, d1));
         }
@@ -201,18 +228,26 @@ impl Direction<'_> {
     /// Each source keypoint's `k` nearest destination descriptors (the translation search's
     /// putative matches).
     fn nearest(&self, k: usize) -> Vec<(usize, usize)> {
-        let mut out = Vec::new();
-        for a in 0..self.distances.nrows() {
-            let row = self.distances.row(a);
-            let mut idx: Vec<usize> = (0..row.len()).collect();
-            idx.sort_by(|&x, &y| row[x].total_cmp(&row[y]));
-            out.extend(idx.into_iter().take(k).map(|b| (a, b)));
+        let (ns, nd) = (self.src.0.len(), self.dst.0.len());
+        let k = k.min(nd);
+        let mut out = Vec::with_capacity(ns * k);
+        let mut idx: Vec<usize> = Vec::with_capacity(nd);
+        for a in 0..ns {
+            if k == 0 {
+                break;
+            }
+            idx.clear();
+            idx.extend(0..nd);
+            idx.select_nth_unstable_by(k - 1, |&x, &y| {
+                self.distance(a, x).total_cmp(&self.distance(a, y))
+            });
+            out.extend(idx[..k].iter().map(|&b| (a, b)));
         }
         out
     }
 
     /// Grows `dst_from_src` by rounds of guided matching and refinement (the rotation held to
-    /// `prior` when given); the final pose and its guided matches within the PnP gate.
+    /// `prior` when given); the final pose, `None` when the first round finds < 6 matches.
     fn grow(
         &self,
         start: &Pose,
@@ -238,9 +273,12 @@ impl Direction<'_> {
                 .map(|m| (m.src, m.dst))
                 .collect();
             // The refinement takes the guided matches that the pose reprojects within the
-            // round's radius: a match elsewhere on its segment (another depth) is either a
-            // wrong one or one whose depth is off, and either pulls the pose away (from the
-            // true pose with exact depth, refining on all of them drifted 0.3–5°).
+            // round's radius: a match elsewhere on its segment (another depth) is either wrong
+            // or has its depth off, and either pulls the pose away (from the true pose with
+            // exact depth, refining on all of them drifted 0.3–5°; refining on all of them in
+            // the first round only widened the reach of a hypothesis but let one grow into a
+            // pose 78° off on the generated wide rooms). A hypothesis must thus be within
+            // about the first radius of the truth.
             let corr = Correspondences::new(&m, (fs, ds, ks), fd);
             let subset = corr.inliers(kd, &pose, radius);
             if subset.len() < 6 {
@@ -280,31 +318,30 @@ fn verify(
     threshold_px: f64,
     cfg: &GuidedConfig,
 ) -> Vec<(usize, usize)> {
+    // Log depth factors; `None` where the segment is shorter than two gates (no evidence).
+    let factor =
+        |m: &GuidedMatch| (m.segment_px >= 2.0 * threshold_px).then(|| m.depth_factor.ln());
     let fwd = forward.guided_matches(j_from_i, threshold_px, cfg);
-    let back: std::collections::HashMap<(usize, usize), f64> = backward
+    let back: std::collections::HashMap<(usize, usize), Option<f64>> = backward
         .guided_matches(&j_from_i.inverse(), threshold_px, cfg)
         .into_iter()
-        .map(|m| ((m.dst, m.src), m.depth_factor.ln()))
+        .map(|m| ((m.dst, m.src), factor(&m)))
         .collect();
-    let both: Vec<((usize, usize), f64, f64)> = fwd
+    // (match, log factor in i, log factor in j)
+    type Found = ((usize, usize), Option<f64>, Option<f64>);
+    let both: Vec<Found> = fwd
         .iter()
         .filter_map(|m| {
             let g = back.get(&(m.src, m.dst))?;
-            Some(((m.src, m.dst), m.depth_factor.ln(), *g))
+            Some(((m.src, m.dst), factor(m), *g))
         })
         .collect();
-    if both.is_empty() {
-        return Vec::new();
-    }
-    let median = |mut v: Vec<f64>| {
-        v.sort_by(f64::total_cmp);
-        v[v.len() / 2]
-    };
-    let mi = median(both.iter().map(|b| b.1).collect());
-    let mj = median(both.iter().map(|b| b.2).collect());
+    let mi = median(&both.iter().filter_map(|b| b.1).collect::<Vec<_>>()).unwrap_or(0.0);
+    let mj = median(&both.iter().filter_map(|b| b.2).collect::<Vec<_>>()).unwrap_or(0.0);
     let tol = (1.0 + cfg.depth_agreement).ln();
+    let agrees = |f: Option<f64>, m: f64| f.is_none_or(|f| (f - m).abs() <= tol);
     both.into_iter()
-        .filter(|&(_, fi, fj)| (fi - mi).abs() <= tol && (fj - mj).abs() <= tol)
+        .filter(|&(_, fi, fj)| agrees(fi, mi) && agrees(fj, mj))
         .map(|(m, _, _)| m)
         .collect()
 }
@@ -393,15 +430,18 @@ pub fn grown_hypotheses(
         return Vec::new();
     }
     let scale = width_scale(ki, kj);
+    let distances = squared_distances(fi, fj);
     let forward = Direction {
         src: (fi, di, ki),
         dst: (fj, kj),
-        distances: descriptor_distances(fi, fj),
+        distances: &distances,
+        transposed: false,
     };
     let backward = Direction {
         src: (fj, dj, kj),
         dst: (fi, ki),
-        distances: forward.distances.transpose(),
+        distances: &distances,
+        transposed: true,
     };
     // Grown poses as T_j_from_i (verified below).
     let mut results: Vec<Grown> = Vec::new();
@@ -444,7 +484,10 @@ pub fn grown_hypotheses(
         );
     }
     if !candidates.is_empty() {
-        let loose = cfg.radii_px[0] * scale;
+        let loose = cfg
+            .radii_px
+            .first()
+            .map_or(threshold_px, |r| (r * scale).max(threshold_px));
         let putative = |dir: &Direction| {
             let nearest = dir.nearest(cfg.neighbours);
             Correspondences::new(&nearest, dir.src, dir.dst.0)
@@ -483,6 +526,7 @@ mod tests {
     use crate::features::{FeatureConfig, match_features};
     use iternet_geometry::SplitMix64;
     use iternet_geometry::rigid::pose_error;
+    use kornia_imgproc::features::DESCR_LEN;
     use nalgebra::{Isometry3, Translation3, Vector3};
 
     fn k() -> Intrinsics {
@@ -651,6 +695,11 @@ mod tests {
             wall_normals: 100,
         };
         let r_true = truth().rotation.to_rotation_matrix();
+        // A PnP hypothesis nowhere near (40° off), which grows into nothing.
+        let far_off = Isometry3::from_parts(
+            Translation3::new(-0.5, 0.2, 0.6),
+            UnitQuaternion::from_euler_angles(0.02, 0.44 - 40f64.to_radians(), -0.01),
+        );
         // View j's frame 0.5° off the truth, as vanishing points give it.
         let err = Rotation3::from_axis_angle(&Vector3::z_axis(), 0.5f64.to_radians());
         let seen_from_j = ManhattanFrame {
@@ -663,22 +712,22 @@ mod tests {
             (&k, &k),
             (&di, &dj),
             Some((&room, &seen_from_j)),
-            &[],
+            &[far_off],
             threshold(),
             &GuidedConfig::default(),
         )
         .expect("a pose");
         let (rot, tr) = pose_error(&found.j_from_i, &truth());
-        assert!(found.from_manhattan);
+        assert!(found.from_manhattan, "{found:?}");
         assert!(rot < 1.0 && tr < 0.05, "{rot:.2}° {:.1} cm", tr * 100.0);
         // The other three quarter turns explain far fewer matches.
         assert!(found.runner_up * 3 < found.verified.len(), "{found:?}");
     }
 
     #[test]
-    fn a_hypothesis_far_off_converges_or_is_dropped() {
-        // 15° off: guided matching with the loose first radius still finds enough right
-        // matches to pull the pose in.
+    fn a_hypothesis_far_off_is_dropped_not_bent() {
+        // 15° off (≈ 65 px here, beyond the first radius): no pose, or the right one — never
+        // one the hypothesis bent the matches to.
         let (fi, fj, di, dj, _) = pair(0.0);
         let k = k();
         let off = Isometry3::from_parts(
@@ -742,6 +791,7 @@ mod tests {
         // pixels still fit the true pose, the depth no longer does. With the rule, most
         // matches go; without it (a tolerance of 10) they stay.
         let (fi, fj, di, mut dj, _) = pair(0.0);
+        let true_dj = dj.clone();
         let mut rng = SplitMix64::new(4);
         let factors: Vec<f32> = (0..40 * 30)
             .map(|_| (0.6f64.ln() + rng.unit() * (1.5f64 / 0.6).ln()).exp() as f32)
@@ -769,7 +819,6 @@ mod tests {
             .first()
             .map_or(0, |g| g.verified.len())
         };
-        let (_, _, _, true_dj, _) = pair(0.0);
         let (right, broken, unchecked) =
             (count(&true_dj, 0.15), count(&dj, 0.15), count(&dj, 10.0));
         assert!(right >= 80, "{right}");

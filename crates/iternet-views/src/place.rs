@@ -346,16 +346,12 @@ fn drop_unanchored_guided(pairs: &mut [PairGeometry], by_features: &[Option<Pose
     for g in pairs.iter_mut().filter(|g| g.report.from_guided) {
         let (i, j) = (g.report.i, g.report.j);
         if by_features[i].is_none() && by_features[j].is_none() {
-            g.report.accepted = false;
-            g.report.from_guided = false;
-            g.report.j_from_i = None;
-            g.j_from_i = None;
-            g.verified.clear();
-            g.report.reason = Some(format!(
+            let why = format!(
                 "guided matching verified a pose ({} matches), dropped: neither view is placed \
                  by feature pairs",
                 g.report.pnp_inliers
-            ));
+            );
+            g.drop_guided(&why);
         }
     }
 }
@@ -374,19 +370,21 @@ pub fn place_views(views: &[ViewImage<'_>], cfg: &PlaceConfig) -> Placement {
         })
         .collect();
     // Each view's Manhattan frame from its vanishing points, gravity's sign from its depth.
-    let frames: Vec<Option<ManhattanFrame>> =
-        if cfg.two_view.structure.is_some() || cfg.rotation_prior_sigma_deg.is_some() {
-            views
-                .par_iter()
-                .map(|v| {
-                    let segments = detect_segments(v.rgb, &cfg.lines);
-                    let down = depth_down(v.depth, &v.intrinsics, &cfg.manhattan);
-                    vanishing_frame(&segments, &v.intrinsics, down, &cfg.lines)
-                })
-                .collect()
-        } else {
-            vec![None; n]
-        };
+    let frames: Vec<Option<ManhattanFrame>> = if cfg.two_view.structure.is_some()
+        || cfg.two_view.guided.is_some()
+        || cfg.rotation_prior_sigma_deg.is_some()
+    {
+        views
+            .par_iter()
+            .map(|v| {
+                let segments = detect_segments(v.rgb, &cfg.lines);
+                let down = depth_down(v.depth, &v.intrinsics, &cfg.manhattan);
+                vanishing_frame(&segments, &v.intrinsics, down, &cfg.lines)
+            })
+            .collect()
+    } else {
+        vec![None; n]
+    };
     let seconds_features = t.elapsed().as_secs_f64();
     let t = Instant::now();
     let pair_ids: Vec<(usize, usize)> = (0..n)
@@ -752,29 +750,41 @@ mod tests {
     use super::*;
 
     fn guided(i: usize, j: usize) -> PairGeometry {
+        let before = PairReport {
+            i,
+            j,
+            matches: 30,
+            pnp_inliers: 8,
+            pnp_from: i,
+            essential_inliers: None,
+            homography_inliers: None,
+            rotation_disagreement_deg: None,
+            degenerate: false,
+            accepted: false,
+            from_structure: false,
+            from_essential: false,
+            structure_runner_up: None,
+            from_guided: false,
+            guided_runner_up: None,
+            reason: Some("8 PnP inliers of 30 matches (need 20)".into()),
+            j_from_i: None,
+        };
+        let report = PairReport {
+            pnp_inliers: 25,
+            accepted: true,
+            from_guided: true,
+            guided_runner_up: Some(5),
+            reason: None,
+            j_from_i: Some(Pose::identity()),
+            ..before.clone()
+        };
         PairGeometry {
-            report: PairReport {
-                i,
-                j,
-                matches: 30,
-                pnp_inliers: 25,
-                pnp_from: i,
-                essential_inliers: None,
-                homography_inliers: None,
-                rotation_disagreement_deg: None,
-                degenerate: false,
-                accepted: true,
-                from_structure: false,
-                from_essential: false,
-                structure_runner_up: None,
-                from_guided: true,
-                guided_runner_up: Some(5),
-                reason: None,
-                j_from_i: Some(Pose::identity()),
-            },
+            report,
             j_from_i: Some(Pose::identity()),
             verified: vec![(0, 0); 25],
             epipolar: None,
+            pnp_poses: None,
+            before_guided: Some(Box::new(before)),
         }
     }
 

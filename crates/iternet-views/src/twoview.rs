@@ -130,6 +130,35 @@ pub struct PairGeometry {
     pub verified: Vec<(usize, usize)>,
     /// The epipolar check, when the pair got that far (kept for [`add_structure`]).
     pub epipolar: Option<EpipolarCheck>,
+    /// `T_j_from_i` of each PnP direction that found a pose, accepted or not (`None`: PnP did
+    /// not run); [`add_guided`] grows them.
+    pub pnp_poses: Option<Vec<Pose>>,
+    /// The report as it was before [`add_guided`] accepted the pair (restored when the
+    /// guided pose is dropped, [`PairGeometry::drop_guided`]).
+    pub before_guided: Option<Box<PairReport>>,
+}
+
+impl PairGeometry {
+    fn with_pnp_poses(mut self, poses: &[Option<Pose>]) -> Self {
+        self.pnp_poses = Some(poses.iter().flatten().copied().collect());
+        self
+    }
+
+    /// Undoes [`add_guided`]'s acceptance: the pair's report as before, with `why` added to
+    /// its reason.
+    pub fn drop_guided(&mut self, why: &str) {
+        let Some(before) = self.before_guided.take() else {
+            return;
+        };
+        self.report = *before;
+        self.j_from_i = None;
+        self.verified.clear();
+        let reason = self.report.reason.get_or_insert_with(String::new);
+        if !reason.is_empty() {
+            reason.push_str("; ");
+        }
+        reason.push_str(why);
+    }
 }
 
 /// Pixel thresholds are set for a 640 px wide photo; the factor for a pair.
@@ -293,7 +322,7 @@ impl Correspondences {
 
 /// One PnP direction: 3-D points from `src` view's depth at its keypoints, pixels of `dst`.
 /// Returns `T_dst_from_src`, the inlier match indices.
-pub(crate) fn pnp(
+fn pnp(
     matches: &[(usize, usize)],
     src: (&Features, &DepthMap, &Intrinsics),
     dst: (&Features, &Intrinsics),
@@ -591,8 +620,11 @@ pub fn add_structure(
 
 /// Gives a pair that neither full PnP nor the structure path verified a last chance: guided
 /// matching ([`crate::guided::guided_pose`]) from PnP's poses on the ratio-test matches and
-/// from the Manhattan frames' rotation candidates, vetoed like the structure path by a
-/// well-supported essential matrix it contradicts. Does nothing unless `cfg.guided` is set.
+/// from the Manhattan frames' rotation candidates. A pair that full PnP could place but the
+/// essential matrix vetoed keeps its verdict (as in [`add_structure`]), and a guided pose that
+/// a well-supported essential matrix (≥ [`TwoViewConfig::min_inliers`] inliers, not
+/// degenerate) contradicts by more than [`GuidedConfig::max_essential_disagreement_deg`] is
+/// refused. Does nothing unless `cfg.guided` is set.
 #[allow(clippy::too_many_arguments)]
 pub fn add_guided(
     g: &mut PairGeometry,
@@ -606,18 +638,21 @@ pub fn add_guided(
     let Some(guided) = &cfg.guided else {
         return;
     };
-    if g.report.accepted {
+    if g.report.accepted || g.report.pnp_inliers >= cfg.needed_inliers(matches.len()) {
         return;
     }
     let scale = width_scale(ki, kj);
-    let swapped: Vec<(usize, usize)> = matches.iter().map(|&(a, b)| (b, a)).collect();
-    let hypotheses: Vec<Pose> = [
-        pnp(matches, (fi, di, ki), (fj, kj), cfg, scale).map(|p| p.0),
-        pnp(&swapped, (fj, dj, kj), (fi, ki), cfg, scale).map(|p| p.0.inverse()),
-    ]
-    .into_iter()
-    .flatten()
-    .collect();
+    let hypotheses: Vec<Pose> = g.pnp_poses.clone().unwrap_or_else(|| {
+        // PnP did not run (too few matches for a pair): its poses on what there is.
+        let swapped: Vec<(usize, usize)> = matches.iter().map(|&(a, b)| (b, a)).collect();
+        [
+            pnp(matches, (fi, di, ki), (fj, kj), cfg, scale).map(|p| p.0),
+            pnp(&swapped, (fj, dj, kj), (fi, ki), cfg, scale).map(|p| p.0.inverse()),
+        ]
+        .into_iter()
+        .flatten()
+        .collect()
+    });
     let threshold = cfg.pnp_threshold_px * scale;
     let found = guided_pose(
         (fi, fj),
@@ -628,16 +663,15 @@ pub fn add_guided(
         threshold,
         guided,
     );
+    let epipolar = g
+        .epipolar
+        .get_or_insert_with(|| EpipolarCheck::new(matches, (fi, fj), (ki, kj), cfg));
+    g.report.essential_inliers = epipolar.essential_inliers;
+    g.report.homography_inliers = epipolar.homography_inliers;
+    g.report.degenerate = epipolar.degenerate;
     let veto = found.as_ref().and_then(|p| {
-        let epipolar = g
-            .epipolar
-            .get_or_insert_with(|| EpipolarCheck::new(matches, (fi, fj), (ki, kj), cfg));
         let d = epipolar.disagreement(&p.j_from_i)?;
-        let limit = cfg
-            .structure
-            .as_ref()
-            .map_or(8.0, |s| s.max_essential_disagreement_deg);
-        (d > limit
+        (d > guided.max_essential_disagreement_deg
             && !epipolar.degenerate
             && epipolar
                 .essential_inliers
@@ -653,10 +687,9 @@ pub fn add_guided(
             }
         }
         (Some(p), None) => {
-            g.report.rotation_disagreement_deg = g
-                .epipolar
-                .as_ref()
-                .and_then(|e| e.disagreement(&p.j_from_i));
+            let disagreement = epipolar.disagreement(&p.j_from_i);
+            g.before_guided = Some(Box::new(g.report.clone()));
+            g.report.rotation_disagreement_deg = disagreement;
             g.report.accepted = true;
             g.report.from_structure = false;
             g.report.from_guided = true;
@@ -718,6 +751,8 @@ fn feature_two_view(
             j_from_i: None,
             verified: Vec::new(),
             epipolar: None,
+            pnp_poses: None,
+            before_guided: None,
         }
     };
     if matches.len() < cfg.min_inliers {
@@ -727,6 +762,11 @@ fn feature_two_view(
     let swapped: Vec<(usize, usize)> = matches.iter().map(|&(a, b)| (b, a)).collect();
     let forward = pnp(matches, (fi, di, ki), (fj, kj), cfg, scale);
     let backward = pnp(&swapped, (fj, dj, kj), (fi, ki), cfg, scale);
+    let pnp_poses = [
+        forward.as_ref().map(|f| f.0),
+        backward.as_ref().map(|b| b.0.inverse()),
+    ];
+    let reject = |report: PairReport, why: String| reject(report, why).with_pnp_poses(&pnp_poses);
     let (j_from_i, inliers, from) = match (forward, backward) {
         (Some(f), Some(b)) if b.1.len() > f.1.len() => (b.0.inverse(), b.1, j),
         (Some(f), _) => (f.0, f.1, i),
@@ -796,7 +836,10 @@ fn feature_two_view(
         j_from_i: Some(pose),
         verified,
         epipolar: None,
+        pnp_poses: None,
+        before_guided: None,
     }
+    .with_pnp_poses(&pnp_poses)
 }
 
 #[cfg(test)]
