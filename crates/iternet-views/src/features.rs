@@ -23,7 +23,8 @@ pub struct FeatureConfig {
     /// 3° / 10 cm motion) and costs 4× the time.
     pub upsample_below_width: usize,
     /// Photos wider than this are shrunk to it (area mean) for SIFT, the keypoints mapped back
-    /// to the photo's pixels: a phone's 4000 px photo costs SIFT ~4 s at its own size.
+    /// to the photo's pixels (the upsampling rule then applies to the shrunk photo; 0: never
+    /// shrink): three 3200 px photos cost SIFT 9.3–10.0 s at their own size, 2.3–2.6 s at 1600.
     pub max_width: usize,
     /// Lowe's ratio (nearest / second nearest descriptor distance).
     pub ratio: f32,

@@ -540,7 +540,7 @@ mod tests {
         }
     }
 
-    /// View i's true depth: 2–4.4 m, not planar.
+    /// View i's true depth: about 2.4–4.5 m, not planar.
     fn surface(u: f64, v: f64) -> f64 {
         3.2 + 0.6 * (u / 320.0) + 0.9 * (u / 45.0).sin() * (v / 38.0).cos()
     }
