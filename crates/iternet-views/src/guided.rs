@@ -51,6 +51,8 @@ pub struct GuidedConfig {
     /// Nearest descriptors per keypoint offered to the translation search of a Manhattan
     /// rotation candidate.
     pub neighbours: usize,
+    /// At most this many of them (the closest descriptors).
+    pub max_putative: usize,
     /// RANSAC samples of that translation search.
     pub iterations: usize,
     /// The refinement's prior on a Manhattan candidate's rotation (σ, degrees) ...
@@ -79,6 +81,7 @@ impl Default for GuidedConfig {
             rival_radius: 2.0,
             depth_agreement: 0.15,
             neighbours: 2,
+            max_putative: 2000,
             iterations: 1000,
             rotation_sigma_deg: 2.0,
             prior_gate_deg: 8.0,
@@ -128,6 +131,57 @@ struct Direction<'a> {
     dst: (&'a Features, &'a Intrinsics),
     distances: &'a DMatrix<f32>,
     transposed: bool,
+    /// The destination keypoints bucketed by position.
+    grid: Grid,
+}
+
+/// Keypoints bucketed on a square grid, so that the search near a segment visits only the
+/// cells its neighbourhood overlaps (a full scan of 3000 keypoints per keypoint cost seconds
+/// per pair at 1600 px).
+struct Grid {
+    cell: f64,
+    cols: usize,
+    rows: usize,
+    cells: Vec<Vec<usize>>,
+}
+
+impl Grid {
+    fn new(pixels: &[[f64; 2]], width: usize, height: usize, cell: f64) -> Self {
+        let cell = cell.max(1.0);
+        let cols = ((width as f64 / cell).ceil() as usize).max(1);
+        let rows = ((height as f64 / cell).ceil() as usize).max(1);
+        let mut cells = vec![Vec::new(); cols * rows];
+        for (b, p) in pixels.iter().enumerate() {
+            let (c, r) = (Self::index(p[0], cell, cols), Self::index(p[1], cell, rows));
+            cells[r * cols + c].push(b);
+        }
+        Grid {
+            cell,
+            cols,
+            rows,
+            cells,
+        }
+    }
+
+    fn index(x: f64, cell: f64, n: usize) -> usize {
+        ((x / cell).floor().max(0.0) as usize).min(n - 1)
+    }
+
+    /// Keypoints in the cells that the bounding box of `s0`–`s1` grown by `reach` overlaps
+    /// (a superset of those within `reach` of the segment).
+    fn near(&self, s0: [f64; 2], s1: [f64; 2], reach: f64) -> impl Iterator<Item = usize> + '_ {
+        let (c0, c1) = (
+            Self::index(s0[0].min(s1[0]) - reach, self.cell, self.cols),
+            Self::index(s0[0].max(s1[0]) + reach, self.cell, self.cols),
+        );
+        let (r0, r1) = (
+            Self::index(s0[1].min(s1[1]) - reach, self.cell, self.rows),
+            Self::index(s0[1].max(s1[1]) + reach, self.cell, self.rows),
+        );
+        (r0..=r1).flat_map(move |r| {
+            (c0..=c1).flat_map(move |c| self.cells[r * self.cols + c].iter().copied())
+        })
+    }
 }
 
 impl Direction<'_> {
@@ -181,9 +235,10 @@ impl Direction<'_> {
             };
             let (s0, s1) = (along[0], along[FACTOR_SAMPLES - 1]);
             let (mut b1, mut t1, mut d1, mut d2) = (usize::MAX, 0.0, f32::MAX, f32::MAX);
-            for b in 0..fd.len() {
+            let reach = cfg.rival_radius * radius;
+            for b in self.grid.near(s0, s1, reach) {
                 let (e, t) = segment_distance(fd.pixels[b], s0, s1);
-                if e > cfg.rival_radius * radius {
+                if e > reach {
                     continue;
                 }
                 let d = self.distance(a, b);
@@ -431,17 +486,20 @@ pub fn grown_hypotheses(
     }
     let scale = width_scale(ki, kj);
     let distances = squared_distances(fi, fj);
+    let cell = 16.0 * scale;
     let forward = Direction {
         src: (fi, di, ki),
         dst: (fj, kj),
         distances: &distances,
         transposed: false,
+        grid: Grid::new(&fj.pixels, kj.width, kj.height, cell),
     };
     let backward = Direction {
         src: (fj, dj, kj),
         dst: (fi, ki),
         distances: &distances,
         transposed: true,
+        grid: Grid::new(&fi.pixels, ki.width, ki.height, cell),
     };
     // Grown poses as T_j_from_i (verified below).
     let mut results: Vec<Grown> = Vec::new();
@@ -488,8 +546,14 @@ pub fn grown_hypotheses(
             .radii_px
             .first()
             .map_or(threshold_px, |r| (r * scale).max(threshold_px));
+        // The translation search's putative matches: each keypoint's nearest descriptors, at
+        // most `max_putative` of them (the closest): its cost grows with their number.
         let putative = |dir: &Direction| {
-            let nearest = dir.nearest(cfg.neighbours);
+            let mut nearest = dir.nearest(cfg.neighbours);
+            if nearest.len() > cfg.max_putative {
+                nearest.sort_by(|x, y| dir.distance(x.0, x.1).total_cmp(&dir.distance(y.0, y.1)));
+                nearest.truncate(cfg.max_putative);
+            }
             Correspondences::new(&nearest, dir.src, dir.dst.0)
         };
         let (putative_i, putative_j) = (putative(&forward), putative(&backward));
