@@ -29,9 +29,18 @@ def main():
     traj = sys.argv[2] if len(sys.argv) > 2 else "../shared/data/rgbd-frames/redwood/trajectory.log"
     truth = read_trajectory(traj)
     views = json.load(open(sys.argv[1]))
-    frames = [int(v["view"][-5:]) for v in views]
+    def frame(name):
+        digits = name[-5:]
+        return int(digits) if digits.isdigit() and int(digits) in truth else None
+
+    frames = [frame(v["view"]) for v in views]
+    if frames[0] is None:
+        sys.exit(f"the first view {views[0]['view']} is not a frame of {traj}")
     first = np.linalg.inv(truth[frames[0]])
     for v, f in zip(views, frames):
+        if f is None:
+            print(f"{v['view']}: not in {traj}")
+            continue
         if v["T_first_from_view"] is None:
             print(f"{v['view']}: unplaced")
             continue
