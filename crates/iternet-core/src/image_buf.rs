@@ -189,6 +189,27 @@ impl RgbImage {
         }
     }
 
+    /// The image shrunk to `max_width` (aspect ratio kept, area mean; see
+    /// [`RgbImage::crop_resize`]) and the map from its pixel coordinates back to this image's
+    /// (pixel centres at integer coordinates); `None` when the image is not wider.
+    pub fn shrunk_to_width(
+        &self,
+        max_width: usize,
+    ) -> Option<(RgbImage, impl Fn([f64; 2]) -> [f64; 2] + use<>)> {
+        if max_width == 0 || self.width <= max_width {
+            return None;
+        }
+        let h = ((self.height * max_width) as f64 / self.width as f64)
+            .round()
+            .max(1.0) as usize;
+        let (sx, sy) = (
+            self.width as f64 / max_width as f64,
+            self.height as f64 / h as f64,
+        );
+        let back = move |p: [f64; 2]| [(p[0] + 0.5) * sx - 0.5, (p[1] + 0.5) * sy - 0.5];
+        Some((self.resized(max_width, h), back))
+    }
+
     /// Resize of the whole image (see [`RgbImage::crop_resize`]).
     pub fn resized(&self, out_w: usize, out_h: usize) -> RgbImage {
         self.crop_resize(
@@ -196,5 +217,25 @@ impl RgbImage {
             out_w,
             out_h,
         )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_shrunk_image_maps_its_pixels_back() {
+        // 8×6 shrunk to 4 wide: 4×3, every small pixel covering 2×2 big ones.
+        let mut img = RgbImage::filled(8, 6, [0, 0, 0]);
+        *img.get_mut(6, 4) = [200, 200, 200];
+        *img.get_mut(7, 5) = [200, 200, 200];
+        let (small, back) = img.shrunk_to_width(4).expect("wider");
+        assert_eq!(small.size(), (4, 3));
+        assert_eq!(*small.get(3, 2), [100, 100, 100]);
+        // The small pixel (3, 2) is the centre of the big block 6–7 × 4–5.
+        assert_eq!(back([3.0, 2.0]), [6.5, 4.5]);
+        assert_eq!(back([-0.5, -0.5]), [-0.5, -0.5]);
+        assert!(img.shrunk_to_width(8).is_none() && img.shrunk_to_width(0).is_none());
     }
 }

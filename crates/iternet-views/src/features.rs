@@ -74,13 +74,9 @@ pub enum FeatureError {
 /// keypoints in `rgb`'s pixels.
 pub fn extract(rgb: &RgbImage, cfg: &FeatureConfig) -> Result<Features, FeatureError> {
     let (w, h) = rgb.size();
-    if cfg.max_width > 0 && w > cfg.max_width {
-        let small_h = ((h * cfg.max_width) as f64 / w as f64).round().max(1.0) as usize;
-        let mut f = extract(&rgb.resized(cfg.max_width, small_h), cfg)?;
-        let (sx, sy) = (w as f64 / cfg.max_width as f64, h as f64 / small_h as f64);
-        for p in &mut f.pixels {
-            *p = [(p[0] + 0.5) * sx - 0.5, (p[1] + 0.5) * sy - 0.5];
-        }
+    if let Some((small, back)) = rgb.shrunk_to_width(cfg.max_width) {
+        let mut f = extract(&small, cfg)?;
+        f.pixels.iter_mut().for_each(|p| *p = back(*p));
         return Ok(f);
     }
     let gray: Vec<f32> = rgb.data.iter().map(iternet_core::luma).collect();

@@ -83,10 +83,7 @@ impl Default for LineConfig {
 /// segments scaled back.
 pub fn detect_segments(rgb: &RgbImage, cfg: &LineConfig) -> Vec<LineSegment> {
     let (w, h) = rgb.size();
-    if w > cfg.max_width.max(8) {
-        let s = w as f64 / cfg.max_width as f64;
-        let small = rgb.resized(cfg.max_width, ((h as f64 / s).round() as usize).max(1));
-        let up = |p: [f64; 2]| [(p[0] + 0.5) * s - 0.5, (p[1] + 0.5) * s - 0.5];
+    if let Some((small, up)) = rgb.shrunk_to_width(cfg.max_width.max(8)) {
         return detect_segments(&small, cfg)
             .into_iter()
             .map(|l| LineSegment {
