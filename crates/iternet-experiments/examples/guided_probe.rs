@@ -59,11 +59,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                         let q = pose * Point3::new(x[0], x[1], x[2]);
                         kj.project([q.x, q.y, q.z]).map(|r| [r[0], r[1]])
                     };
-                let project = |a: usize, z: f64| -> Option<[f64; 2]> {
-                    let x = ki.backproject(fi.pixels[a][0], fi.pixels[a][1], z);
-                    let q = j_from_i * Point3::new(x[0], x[1], x[2]);
-                    kj.project([q.x, q.y, q.z]).map(|r| [r[0], r[1]])
-                };
+                let project = |a: usize, z: f64| project_with(&j_from_i, a, z);
                 let truth_px = |a: usize| -> Option<[f64; 2]> {
                     let z = sample_depth(&g.views[i].frame.depth, fi.pixels[a])?;
                     project(a, z)

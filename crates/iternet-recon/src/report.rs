@@ -699,23 +699,15 @@ mod tests {
 
     fn pair(i: usize, j: usize, from_essential: bool, from_guided: bool) -> PairReport {
         PairReport {
-            i,
-            j,
-            matches: 60,
             pnp_inliers: 30,
-            pnp_from: i,
             essential_inliers: Some(35),
             homography_inliers: Some(10),
             rotation_disagreement_deg: Some(7.3),
-            degenerate: false,
             accepted: true,
-            from_structure: false,
             from_essential,
-            structure_runner_up: None,
             from_guided,
             guided_runner_up: from_guided.then_some(9),
-            reason: None,
-            j_from_i: None,
+            ..PairReport::new(i, j, 60)
         }
     }
 

@@ -401,18 +401,12 @@ fn verify(
         .collect()
 }
 
-/// A pair's pose from guided matching ([`guided_pose`]).
+/// A pair's pose from guided matching ([`guided_pose`]): the best grown hypothesis and the
+/// verified matches of the best pose of another rotation.
 #[derive(Debug, Clone, PartialEq)]
 pub struct GuidedPose {
-    pub j_from_i: Pose,
-    /// Guided matches `(keypoint of i, keypoint of j)` within the PnP gate.
-    pub verified: Vec<(usize, usize)>,
-    /// Verified matches of the best other, different pose.
+    pub best: Grown,
     pub runner_up: usize,
-    /// Which view's depth gave it.
-    pub from_i: bool,
-    /// It grew from a Manhattan rotation candidate (else from PnP on the ratio-test matches).
-    pub from_manhattan: bool,
 }
 
 /// One grown hypothesis of [`grown_hypotheses`].
@@ -462,11 +456,8 @@ pub fn guided_pose(
         .unwrap_or(0);
     let n = best.verified.len();
     (n >= cfg.min_inliers && n as f64 >= cfg.margin * runner_up as f64).then(|| GuidedPose {
-        j_from_i: best.j_from_i,
-        verified: best.verified.clone(),
+        best: best.clone(),
         runner_up,
-        from_i: best.from_i,
-        from_manhattan: best.from_manhattan,
     })
 }
 
@@ -588,33 +579,11 @@ pub fn grown_hypotheses(
 mod tests {
     use super::*;
     use crate::features::{FeatureConfig, match_features};
+    use crate::twoview::fixtures::{k, surface, truth};
     use iternet_geometry::SplitMix64;
     use iternet_geometry::rigid::pose_error;
     use kornia_imgproc::features::DESCR_LEN;
     use nalgebra::{Isometry3, Translation3, Vector3};
-
-    fn k() -> Intrinsics {
-        Intrinsics {
-            fx: 250.0,
-            fy: 250.0,
-            cx: 159.5,
-            cy: 119.5,
-            width: 320,
-            height: 240,
-        }
-    }
-
-    /// View i's true depth: about 2.4–4.5 m, not planar.
-    fn surface(u: f64, v: f64) -> f64 {
-        3.2 + 0.6 * (u / 320.0) + 0.9 * (u / 45.0).sin() * (v / 38.0).cos()
-    }
-
-    fn truth() -> Pose {
-        Isometry3::from_parts(
-            Translation3::new(0.8, -0.05, 0.15),
-            UnitQuaternion::from_euler_angles(0.02, 0.44, -0.01),
-        )
-    }
 
     /// A unit 128-d descriptor: `a` · group base + `b` · the point's own + `c` · noise.
     fn descriptor(parts: [(&[f32], f32); 3]) -> Vec<f32> {
@@ -737,16 +706,16 @@ mod tests {
                 &cfg,
             )
             .expect("a pose");
-            let (rot, tr) = pose_error(&found.j_from_i, &truth());
+            let (rot, tr) = pose_error(&found.best.j_from_i, &truth());
             assert!(rot < 1.0 + 5.0 * tilt, "tilt {tilt}: {rot:.2}°");
             assert!(tr < 0.05 + 0.8 * tilt, "tilt {tilt}: {:.1} cm", tr * 100.0);
-            let right = correct(&found.verified, &truth_m);
+            let right = correct(&found.best.verified, &truth_m);
             assert!(
                 right >= 80,
                 "tilt {tilt}: {right} correct of {}",
-                found.verified.len()
+                found.best.verified.len()
             );
-            assert!(right as f64 >= 0.95 * found.verified.len() as f64);
+            assert!(right as f64 >= 0.95 * found.best.verified.len() as f64);
         }
     }
 
@@ -781,11 +750,11 @@ mod tests {
             &GuidedConfig::default(),
         )
         .expect("a pose");
-        let (rot, tr) = pose_error(&found.j_from_i, &truth());
-        assert!(found.from_manhattan, "{found:?}");
+        let (rot, tr) = pose_error(&found.best.j_from_i, &truth());
+        assert!(found.best.from_manhattan, "{found:?}");
         assert!(rot < 1.0 && tr < 0.05, "{rot:.2}° {:.1} cm", tr * 100.0);
         // The other three quarter turns explain far fewer matches.
-        assert!(found.runner_up * 3 < found.verified.len(), "{found:?}");
+        assert!(found.runner_up * 3 < found.best.verified.len(), "{found:?}");
     }
 
     #[test]
@@ -808,7 +777,7 @@ mod tests {
             &GuidedConfig::default(),
         );
         if let Some(p) = found {
-            let (rot, tr) = pose_error(&p.j_from_i, &truth());
+            let (rot, tr) = pose_error(&p.best.j_from_i, &truth());
             assert!(rot < 1.0 && tr < 0.05, "{rot:.2}° {:.1} cm", tr * 100.0);
         }
     }

@@ -339,6 +339,24 @@ fn build_tracks(
     tracks
 }
 
+/// Runs `retry` (in parallel) on every rejected pair with a view that `initial` (the
+/// spanning tree so far) leaves unplaced: the second chances of match-starved pairs.
+fn retry_unreached(
+    pairs: &mut [PairGeometry],
+    raw: &[PairMatches],
+    initial: &[Option<Pose>],
+    retry: impl Fn(&mut PairGeometry, &PairMatches) + Sync + Send,
+) {
+    pairs
+        .par_iter_mut()
+        .zip(raw)
+        .filter(|(g, _)| {
+            let r = &g.report;
+            !r.accepted && (initial[r.i].is_none() || initial[r.j].is_none())
+        })
+        .for_each(|(g, m)| retry(g, m));
+}
+
 /// Drops the guided pairs of which neither view is reached by `by_features` (the spanning
 /// tree without structure edges): such a pair hangs off a structure-only view, and its pose
 /// would stand unrefined on top of that view's.
@@ -430,52 +448,38 @@ pub fn place_views(views: &[ViewImage<'_>], cfg: &PlaceConfig) -> Placement {
     let edges_of = |pairs: &[PairGeometry]| edges_where(pairs, &|_| true);
     let (mut initial, mut links) = spanning_tree_poses(n, &edges_of(&pairs));
     // Views the joint refinement will move: those full PnP reached (and, below, guided pairs).
-    let mut first_reached: Vec<bool> = initial.iter().map(Option::is_some).collect();
+    let mut refined: Vec<bool> = initial.iter().map(Option::is_some).collect();
     if cfg.two_view.structure.is_some() && initial.iter().any(Option::is_none) {
-        pairs
-            .par_iter_mut()
-            .zip(&raw)
-            .filter(|(g, _)| {
-                let r = &g.report;
-                !r.accepted && (initial[r.i].is_none() || initial[r.j].is_none())
-            })
-            .for_each(|(g, m)| {
-                let (i, j) = (m.i, m.j);
-                if let (Some(fi), Some(fj)) = (&frames[i], &frames[j]) {
-                    add_structure(
-                        g,
-                        (&features[i], &features[j]),
-                        (&views[i].intrinsics, &views[j].intrinsics),
-                        (views[i].depth, views[j].depth),
-                        (fi, fj),
-                        &m.matches,
-                        &cfg.two_view,
-                    );
-                }
-            });
-        (initial, links) = spanning_tree_poses(n, &edges_of(&pairs));
-    }
-    // Guided matching for the pairs of views still unplaced (match-starved wide pairs).
-    if cfg.two_view.guided.is_some() && initial.iter().any(Option::is_none) {
-        pairs
-            .par_iter_mut()
-            .zip(&raw)
-            .filter(|(g, _)| {
-                let r = &g.report;
-                !r.accepted && (initial[r.i].is_none() || initial[r.j].is_none())
-            })
-            .for_each(|(g, m)| {
-                let (i, j) = (m.i, m.j);
-                add_guided(
+        retry_unreached(&mut pairs, &raw, &initial, |g, m| {
+            let (i, j) = (m.i, m.j);
+            if let (Some(fi), Some(fj)) = (&frames[i], &frames[j]) {
+                add_structure(
                     g,
                     (&features[i], &features[j]),
                     (&views[i].intrinsics, &views[j].intrinsics),
                     (views[i].depth, views[j].depth),
-                    frames[i].as_ref().zip(frames[j].as_ref()),
+                    (fi, fj),
                     &m.matches,
                     &cfg.two_view,
                 );
-            });
+            }
+        });
+        (initial, links) = spanning_tree_poses(n, &edges_of(&pairs));
+    }
+    // Guided matching for the pairs of views still unplaced (match-starved wide pairs).
+    if cfg.two_view.guided.is_some() && initial.iter().any(Option::is_none) {
+        retry_unreached(&mut pairs, &raw, &initial, |g, m| {
+            let (i, j) = (m.i, m.j);
+            add_guided(
+                g,
+                (&features[i], &features[j]),
+                (&views[i].intrinsics, &views[j].intrinsics),
+                (views[i].depth, views[j].depth),
+                frames[i].as_ref().zip(frames[j].as_ref()),
+                &m.matches,
+                &cfg.two_view,
+            );
+        });
         // Views reached over guided pairs join the refinement: their pairs carry 20–60
         // verified matches (a structure pair's few do not hold a view; see below). Measured
         // with feature placement alone on the generated wide rooms RW: 13 of 18 views within
@@ -485,7 +489,7 @@ pub fn place_views(views: &[ViewImage<'_>], cfg: &PlaceConfig) -> Placement {
         let non_structure = edges_where(&pairs, &|r| !r.from_structure);
         let (by_features, _) = spanning_tree_poses(n, &non_structure);
         drop_unanchored_guided(&mut pairs, &by_features);
-        for (reached, pose) in first_reached.iter_mut().zip(&by_features) {
+        for (reached, pose) in refined.iter_mut().zip(&by_features) {
             *reached |= pose.is_some();
         }
         (initial, links) = spanning_tree_poses(n, &edges_of(&pairs));
@@ -496,7 +500,7 @@ pub fn place_views(views: &[ViewImage<'_>], cfg: &PlaceConfig) -> Placement {
     // Only views full PnP or guided pairs reached are refined; the others keep no pose, or
     // the pose of their structure edge: measured on the generated wide rooms, the joint refinement
     // turned a structure pair's 0.33° / 7 cm into 6.1° / 39 cm from its 19 observations.
-    let reached: Vec<usize> = (0..n).filter(|&v| first_reached[v]).collect();
+    let reached: Vec<usize> = (0..n).filter(|&v| refined[v]).collect();
     let mut index_of = vec![usize::MAX; n];
     for (k, &v) in reached.iter().enumerate() {
         index_of[v] = k;
@@ -751,23 +755,9 @@ mod tests {
 
     fn guided(i: usize, j: usize) -> PairGeometry {
         let before = PairReport {
-            i,
-            j,
-            matches: 30,
             pnp_inliers: 8,
-            pnp_from: i,
-            essential_inliers: None,
-            homography_inliers: None,
-            rotation_disagreement_deg: None,
-            degenerate: false,
-            accepted: false,
-            from_structure: false,
-            from_essential: false,
-            structure_runner_up: None,
-            from_guided: false,
-            guided_runner_up: None,
             reason: Some("8 PnP inliers of 30 matches (need 20)".into()),
-            j_from_i: None,
+            ..PairReport::new(i, j, 30)
         };
         let report = PairReport {
             pnp_inliers: 25,

@@ -122,6 +122,39 @@ pub struct PairReport {
     pub j_from_i: Option<Pose>,
 }
 
+impl PairReport {
+    /// The report of pair (`i`, `j`) with `matches` matches before any geometry: nothing
+    /// verified, nothing accepted.
+    pub fn new(i: usize, j: usize, matches: usize) -> Self {
+        PairReport {
+            i,
+            j,
+            matches,
+            pnp_inliers: 0,
+            pnp_from: i,
+            essential_inliers: None,
+            homography_inliers: None,
+            rotation_disagreement_deg: None,
+            degenerate: false,
+            accepted: false,
+            from_structure: false,
+            from_essential: false,
+            structure_runner_up: None,
+            from_guided: false,
+            guided_runner_up: None,
+            reason: None,
+            j_from_i: None,
+        }
+    }
+
+    /// Records what the pair's epipolar check found.
+    fn record_epipolar(&mut self, epipolar: &EpipolarCheck) {
+        self.essential_inliers = epipolar.essential_inliers;
+        self.homography_inliers = epipolar.homography_inliers;
+        self.degenerate = epipolar.degenerate;
+    }
+}
+
 /// A pair's result: the report, `T_j_from_i` and the verified matches (keypoint indices).
 #[derive(Debug, Clone)]
 pub struct PairGeometry {
@@ -441,6 +474,16 @@ impl EpipolarCheck {
             .copied()
     }
 
+    /// `pose`'s disagreement with the essential matrix (degrees) when it exceeds `limit_deg`
+    /// and E can judge: not degenerate, with at least `min_inliers` inliers.
+    pub fn contradiction(&self, pose: &Pose, limit_deg: f64, min_inliers: usize) -> Option<f64> {
+        let d = self.disagreement(pose)?;
+        (d > limit_deg
+            && !self.degenerate
+            && self.essential_inliers.is_some_and(|n| n >= min_inliers))
+        .then_some(d)
+    }
+
     /// Angle (degrees) between `pose`'s rotation and the nearest of the essential matrix's.
     pub fn disagreement(&self, pose: &Pose) -> Option<f64> {
         self.rotations
@@ -579,17 +622,13 @@ pub fn add_structure(
     );
     // The essential matrix vetoes a rotation it contradicts when it is well supported.
     let veto = found.as_ref().and_then(|p| {
-        let d = epipolar.disagreement(&p.j_from_i)?;
-        (d > structure.max_essential_disagreement_deg
-            && !epipolar.degenerate
-            && epipolar
-                .essential_inliers
-                .is_some_and(|n| n >= structure.min_inliers))
-        .then_some(d)
+        epipolar.contradiction(
+            &p.j_from_i,
+            structure.max_essential_disagreement_deg,
+            structure.min_inliers,
+        )
     });
-    g.report.essential_inliers = epipolar.essential_inliers;
-    g.report.homography_inliers = epipolar.homography_inliers;
-    g.report.degenerate = epipolar.degenerate;
+    g.report.record_epipolar(epipolar);
     match (found, veto) {
         (Some(_), Some(d)) => {
             if let Some(r) = &mut g.report.reason {
@@ -666,17 +705,13 @@ pub fn add_guided(
     let epipolar = g
         .epipolar
         .get_or_insert_with(|| EpipolarCheck::new(matches, (fi, fj), (ki, kj), cfg));
-    g.report.essential_inliers = epipolar.essential_inliers;
-    g.report.homography_inliers = epipolar.homography_inliers;
-    g.report.degenerate = epipolar.degenerate;
+    g.report.record_epipolar(epipolar);
     let veto = found.as_ref().and_then(|p| {
-        let d = epipolar.disagreement(&p.j_from_i)?;
-        (d > guided.max_essential_disagreement_deg
-            && !epipolar.degenerate
-            && epipolar
-                .essential_inliers
-                .is_some_and(|n| n >= cfg.min_inliers))
-        .then_some(d)
+        epipolar.contradiction(
+            &p.best.j_from_i,
+            guided.max_essential_disagreement_deg,
+            cfg.min_inliers,
+        )
     });
     match (found, veto) {
         (Some(_), Some(d)) => {
@@ -687,19 +722,19 @@ pub fn add_guided(
             }
         }
         (Some(p), None) => {
-            let disagreement = epipolar.disagreement(&p.j_from_i);
+            let best = p.best;
             g.before_guided = Some(Box::new(g.report.clone()));
-            g.report.rotation_disagreement_deg = disagreement;
+            g.report.rotation_disagreement_deg = epipolar.disagreement(&best.j_from_i);
             g.report.accepted = true;
             g.report.from_structure = false;
             g.report.from_guided = true;
             g.report.guided_runner_up = Some(p.runner_up);
-            g.report.pnp_inliers = p.verified.len();
-            g.report.pnp_from = if p.from_i { g.report.i } else { g.report.j };
+            g.report.pnp_inliers = best.verified.len();
+            g.report.pnp_from = if best.from_i { g.report.i } else { g.report.j };
             g.report.reason = None;
-            g.report.j_from_i = Some(p.j_from_i);
-            g.j_from_i = Some(p.j_from_i);
-            g.verified = p.verified;
+            g.report.j_from_i = Some(best.j_from_i);
+            g.j_from_i = Some(best.j_from_i);
+            g.verified = best.verified;
         }
         (None, _) => {
             if let Some(r) = &mut g.report.reason {
@@ -725,25 +760,7 @@ fn feature_two_view(
     epipolar: &mut Option<EpipolarCheck>,
 ) -> PairGeometry {
     let scale = width_scale(ki, kj);
-    let mut report = PairReport {
-        i,
-        j,
-        matches: matches.len(),
-        pnp_inliers: 0,
-        pnp_from: i,
-        essential_inliers: None,
-        homography_inliers: None,
-        rotation_disagreement_deg: None,
-        degenerate: false,
-        accepted: false,
-        from_structure: false,
-        from_essential: false,
-        structure_runner_up: None,
-        from_guided: false,
-        guided_runner_up: None,
-        reason: None,
-        j_from_i: None,
-    };
+    let mut report = PairReport::new(i, j, matches.len());
     let reject = |mut report: PairReport, why: String| {
         report.reason = Some(why);
         PairGeometry {
@@ -778,9 +795,7 @@ fn feature_two_view(
 
     let epipolar =
         epipolar.get_or_insert_with(|| EpipolarCheck::new(matches, (fi, fj), (ki, kj), cfg));
-    report.essential_inliers = epipolar.essential_inliers;
-    report.homography_inliers = epipolar.homography_inliers;
-    report.degenerate = epipolar.degenerate;
+    report.record_epipolar(epipolar);
     report.rotation_disagreement_deg = epipolar.disagreement(&j_from_i);
     let needed = cfg.needed_inliers(matches.len());
     if inliers.len() < needed {
@@ -794,12 +809,11 @@ fn feature_two_view(
     // Verified matches: PnP's inliers (adding the essential matrix's own inliers let in
     // matches along epipolar lines and placed fewer views: 4 vs 11 of 18 on generated rooms).
     let mut accepted = (j_from_i, inliers.iter().map(|&m| matches[m]).collect());
-    if let (Some(d), false) = (report.rotation_disagreement_deg, report.degenerate)
-        && d > cfg.max_rotation_disagreement_deg
-        && report
-            .essential_inliers
-            .is_some_and(|n| n >= cfg.min_inliers)
-    {
+    if let Some(d) = epipolar.contradiction(
+        &j_from_i,
+        cfg.max_rotation_disagreement_deg,
+        cfg.min_inliers,
+    ) {
         let fallback = cfg
             .essential_fallback
             .then(|| {
@@ -842,13 +856,12 @@ fn feature_two_view(
     .with_pnp_poses(&pnp_poses)
 }
 
+/// The wide pair the tests of this module and of [`crate::guided`] are built on.
 #[cfg(test)]
-mod tests {
+pub(crate) mod fixtures {
     use super::*;
-    use iternet_geometry::SplitMix64;
-    use iternet_geometry::rigid::pose_error;
 
-    fn k() -> Intrinsics {
+    pub fn k() -> Intrinsics {
         Intrinsics {
             fx: 250.0,
             fy: 250.0,
@@ -859,10 +872,27 @@ mod tests {
         }
     }
 
-    /// True depth of view i: 2–4.4 m, far from planar (a plane makes E ill-conditioned).
-    fn surface(u: f64, v: f64) -> f64 {
+    /// True depth of view i: about 2.4–4.5 m, far from planar (a plane makes E
+    /// ill-conditioned).
+    pub fn surface(u: f64, v: f64) -> f64 {
         3.2 + 0.6 * (u / 320.0) + 0.9 * (u / 45.0).sin() * (v / 38.0).cos()
     }
+
+    /// `T_j_from_i` of the pair: 0.8 m and 25° apart.
+    pub fn truth() -> Pose {
+        Isometry3::from_parts(
+            Translation3::new(0.8, -0.05, 0.15),
+            UnitQuaternion::from_euler_angles(0.02, 0.44, -0.01),
+        )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::fixtures::{k, surface, truth};
+    use super::*;
+    use iternet_geometry::SplitMix64;
+    use iternet_geometry::rigid::pose_error;
 
     /// A wide pair (0.8 m, 25° apart) of exact, lightly noisy pixels, with view i's depth
     /// warped by `tilt` (relative change from the top edge to the bottom) as monocular depth
@@ -877,10 +907,7 @@ mod tests {
         Vec<(usize, usize)>,
         Pose,
     ) {
-        let truth = Isometry3::from_parts(
-            Translation3::new(0.8, -0.05, 0.15),
-            UnitQuaternion::from_euler_angles(0.02, 0.44, -0.01),
-        );
+        let truth = truth();
         let k = k();
         let mut depth = DepthMap::filled(320, 240, 0.0);
         for v in 0..240 {
