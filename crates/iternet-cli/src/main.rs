@@ -11,6 +11,13 @@ mod chart;
 mod commands;
 mod progress;
 
+/// mimalloc instead of the system allocator: a network training step allocates and frees
+/// hundreds of tensors of up to several MB, which glibc's malloc returns to the kernel and
+/// faults back in (page zeroing and TLB shootdowns were a quarter of a SegNet step); mimalloc
+/// keeps them. Measured with `iternet bench net` (README, "Training throughput").
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 /// IterNet in Rust: joint depth + semantics from sparse photos of a room, fused into one
 /// labelled 3D point cloud (Yang et al., IEEE TIP 2020).
 ///

@@ -10,9 +10,10 @@ use burn::tensor::{Distribution, Int, Tensor};
 use iternet_core::{Intrinsics, RgbImage};
 use serde::Serialize;
 
+use crate::fused::upsampled_cross_entropy;
 use crate::model::{InferenceOptions, IterNet};
 use crate::preset::{NUM_LABELS, Preset};
-use crate::train::{masked_l1, seg_loss};
+use crate::train::masked_l1;
 
 /// Measured figures of one preset.
 #[derive(Debug, Clone, Serialize)]
@@ -66,8 +67,8 @@ pub fn bench_preset(preset: Preset, batch: usize, iters: usize) -> NetBench {
                     .forward(rgb.clone(), colour.clone(), Some(labels.clone()));
                 masked_l1(out.depth, depth.clone(), mask.clone())
             } else {
-                seg_loss(
-                    model.seg.forward(rgb.clone(), colour.clone()),
+                upsampled_cross_entropy(
+                    model.seg.coarse_scores(Some(rgb.clone()), colour.clone()),
                     labels.clone(),
                 )
             };

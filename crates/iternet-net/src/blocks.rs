@@ -5,11 +5,12 @@ use burn::module::Module;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::{BatchNorm, BatchNormConfig, PaddingConfig2d};
 use burn::tensor::activation::relu;
-use burn::tensor::module::{interpolate, max_pool2d_with_indices};
-use burn::tensor::ops::{InterpolateMode, InterpolateOptions, MaxPoolOptions};
+use burn::tensor::module::interpolate;
+use burn::tensor::ops::{InterpolateMode, InterpolateOptions};
 use burn::tensor::{Device, IndexingUpdateOp, Int, Tensor};
 
 use crate::fastconv::conv_module;
+use crate::fused::batch_norm_relu_train;
 
 /// 3×3 (or k×k) convolution, batch normalisation and ReLU.
 #[derive(Module, Debug)]
@@ -30,8 +31,26 @@ impl ConvBnRelu {
         }
     }
 
+    /// In training (an autodiff device and the BN layer's training flag on) BN + ReLU run as
+    /// one fused operation ([`crate::fused::batch_norm_relu_train`]) and the running statistics
+    /// are updated as burn's `BatchNorm` does; at inference it is burn's `BatchNorm`.
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        relu(self.bn.forward(conv_module(&self.conv, x)))
+        let y = conv_module(&self.conv, x);
+        if !(y.device().is_autodiff() && self.bn.training.is_enabled()) {
+            return relu(self.bn.forward(y));
+        }
+        let bn = &self.bn;
+        let (out, mean, variance) =
+            batch_norm_relu_train(y, bn.gamma.val(), bn.beta.val(), bn.epsilon);
+        let device = out.device();
+        let m = bn.momentum;
+        let running = |state: &burn::module::RunningState<Tensor<1>>, batch: Tensor<1>| {
+            let old = state.value_sync().to_device(&device);
+            state.update(old.mul_scalar(1.0 - m).add(batch.mul_scalar(m)).detach());
+        };
+        running(&bn.running_mean, mean);
+        running(&bn.running_var, variance);
+        out
     }
 }
 
@@ -86,9 +105,9 @@ pub fn conv_same(
 }
 
 /// 2×2 max pooling that also returns, per output cell, the flat index (within its input plane)
-/// of the maximum — what SegNet's decoder unpools with.
+/// of the maximum — what SegNet's decoder unpools with ([`crate::fused::max_pool2x2`]).
 pub fn pool_with_indices(x: Tensor<4>) -> (Tensor<4>, Tensor<4, Int>) {
-    max_pool2d_with_indices(x, MaxPoolOptions::new([2, 2]))
+    crate::fused::max_pool2x2(x)
 }
 
 /// 2×2 max pooling.
@@ -98,9 +117,15 @@ pub fn pool(x: Tensor<4>) -> Tensor<4> {
 
 /// SegNet unpooling: scatters the values of `x` (`[B, C, h, w]`) into a zero map of
 /// `[B, C, size[0], size[1]]` at the argmax positions `indices` recorded by
-/// [`pool_with_indices`]. burn has no max-unpool op; a scatter over the flattened plane is one
-/// and stays differentiable in `x`.
+/// [`pool_with_indices`] ([`crate::fused::unpool`]).
 pub fn unpool(x: Tensor<4>, indices: Tensor<4, Int>, size: [usize; 2]) -> Tensor<4> {
+    crate::fused::unpool(x, indices, size)
+}
+
+/// [`unpool`] as burn operations: burn has no max-unpool op; a scatter over the flattened
+/// plane is one and stays differentiable in `x`. The reference of the fused kernel and its
+/// fallback on other backends.
+pub fn unpool_reference(x: Tensor<4>, indices: Tensor<4, Int>, size: [usize; 2]) -> Tensor<4> {
     let [b, c, h, w] = x.dims();
     let zeros = Tensor::<3>::zeros([b, c, size[0] * size[1]], &x.device());
     zeros
@@ -158,4 +183,42 @@ pub fn resize_bilinear_reference(x: Tensor<4>, size: [usize; 2]) -> Tensor<4> {
         x,
         InterpolateOptions::new(InterpolateMode::Bilinear).with_output_size(size),
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::tensor::Distribution;
+
+    /// The fused training path of a conv + BN + ReLU layer gives burn's output and leaves the
+    /// same running statistics; at inference (no autodiff) the layer is burn's.
+    #[test]
+    fn conv_bn_relu_training_matches_burns_batch_norm() {
+        let device = Device::flex().autodiff();
+        let layer = ConvBnRelu::new(3, 5, 3, 1, &device);
+        // Same weights, its own running statistics (a clone would share them).
+        let reference =
+            ConvBnRelu::new(3, 5, 3, 1, &device).load_record(layer.clone().into_record());
+        let x = Tensor::<4>::random([3, 3, 9, 7], Distribution::Normal(0.5, 1.0), &device);
+        let ours = layer.forward(x.clone());
+        let conv = conv_module(&reference.conv, x);
+        let theirs = relu(reference.bn.forward(conv));
+        let diff: f32 = (ours - theirs).abs().max().into_scalar();
+        assert!(diff < 1e-5, "outputs differ by {diff}");
+        let moved: f32 = layer.bn.running_mean.value_sync().abs().max().into_scalar();
+        assert!(moved > 1e-3, "the running mean moved from zero");
+        for (a, b) in [
+            (
+                layer.bn.running_mean.value_sync(),
+                reference.bn.running_mean.value_sync(),
+            ),
+            (
+                layer.bn.running_var.value_sync(),
+                reference.bn.running_var.value_sync(),
+            ),
+        ] {
+            let d: f32 = (a - b).abs().max().into_scalar();
+            assert!(d < 1e-5, "running statistics differ by {d}");
+        }
+    }
 }

@@ -29,6 +29,8 @@ use burn::nn::PaddingConfig2d;
 use burn::nn::conv::Conv2d;
 use burn::tensor::ops::{ConvOptions, UnfoldOptions};
 use burn::tensor::{DType, Device, Tensor, TensorData};
+use std::cell::RefCell;
+
 use rayon::prelude::*;
 
 /// Stride, symmetric zero padding and dilation of a 2-D convolution or unfold window.
@@ -385,25 +387,49 @@ fn conv_forward(x: &[f32], w: &[f32], bias: &[f32], d: &ConvDims) -> Vec<f32> {
     }
     let threads = gemm_threads(d.batch);
     let weight = Mat::rows(w, o, k);
-    out.par_chunks_mut(o * n).enumerate().for_each_init(
-        || vec![0f32; if d.pointwise() { 0 } else { k * n }],
-        |col, (b, y)| {
-            let image = &x[b * d.image_len()..(b + 1) * d.image_len()];
-            let col: &[f32] = if d.pointwise() {
-                image
-            } else {
+    out.par_chunks_mut(o * n).enumerate().for_each(|(b, y)| {
+        let image = &x[b * d.image_len()..(b + 1) * d.image_len()];
+        if d.pointwise() {
+            gemm(y, false, weight, Mat::rows(image, k, n), threads);
+        } else {
+            with_scratch(&COL, k * n, |col| {
                 im2col(image, d, col);
-                col
-            };
-            gemm(y, false, weight, Mat::rows(col, k, n), threads);
-            for (row, &b) in y.chunks_mut(n).zip(bias) {
-                if b != 0.0 {
-                    row.iter_mut().for_each(|v| *v += b);
-                }
+                gemm(y, false, weight, Mat::rows(col, k, n), threads);
+            });
+        }
+        for (row, &b) in y.chunks_mut(n).zip(bias) {
+            if b != 0.0 {
+                row.iter_mut().for_each(|v| *v += b);
             }
-        },
-    );
+        }
+    });
     out
+}
+
+thread_local! {
+    /// Per-thread im2col buffers, kept between calls: allocating (and zeroing) a fresh
+    /// several-MB matrix per image and layer cost more than filling it.
+    static COL: RefCell<Vec<f32>> = const { RefCell::new(Vec::new()) };
+    static DCOL: RefCell<Vec<f32>> = const { RefCell::new(Vec::new()) };
+}
+
+/// Runs `f` on `len` floats of this thread's `buffer` (contents unspecified: `f` must write
+/// before it reads). A buffer already in use on this thread (rayon may run another task here
+/// while a GEMM waits) gives way to a fresh one.
+fn with_scratch<R>(
+    buffer: &'static std::thread::LocalKey<RefCell<Vec<f32>>>,
+    len: usize,
+    f: impl FnOnce(&mut [f32]) -> R,
+) -> R {
+    buffer.with(|cell| match cell.try_borrow_mut() {
+        Ok(mut v) => {
+            if v.len() < len {
+                v.resize(len, 0.0);
+            }
+            f(&mut v[..len])
+        }
+        Err(_) => f(&mut vec![0f32; len]),
+    })
 }
 
 /// Which gradients the backward pass must produce.
@@ -431,12 +457,10 @@ fn conv_backward(
     } else {
         (0..d.batch).map(|_| None).collect()
     };
-    // Per-thread partial sums of dW and db, one col and dcol buffer each.
+    // Per-thread partial sums of dW and db.
     struct Partial {
         dw: Vec<f32>,
         db: Vec<f32>,
-        col: Vec<f32>,
-        dcol: Vec<f32>,
     }
     let (dw, db) = image_grads
         .into_par_iter()
@@ -445,21 +469,19 @@ fn conv_backward(
             || Partial {
                 dw: vec![0f32; if wanted.weight { o * k } else { 0 }],
                 db: vec![0f32; if wanted.bias { o } else { 0 }],
-                col: Vec::new(),
-                dcol: Vec::new(),
             },
             |mut p, (b, dx_image)| {
                 let image = &x[b * d.image_len()..(b + 1) * d.image_len()];
                 let grad = Mat::rows(&dy[b * o * n..(b + 1) * o * n], o, n);
                 if wanted.weight {
-                    let col: &[f32] = if d.pointwise() {
-                        image
+                    if d.pointwise() {
+                        gemm(&mut p.dw, true, grad, Mat::rows(image, k, n).t(), threads);
                     } else {
-                        p.col.resize(k * n, 0.0);
-                        im2col(image, d, &mut p.col);
-                        &p.col
-                    };
-                    gemm(&mut p.dw, true, grad, Mat::rows(col, k, n).t(), threads);
+                        with_scratch(&COL, k * n, |col| {
+                            im2col(image, d, col);
+                            gemm(&mut p.dw, true, grad, Mat::rows(col, k, n).t(), threads);
+                        });
+                    }
                 }
                 if wanted.bias {
                     for (sum, row) in p.db.iter_mut().zip(grad.data.chunks(n)) {
@@ -470,9 +492,10 @@ fn conv_backward(
                     if d.pointwise() {
                         gemm(dx_image, false, weight.t(), grad, threads);
                     } else {
-                        p.dcol.resize(k * n, 0.0);
-                        gemm(&mut p.dcol, false, weight.t(), grad, threads);
-                        col2im_add(&p.dcol, d, dx_image);
+                        with_scratch(&DCOL, k * n, |dcol| {
+                            gemm(dcol, false, weight.t(), grad, threads);
+                            col2im_add(dcol, d, dx_image);
+                        });
                     }
                 }
                 p
@@ -525,23 +548,24 @@ fn unfold_backward(dcol: &[f32], d: &ConvDims) -> Vec<f32> {
 // Flex tensors in and out.
 
 /// The contiguous f32 values of a Flex tensor and its shape.
-fn values(t: &FlexTensor) -> (FlexTensor, Vec<usize>) {
+pub(crate) fn values(t: &FlexTensor) -> (FlexTensor, Vec<usize>) {
     let t = t.to_contiguous();
     let shape = t.layout().shape().to_vec();
     (t, shape)
 }
 
-fn slice_of(t: &FlexTensor) -> &[f32] {
+/// The f32 values of a contiguous Flex tensor (see [`values`]), without copying.
+pub(crate) fn slice_of(t: &FlexTensor) -> &[f32] {
     let start = t.layout().start_offset();
     let len = t.layout().num_elements();
     &t.storage::<f32>()[start..start + len]
 }
 
-fn flex_tensor(data: Vec<f32>, shape: Vec<usize>) -> FlexTensor {
+pub(crate) fn flex_tensor(data: Vec<f32>, shape: Vec<usize>) -> FlexTensor {
     FlexTensor::from_data(TensorData::new(data, shape))
 }
 
-fn dims4(shape: &[usize]) -> [usize; 4] {
+pub(crate) fn dims4(shape: &[usize]) -> [usize; 4] {
     shape
         .try_into()
         .unwrap_or_else(|_| panic!("expected a 4-D tensor, got shape {shape:?}"))

@@ -19,6 +19,7 @@ pub mod crf;
 pub mod data;
 pub mod depth;
 pub mod fastconv;
+pub mod fused;
 pub mod loss;
 pub mod model;
 pub mod photo;

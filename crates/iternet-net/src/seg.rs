@@ -241,7 +241,15 @@ impl SegNet {
     /// are zeros), which is how the depth branch is trained on its own (stage seg-hha, as
     /// LSTM-CF trains each modality's branch before the fusion).
     pub fn forward_branches(&self, rgb: Option<Tensor<4>>, hha: Tensor<4>) -> Tensor<4> {
-        let [b, _, h, w] = hha.dims();
+        let [_, _, h, w] = hha.dims();
+        resize_bilinear(self.coarse_scores(rgb, hha), [h, w])
+    }
+
+    /// As [`SegNet::forward_branches`] before the final bilinear upsampling: class scores at
+    /// stride 8, `[B, 41, H/8, W/8]`. Training takes its loss from these with
+    /// [`crate::fused::upsampled_cross_entropy`], which upsamples inside the loss.
+    pub fn coarse_scores(&self, rgb: Option<Tensor<4>>, hha: Tensor<4>) -> Tensor<4> {
+        let [b, _, _, _] = hha.dims();
         let hha_f = self.hha_features(hha);
         let rgb_f = match rgb {
             Some(rgb) => self.rgb_features(rgb),
@@ -264,7 +272,7 @@ impl SegNet {
         for head in &self.aspp[1..] {
             scores = scores + conv_module(head, fused.clone());
         }
-        resize_bilinear(scores, [h, w])
+        scores
     }
 }
 

@@ -29,6 +29,7 @@ use serde::{Deserialize, Serialize};
 use crate::NetError;
 use crate::camera::CanonicalCamera;
 use crate::data::{Sample, augment, load_split, shuffled};
+use crate::fused::upsampled_cross_entropy;
 pub use crate::loss::{DepthLoss, masked_l1, seg_loss};
 use crate::model::IterNet;
 use crate::preset::Preset;
@@ -481,8 +482,10 @@ fn stage_loss(model: &IterNet, stage: Stage, loss: &DepthLoss, batch: Batch) -> 
             let out = model.depth.forward(rgb, colour, Some(labels));
             loss.of(out.depth, depth.clone(), mask.clone()) + loss.of(out.cascade, depth, mask)
         }
-        Stage::SegHha => seg_loss(model.seg.forward_branches(None, hha), labels),
-        Stage::SegRgb | Stage::SegFt => seg_loss(model.seg.forward(rgb, hha), labels),
+        Stage::SegHha => upsampled_cross_entropy(model.seg.coarse_scores(None, hha), labels),
+        Stage::SegRgb | Stage::SegFt => {
+            upsampled_cross_entropy(model.seg.coarse_scores(Some(rgb), hha), labels)
+        }
     }
 }
 
