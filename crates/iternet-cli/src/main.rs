@@ -18,6 +18,18 @@ mod progress;
 #[global_allocator]
 static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
+/// mimalloc's `mi_option_purge_delay` (position 15 of `mi_option_e` in the bundled v3
+/// `mimalloc.h`; libmimalloc-sys names only the stable options). Purging freed memory back to
+/// the kernel after its default delay (1 s) re-faulted and re-zeroed the training step's tensors.
+const MI_OPTION_PURGE_DELAY: libmimalloc_sys::mi_option_t = 15;
+
+/// Keeps freed memory in the process (no purging), before the first large allocation.
+fn configure_allocator() {
+    // SAFETY: called once at the start of `main`, before any other thread exists
+    // (mimalloc's option setters are not thread safe).
+    unsafe { libmimalloc_sys::mi_option_set(MI_OPTION_PURGE_DELAY, -1) };
+}
+
 /// IterNet in Rust: joint depth + semantics from sparse photos of a room, fused into one
 /// labelled 3D point cloud (Yang et al., IEEE TIP 2020).
 ///
@@ -67,6 +79,7 @@ enum Command {
 }
 
 fn main() -> std::process::ExitCode {
+    configure_allocator();
     let cli = Cli::parse();
     let default_level = match (cli.quiet, cli.verbose) {
         (true, _) => "warn",
@@ -104,5 +117,33 @@ fn run(cli: Cli) -> Result<()> {
         Command::Synth(args) => commands::synth::run(args),
         Command::Show(args) => commands::show::run(args),
         Command::Register(args) => commands::register::run(args),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    /// `MI_OPTION_PURGE_DELAY` is the option that mimalloc's environment variable
+    /// `MIMALLOC_PURGE_DELAY` sets: this test binary rerun with the variable set reads it back
+    /// through the index.
+    #[test]
+    fn the_purge_delay_option_is_the_one_we_set() {
+        let status = std::process::Command::new(std::env::current_exe().expect("test binary"))
+            .args([
+                "--ignored",
+                "--exact",
+                "tests::purge_delay_from_the_environment",
+            ])
+            .env("MIMALLOC_PURGE_DELAY", "-3")
+            .status()
+            .expect("rerun the test binary");
+        assert!(status.success(), "option 15 is not MIMALLOC_PURGE_DELAY");
+    }
+
+    #[test]
+    #[ignore = "run by the_purge_delay_option_is_the_one_we_set with MIMALLOC_PURGE_DELAY=-3"]
+    fn purge_delay_from_the_environment() {
+        // SAFETY: reading an option is a plain lookup.
+        let value = unsafe { libmimalloc_sys::mi_option_get(super::MI_OPTION_PURGE_DELAY) };
+        assert_eq!(value, -3);
     }
 }
