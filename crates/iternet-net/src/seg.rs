@@ -131,7 +131,9 @@ fn lstm_gates(lstm: &Lstm) -> Option<StackedGates> {
     })
 }
 
-/// The LSTM recurrence over `[N, T, C]` (backwards in time if `reverse`): `[N, T, H]`.
+/// The LSTM recurrence over `[N, T, C]` (backwards in time if `reverse`): `[N, T, H]`. On
+/// Flex the steps run as one fused operation ([`crate::fused::lstm_recurrence`]), else as
+/// tensor operations.
 fn run_lstm(g: &StackedGates, seq: Tensor<3>, reverse: bool) -> Tensor<3> {
     let [n, t, c] = seq.dims();
     let hd = g.d_hidden;
@@ -139,6 +141,11 @@ fn run_lstm(g: &StackedGates, seq: Tensor<3>, reverse: bool) -> Tensor<3> {
     let projected = (seq.reshape([n * t, c]).matmul(g.input.clone())
         + g.bias.clone().unsqueeze_dim(0))
     .reshape([n, t, 4 * hd]);
+    if let Some(states) =
+        crate::fused::lstm_recurrence(projected.clone(), g.hidden.clone(), reverse)
+    {
+        return states;
+    }
     let mut hidden = Tensor::<2>::zeros([n, hd], &device);
     let mut cell = Tensor::<2>::zeros([n, hd], &device);
     let mut states: Vec<Option<Tensor<2>>> = vec![None; t];
