@@ -22,7 +22,7 @@ use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor, TensorData};
 use rayon::prelude::*;
 
-use crate::fastconv::{ConvGeometry, conv2d, unfold4d};
+use crate::fastconv::{ConvGeometry, conv2d};
 
 /// Pre-computed bilateral weights of one guidance image (no gradient flows through them).
 #[derive(Debug, Clone)]
@@ -167,19 +167,9 @@ impl CrfGuidance {
         }
     }
 
-    /// `B̄(x)` for `x` of `[B, 1, H, W]`.
+    /// `B̄(x)` for `x` of `[B, 1, H, W]` ([`crate::fused::window_sum`]).
     fn bilateral(&self, x: Tensor<4>) -> Tensor<4> {
-        let [b, _, h, w] = x.dims();
-        let half = self.window / 2;
-        let geometry = ConvGeometry {
-            stride: [1, 1],
-            padding: [half * self.dilation; 2],
-            dilation: [self.dilation; 2],
-        };
-        let taps = unfold4d(x, [self.window, self.window], geometry);
-        (taps * self.weights.clone())
-            .sum_dim(1)
-            .reshape([b, 1, h, w])
+        crate::fused::window_sum(x, self.weights.clone(), self.window, self.dilation)
     }
 }
 
