@@ -27,7 +27,8 @@ use crate::fastconv::{ConvGeometry, conv2d};
 /// Pre-computed bilateral weights of one guidance image (no gradient flows through them).
 #[derive(Debug, Clone)]
 pub struct CrfGuidance {
-    /// `[B, K, H·W]`: spatial × range weight of every window tap, divided by the spatial sum.
+    /// `[B, (K−1)/2, H·W]`: spatial × range weight of the window taps before the centre,
+    /// divided by the spatial sum (the kernel is symmetric; see [`crate::fused::window_sum`]).
     weights: Tensor<3>,
     /// `B̄(1)` as `[B, 1, H, W]`.
     bilateral_norm: Tensor<4>,
@@ -93,19 +94,18 @@ impl CrfGuidance {
             .iter_mut()
             .for_each(|s| *s /= total.max(f32::MIN_POSITIVE));
 
-        // weights[b, tap, pixel] = spatial(tap) · range(pixel, pixel + offset) (0 outside).
+        // weights[b, tap, pixel] = spatial(tap) · range(pixel, pixel + offset) (0 outside), for
+        // the taps before the centre only: the kernel is symmetric (`fused::window_sum`).
         let plane = h * w;
-        let mut weights = vec![0f32; b * taps * plane];
+        let stored = taps / 2;
+        let mut weights = vec![0f32; b * stored * plane];
         let off = (-1.0f32).exp();
         weights
-            .par_chunks_mut(taps * plane)
+            .par_chunks_mut(stored * plane)
             .enumerate()
             .for_each(|(bi, out)| {
                 let img = &g[bi * c * plane..(bi + 1) * c * plane];
-                for (t, &(dx, dy)) in offsets.iter().enumerate() {
-                    if spatial[t] == 0.0 {
-                        continue;
-                    }
+                for (t, &(dx, dy)) in offsets.iter().enumerate().take(stored) {
                     let row = &mut out[t * plane..(t + 1) * plane];
                     for y in 0..h as i64 {
                         let sy = y + dy * d;
@@ -141,16 +141,30 @@ impl CrfGuidance {
                     }
                 }
             });
+        // B̄(1): each stored weight counts at its pixel and at the tap's other end.
         let mut norm = vec![0f32; b * plane];
         for bi in 0..b {
-            for t in 0..taps {
-                let src = &weights[(bi * taps + t) * plane..(bi * taps + t + 1) * plane];
-                for (n, &v) in norm[bi * plane..(bi + 1) * plane].iter_mut().zip(src) {
-                    *n += v;
+            let norm = &mut norm[bi * plane..(bi + 1) * plane];
+            for (t, &(dx, dy)) in offsets.iter().enumerate().take(stored) {
+                let src = &weights[(bi * stored + t) * plane..][..plane];
+                for y in 0..h as i64 {
+                    let sy = y + dy * d;
+                    if sy < 0 || sy >= h as i64 {
+                        continue;
+                    }
+                    for x in 0..w as i64 {
+                        let sx = x + dx * d;
+                        if sx < 0 || sx >= w as i64 {
+                            continue;
+                        }
+                        let (i, j) = ((y * w as i64 + x) as usize, (sy * w as i64 + sx) as usize);
+                        norm[i] += src[i];
+                        norm[j] += src[i];
+                    }
                 }
             }
         }
-        let weights = Tensor::<3>::from_data(TensorData::new(weights, [b, taps, plane]), &device);
+        let weights = Tensor::<3>::from_data(TensorData::new(weights, [b, stored, plane]), &device);
         let bilateral_norm = Tensor::<4>::from_data(TensorData::new(norm, [b, 1, h, w]), &device);
         let spatial_norm = spatial_filter(
             Tensor::<4>::ones([1, 1, h, w], &device),

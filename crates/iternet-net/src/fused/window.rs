@@ -12,21 +12,17 @@ use rayon::prelude::*;
 use super::{FusedOps, on_flex};
 use crate::fastconv::{dims4, flex_tensor, slice_of, values};
 
-/// `out[b, 0, p] = Σ_t weights[b, t, p] · x[b, 0, p + offset_t]` for `x` `[B, 1, H, W]` and
-/// `weights` `[B, k², H·W]`, the taps of a k×k window with dilation `dilation` in row-major
-/// order (zero outside the image): the value of `(unfold4d(x) * weights).sum_dim(1)` with
-/// `unfold4d`'s padding `(k/2)·dilation`.
+/// The message of a symmetric window: `out[p] = Σ_q w(p, q) · x[q]` over the taps `q = p + o`
+/// of a k×k window with dilation `dilation` (zero outside the image), `w(p, q) = w(q, p)`.
+/// `x` is `[B, 1, H, W]`; `weights` `[B, (k²−1)/2, H·W]` holds, for each tap `o` before the
+/// centre in row-major order, `w(p, p + o)` at `p` — the opposite tap's weight at `p` is the
+/// one stored at `p − o`, so half the taps carry the whole window (the CRF's bilateral weights,
+/// a spatial Gaussian times a range kernel, are symmetric; the centre tap is 0). The operator
+/// is symmetric, so its gradient with respect to `x` is the same window sum of the output's
+/// gradient.
 pub fn window_sum(x: Tensor<4>, weights: Tensor<3>, window: usize, dilation: usize) -> Tensor<4> {
-    let [b, _, h, w] = x.dims();
     if !on_flex(&x.device()) || x.dtype() != DType::F32 {
-        let half = window / 2;
-        let geometry = crate::fastconv::ConvGeometry {
-            stride: [1, 1],
-            padding: [half * dilation; 2],
-            dilation: [dilation; 2],
-        };
-        let taps = crate::fastconv::unfold4d(x, [window, window], geometry);
-        return (taps * weights).sum_dim(1).reshape([b, 1, h, w]);
+        return window_sum_reference(x, weights, window, dilation);
     }
     Tensor::from_dispatch(<Dispatch as FusedOps>::fused_window_sum(
         x.into_dispatch(),
@@ -34,6 +30,65 @@ pub fn window_sum(x: Tensor<4>, weights: Tensor<3>, window: usize, dilation: usi
         window,
         dilation,
     ))
+}
+
+/// [`window_sum`] as burn operations: the full k² weights from the half (the opposite tap's
+/// weight is the stored one shifted by the tap's offset), then `unfold` × weights → sum.
+pub fn window_sum_reference(
+    x: Tensor<4>,
+    weights: Tensor<3>,
+    window: usize,
+    dilation: usize,
+) -> Tensor<4> {
+    let [b, _, h, w] = x.dims();
+    let d = WindowDims {
+        b,
+        h,
+        w,
+        k: window,
+        d: dilation,
+    };
+    let half: Vec<f32> = weights
+        .clone()
+        .into_data()
+        .convert::<f32>()
+        .try_to_vec::<f32>()
+        .expect("f32 weights");
+    let full = full_weights(&half, d);
+    let full = Tensor::<3>::from_data(
+        burn::tensor::TensorData::new(full, [b, window * window, h * w]),
+        &weights.device(),
+    );
+    let geometry = crate::fastconv::ConvGeometry {
+        stride: [1, 1],
+        padding: [(window / 2) * dilation; 2],
+        dilation: [dilation; 2],
+    };
+    let taps = crate::fastconv::unfold4d(x, [window, window], geometry);
+    (taps * full).sum_dim(1).reshape([b, 1, h, w])
+}
+
+/// All k² taps' weights `[B, k², H·W]` of a symmetric window from the half `[B, (k²−1)/2, H·W]`.
+fn full_weights(half: &[f32], d: WindowDims) -> Vec<f32> {
+    let (plane, k2) = (d.h * d.w, d.k * d.k);
+    let taps = d.taps();
+    let nh = d.half_taps();
+    let mut full = vec![0f32; d.b * k2 * plane];
+    for b in 0..d.b {
+        for (t, &(dy, dx, [y0, y1, x0, x1])) in taps[..nh].iter().enumerate() {
+            let src = &half[(b * nh + t) * plane..][..plane];
+            let opposite = k2 - 1 - t;
+            for y in y0..y1 {
+                for x in x0..x1 {
+                    let p = y * d.w + x;
+                    let q = ((y as isize + dy) as usize) * d.w + (x as isize + dx) as usize;
+                    full[(b * k2 + t) * plane + p] = src[p];
+                    full[(b * k2 + opposite) * plane + q] = src[p];
+                }
+            }
+        }
+    }
+    full
 }
 
 /// Sizes of a window sum: images, rows, columns, window taps per side, dilation.
@@ -47,8 +102,8 @@ pub(super) struct WindowDims {
 }
 
 impl WindowDims {
-    /// Per tap: the row and column offset, and the output rows / columns `[lo, hi)` whose
-    /// source pixel is inside the image.
+    /// Per tap, in row-major order: the row and column offset, and the output rows / columns
+    /// `[lo, hi)` whose source pixel is inside the image.
     fn taps(&self) -> Vec<(isize, isize, [usize; 4])> {
         let half = (self.k / 2) as isize;
         let d = self.d as isize;
@@ -68,30 +123,39 @@ impl WindowDims {
         }
         out
     }
+
+    /// The stored taps: those before the centre.
+    fn half_taps(&self) -> usize {
+        (self.k * self.k) / 2
+    }
 }
 
+/// `out = W x` for the symmetric window `W` of [`window_sum`] (also its gradient: `Wᵀ = W`).
 pub(super) fn window_sum_forward(x: &[f32], weights: &[f32], d: WindowDims) -> Vec<f32> {
     let plane = d.h * d.w;
     let taps = d.taps();
+    let nh = d.half_taps();
     let mut out = vec![0f32; d.b * plane];
     if out.is_empty() {
         return out;
     }
     out.par_chunks_mut(plane).enumerate().for_each(|(b, o)| {
         let img = &x[b * plane..(b + 1) * plane];
-        for (t, &(dy, dx, [y0, y1, x0, x1])) in taps.iter().enumerate() {
-            let wt = &weights[(b * taps.len() + t) * plane..][..plane];
+        for (t, &(dy, dx, [y0, y1, x0, x1])) in taps[..nh].iter().enumerate() {
+            let wt = &weights[(b * nh + t) * plane..][..plane];
+            let n = x1 - x0;
             for y in y0..y1 {
-                let sy = (y as isize + dy) as usize;
-                let src = &img[sy * d.w..(sy + 1) * d.w];
-                let row = y * d.w;
-                let sx0 = (x0 as isize + dx) as usize;
-                for ((o, &wv), &v) in o[row + x0..row + x1]
-                    .iter_mut()
-                    .zip(&wt[row + x0..row + x1])
-                    .zip(&src[sx0..sx0 + (x1 - x0)])
-                {
-                    *o += wv * v;
+                let (p, q) = (
+                    y * d.w + x0,
+                    ((y as isize + dy) as usize) * d.w + (x0 as isize + dx) as usize,
+                );
+                let wr = &wt[p..p + n];
+                // out[p] += w(p, p+o)·x[p+o] ; out[p+o] += w(p, p+o)·x[p]
+                for ((v, &wv), &s) in o[p..p + n].iter_mut().zip(wr).zip(&img[q..q + n]) {
+                    *v += wv * s;
+                }
+                for ((v, &wv), &s) in o[q..q + n].iter_mut().zip(wr).zip(&img[p..p + n]) {
+                    *v += wv * s;
                 }
             }
         }
@@ -99,69 +163,43 @@ pub(super) fn window_sum_forward(x: &[f32], weights: &[f32], d: WindowDims) -> V
     out
 }
 
-/// Gradients of the window sum: of `x` (`dx[p + offset_t] += w[t, p] · g[p]`) and, when asked,
-/// of the weights (`dw[t, p] = g[p] · x[p + offset_t]`).
-fn window_sum_backward(
-    x: &[f32],
-    weights: &[f32],
-    grad: &[f32],
-    d: WindowDims,
-    want_weights: bool,
-) -> (Vec<f32>, Vec<f32>) {
+/// The gradient of the stored weights: `dw[t, p] = g[p]·x[p+o] + g[p+o]·x[p]`.
+fn window_sum_weight_grad(x: &[f32], grad: &[f32], d: WindowDims) -> Vec<f32> {
     let plane = d.h * d.w;
     let taps = d.taps();
-    let k2 = taps.len();
-    let mut dx = vec![0f32; d.b * plane];
-    let mut dw = vec![0f32; if want_weights { weights.len() } else { 0 }];
-    if dx.is_empty() {
-        return (dx, dw);
+    let nh = d.half_taps();
+    let mut dw = vec![0f32; d.b * nh * plane];
+    if dw.is_empty() {
+        return dw;
     }
-    let dw_chunks: Vec<Option<&mut [f32]>> = if want_weights {
-        dw.chunks_mut(k2 * plane).map(Some).collect()
-    } else {
-        (0..d.b).map(|_| None).collect()
-    };
-    dx.par_chunks_mut(plane)
-        .zip(dw_chunks)
+    dw.par_chunks_mut(nh * plane)
         .enumerate()
-        .for_each(|(b, (dxi, mut dwi))| {
-            let img = &x[b * plane..(b + 1) * plane];
-            let g = &grad[b * plane..(b + 1) * plane];
-            for (t, &(dy, dx_off, [y0, y1, x0, x1])) in taps.iter().enumerate() {
-                let wt = &weights[(b * k2 + t) * plane..][..plane];
+        .for_each(|(b, dwb)| {
+            let (img, g) = (
+                &x[b * plane..(b + 1) * plane],
+                &grad[b * plane..(b + 1) * plane],
+            );
+            for (t, &(dy, dx, [y0, y1, x0, x1])) in taps[..nh].iter().enumerate() {
+                let n = x1 - x0;
                 for y in y0..y1 {
-                    let sy = (y as isize + dy) as usize;
-                    let row = y * d.w;
-                    let sx0 = (x0 as isize + dx_off) as usize;
-                    let n = x1 - x0;
-                    for ((o, &wv), &gv) in dxi[sy * d.w + sx0..][..n]
-                        .iter_mut()
-                        .zip(&wt[row + x0..row + x1])
-                        .zip(&g[row + x0..row + x1])
-                    {
-                        *o += wv * gv;
-                    }
-                    if let Some(dwi) = dwi.as_deref_mut() {
-                        let dst = &mut dwi[t * plane + row + x0..][..n];
-                        for ((o, &gv), &v) in dst
-                            .iter_mut()
-                            .zip(&g[row + x0..row + x1])
-                            .zip(&img[sy * d.w + sx0..][..n])
-                        {
-                            *o = gv * v;
-                        }
+                    let (p, q) = (
+                        y * d.w + x0,
+                        ((y as isize + dy) as usize) * d.w + (x0 as isize + dx) as usize,
+                    );
+                    for (i, o) in dwb[t * plane + p..][..n].iter_mut().enumerate() {
+                        *o = g[p + i] * img[q + i] + g[q + i] * img[p + i];
                     }
                 }
             }
         });
-    (dx, dw)
+    dw
 }
 
 pub(super) fn window_dims(x: &[usize], weights: &[usize], k: usize, d: usize) -> WindowDims {
     let [b, c, h, w] = dims4(x);
     assert!(
-        c == 1 && weights == [b, k * k, h * w],
-        "window sum: input {x:?} and weights {weights:?} for a {k}×{k} window"
+        k % 2 == 1 && c == 1 && weights == [b, (k * k) / 2, h * w],
+        "window sum: input {x:?} and weights {weights:?} for a symmetric {k}×{k} window"
     );
     WindowDims { b, h, w, k, d }
 }
@@ -178,18 +216,16 @@ impl Backward<Flex, 2> for WindowSumBackward {
         let (x, wt, d) = ops.state;
         let (grad, _) = values(&grad);
         let [px, pw] = ops.parents;
-        let (dx, dw) = window_sum_backward(
-            slice_of(&x),
-            slice_of(&wt),
-            slice_of(&grad),
-            d,
-            pw.is_some(),
-        );
         if let Some(node) = px {
+            let dx = window_sum_forward(slice_of(&grad), slice_of(&wt), d);
             grads.register::<Flex>(node.id, flex_tensor(dx, vec![d.b, 1, d.h, d.w]));
         }
         if let Some(node) = pw {
-            grads.register::<Flex>(node.id, flex_tensor(dw, vec![d.b, d.k * d.k, d.h * d.w]));
+            let dw = window_sum_weight_grad(slice_of(&x), slice_of(&grad), d);
+            grads.register::<Flex>(
+                node.id,
+                flex_tensor(dw, vec![d.b, d.half_taps(), d.h * d.w]),
+            );
         }
     }
 }
@@ -200,44 +236,84 @@ mod tests {
     use super::*;
     use burn::tensor::{Device, Distribution};
 
-    /// The window sum equals unfold × weights → sum (values and both gradients), with a
-    /// dilation that puts taps outside the image.
+    /// The symmetric window sum equals unfold × the full weights → sum (values and both
+    /// gradients), with a dilation that puts taps outside the image; the full weights from the
+    /// half are symmetric (w(p, q) = w(q, p)).
     #[test]
     fn window_sum_matches_unfold() {
         let device = Device::flex().autodiff();
-        for (shape, k, d) in [([2, 1, 9, 11], 5, 2), ([1, 1, 4, 3], 3, 3)] {
+        for (shape, k, d) in [
+            ([2, 1, 9, 11], 5, 2),
+            ([1, 1, 4, 3], 3, 3),
+            ([1, 1, 6, 7], 3, 1),
+        ] {
             let [b, _, h, w] = shape;
+            let nh = (k * k) / 2;
             let x = Tensor::<4>::random(shape, Distribution::Normal(0.0, 1.0), &device);
-            let wt =
-                Tensor::<3>::random([b, k * k, h * w], Distribution::Uniform(0.0, 1.0), &device);
+            let wt = Tensor::<3>::random([b, nh, h * w], Distribution::Uniform(0.0, 1.0), &device);
             let (xa, wa) = (x.clone().require_grad(), wt.clone().require_grad());
-            let (xb, wb) = (x.require_grad(), wt.require_grad());
             let ours = window_sum(xa.clone(), wa.clone(), k, d);
-            let half = k / 2;
-            let geometry = crate::fastconv::ConvGeometry {
-                stride: [1, 1],
-                padding: [half * d; 2],
-                dilation: [d; 2],
-            };
-            let theirs = (crate::fastconv::unfold4d(xb.clone(), [k, k], geometry) * wb.clone())
-                .sum_dim(1)
-                .reshape([b, 1, h, w]);
+            // the reference: full weights (constant), unfold, sum
+            let dims = WindowDims { b, h, w, k, d };
+            let half: Vec<f32> = wt.clone().into_data().try_to_vec().unwrap();
+            let full = full_weights(&half, dims);
+            let offsets = dims.taps();
+            for t in 0..k * k {
+                let (dy, dx, [y0, y1, x0, x1]) = offsets[t];
+                for y in y0..y1 {
+                    for xx in x0..x1 {
+                        let p = y * w + xx;
+                        let q = ((y as isize + dy) as usize) * w + (xx as isize + dx) as usize;
+                        let back = k * k - 1 - t;
+                        assert_eq!(full[t * h * w + p], full[back * h * w + q], "symmetric");
+                    }
+                }
+            }
+            let xb = x.require_grad();
+            let reference = window_sum_reference(xb.clone(), wt, k, d);
             assert!(
-                max_abs_diff(ours.clone(), theirs.clone()) < 1e-5,
+                max_abs_diff(ours.clone(), reference.clone()) < 1e-5,
                 "values differ"
             );
             let g = Tensor::<4>::random(shape, Distribution::Normal(0.0, 1.0), &device);
             let ga = (ours * g.clone()).sum().backward();
-            let gb = (theirs * g).sum().backward();
+            let gb = (reference * g.clone()).sum().backward();
             assert!(
                 max_abs_diff(xa.grad(&ga).unwrap(), xb.grad(&gb).unwrap()) < 1e-5,
                 "dx"
             );
-            let dw: f32 = (wa.grad(&ga).unwrap() - wb.grad(&gb).unwrap())
-                .abs()
-                .max()
-                .into_scalar();
-            assert!(dw < 1e-5, "dw differs by {dw}");
+            // dw against a finite difference of one stored weight per tap
+            let dw = wa.grad(&ga).unwrap().into_data().try_to_vec::<f32>().unwrap();
+            for t in 0..nh {
+                let p = (t * 7 + 3) % (h * w);
+                let eps = 1e-2;
+                let mut bumped = half.clone();
+                bumped[t * h * w + p] += eps;
+                let bumped = Tensor::<3>::from_data(
+                    burn::tensor::TensorData::new(bumped, [b, nh, h * w]),
+                    &device,
+                );
+                let f = |wts: Tensor<3>| -> f32 {
+                    (window_sum(x_plain(&xa), wts, k, d) * g.clone())
+                        .sum()
+                        .into_scalar()
+                };
+                let numeric = (f(bumped)
+                    - f(Tensor::from_data(
+                        burn::tensor::TensorData::new(half.clone(), [b, nh, h * w]),
+                        &device,
+                    )))
+                    / eps;
+                assert!(
+                    (numeric - dw[t * h * w + p]).abs() < 1e-2,
+                    "dw tap {t}: {numeric} vs {}",
+                    dw[t * h * w + p]
+                );
+            }
         }
+    }
+
+    fn x_plain(x: &Tensor<4>) -> Tensor<4> {
+        x.clone().detach()
     }
 }
