@@ -283,7 +283,12 @@ mod tests {
                 "dx"
             );
             // dw against a finite difference of one stored weight per tap
-            let dw = wa.grad(&ga).unwrap().into_data().try_to_vec::<f32>().unwrap();
+            let dw = wa
+                .grad(&ga)
+                .unwrap()
+                .into_data()
+                .try_to_vec::<f32>()
+                .unwrap();
             for t in 0..nh {
                 let p = (t * 7 + 3) % (h * w);
                 let eps = 1e-2;
@@ -294,7 +299,7 @@ mod tests {
                     &device,
                 );
                 let f = |wts: Tensor<3>| -> f32 {
-                    (window_sum(x_plain(&xa), wts, k, d) * g.clone())
+                    (window_sum(xa.clone().detach(), wts, k, d) * g.clone())
                         .sum()
                         .into_scalar()
                 };
@@ -311,9 +316,5 @@ mod tests {
                 );
             }
         }
-    }
-
-    fn x_plain(x: &Tensor<4>) -> Tensor<4> {
-        x.clone().detach()
     }
 }
