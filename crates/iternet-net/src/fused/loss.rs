@@ -9,7 +9,7 @@ use burn::backend::flex::FlexTensor;
 use burn::tensor::{DType, Int, Tensor, TensorData};
 use rayon::prelude::*;
 
-use super::math::exp_nonpositive;
+use super::math::{exp_nonpositive, vectorised};
 use super::{FusedOps, on_flex};
 use crate::blocks::resize_bilinear;
 use crate::fastconv::{dims4, flex_tensor, slice_of, values};
@@ -72,9 +72,20 @@ fn taps(n: usize, m: usize) -> Vec<Tap> {
         .collect()
 }
 
+fn image_cross_entropy(
+    scores: &[f32],
+    labels: &[u8],
+    dims: [usize; 3],
+    size: [usize; 2],
+    want_grad: bool,
+) -> (f64, usize, Vec<f32>) {
+    vectorised(|| image_cross_entropy_generic(scores, labels, dims, size, want_grad))
+}
+
 /// Per image: the summed negative log-likelihood, the number of labelled pixels, and (when
 /// asked) the gradient of the *sum* with respect to the image's low-resolution scores.
-fn image_cross_entropy(
+#[inline(always)]
+fn image_cross_entropy_generic(
     scores: &[f32],
     labels: &[u8],
     dims: [usize; 3],
@@ -342,6 +353,29 @@ mod tests {
         assert_eq!(loss.clone().into_scalar::<f32>(), 0.0);
         let g = scores.grad(&loss.backward()).expect("grad");
         assert_eq!(g.abs().sum().into_scalar::<f32>(), 0.0);
+    }
+
+    /// The kernel compiled for AVX2 + FMA (where the CPU has them) gives the baseline build's
+    /// values bit for bit: no reassociation, no contraction into FMAs.
+    #[test]
+    fn the_vectorised_kernel_equals_the_baseline_one() {
+        let (c, h, w, size) = (41, 12, 16, [96, 128]);
+        let scores: Vec<f32> = (0..c * h * w)
+            .map(|i| ((i as u32).wrapping_mul(2_654_435_761) % 2000) as f32 / 250.0 - 4.0)
+            .collect();
+        let labels: Vec<u8> = (0..size[0] * size[1])
+            .map(|i| ((i as u32).wrapping_mul(40_503) % 41) as u8)
+            .collect();
+        let ours = image_cross_entropy(&scores, &labels, [c, h, w], size, true);
+        let baseline = image_cross_entropy_generic(&scores, &labels, [c, h, w], size, true);
+        assert_eq!(ours.0.to_bits(), baseline.0.to_bits());
+        assert_eq!(ours.1, baseline.1);
+        assert!(
+            ours.2
+                .iter()
+                .zip(&baseline.2)
+                .all(|(a, b)| a.to_bits() == b.to_bits())
+        );
     }
 
     #[test]

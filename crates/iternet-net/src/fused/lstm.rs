@@ -9,7 +9,7 @@ use burn::backend::flex::FlexTensor;
 use burn::tensor::{DType, Tensor};
 use rayon::prelude::*;
 
-use super::math::{sigmoid, tanh};
+use super::math::{sigmoid, tanh, vectorised};
 use super::{FusedOps, on_flex};
 use crate::fastconv::{flex_tensor, slice_of, values};
 
@@ -87,34 +87,36 @@ fn lstm_forward(projected: &[f32], wh: &[f32], d: LstmDims, reverse: bool) -> Ls
         .zip(out.cells.par_chunks_mut(t * h))
         .zip(projected.par_chunks(t * g4))
         .for_each(|(((hs, gs), cs), proj)| {
-            let mut hidden = vec![0f32; h];
-            let mut cell = vec![0f32; h];
-            let mut z = vec![0f32; g4];
-            for &step in &order {
-                z.copy_from_slice(&proj[step * g4..(step + 1) * g4]);
-                for (&hk, row) in hidden.iter().zip(wh.chunks_exact(g4)) {
-                    for (zj, &w) in z.iter_mut().zip(row) {
-                        *zj += hk * w;
+            vectorised(|| {
+                let mut hidden = vec![0f32; h];
+                let mut cell = vec![0f32; h];
+                let mut z = vec![0f32; g4];
+                for &step in &order {
+                    z.copy_from_slice(&proj[step * g4..(step + 1) * g4]);
+                    for (&hk, row) in hidden.iter().zip(wh.chunks_exact(g4)) {
+                        for (zj, &w) in z.iter_mut().zip(row) {
+                            *zj += hk * w;
+                        }
                     }
+                    let gate = &mut gs[step * g4..(step + 1) * g4];
+                    let (sig, cand) = gate.split_at_mut(3 * h);
+                    for (a, &v) in sig.iter_mut().zip(&z[..3 * h]) {
+                        *a = sigmoid(v);
+                    }
+                    for (a, &v) in cand.iter_mut().zip(&z[3 * h..]) {
+                        *a = tanh(v);
+                    }
+                    let (i, rest) = gate.split_at(h);
+                    let (f, rest) = rest.split_at(h);
+                    let (o, g) = rest.split_at(h);
+                    for k in 0..h {
+                        cell[k] = f[k] * cell[k] + i[k] * g[k];
+                        hidden[k] = o[k] * tanh(cell[k]);
+                    }
+                    cs[step * h..(step + 1) * h].copy_from_slice(&cell);
+                    hs[step * h..(step + 1) * h].copy_from_slice(&hidden);
                 }
-                let gate = &mut gs[step * g4..(step + 1) * g4];
-                let (sig, cand) = gate.split_at_mut(3 * h);
-                for (a, &v) in sig.iter_mut().zip(&z[..3 * h]) {
-                    *a = sigmoid(v);
-                }
-                for (a, &v) in cand.iter_mut().zip(&z[3 * h..]) {
-                    *a = tanh(v);
-                }
-                let (i, rest) = gate.split_at(h);
-                let (f, rest) = rest.split_at(h);
-                let (o, g) = rest.split_at(h);
-                for k in 0..h {
-                    cell[k] = f[k] * cell[k] + i[k] * g[k];
-                    hidden[k] = o[k] * tanh(cell[k]);
-                }
-                cs[step * h..(step + 1) * h].copy_from_slice(&cell);
-                hs[step * h..(step + 1) * h].copy_from_slice(&hidden);
-            }
+            })
         });
     out
 }
@@ -140,58 +142,61 @@ fn lstm_backward(
         .enumerate()
         .fold(
             || vec![0f32; h * g4],
-            |mut d_wh, (s, dp)| {
-                let (hs, cs) = (
-                    &fwd.hidden[s * t * h..][..t * h],
-                    &fwd.cells[s * t * h..][..t * h],
-                );
-                let gs = &fwd.gates[s * t * g4..][..t * g4];
-                let dh_out = &d_hidden[s * t * h..][..t * h];
-                let mut dh_next = vec![0f32; h];
-                let mut dc_next = vec![0f32; h];
-                for (pos, &step) in order.iter().enumerate().rev() {
-                    let prev = pos.checked_sub(1).map(|p| order[p]);
-                    let gate = &gs[step * g4..(step + 1) * g4];
-                    let (i, f, o, g) = (
-                        &gate[..h],
-                        &gate[h..2 * h],
-                        &gate[2 * h..3 * h],
-                        &gate[3 * h..],
+            |d_wh, (s, dp)| {
+                vectorised(|| {
+                    let mut d_wh = d_wh;
+                    let (hs, cs) = (
+                        &fwd.hidden[s * t * h..][..t * h],
+                        &fwd.cells[s * t * h..][..t * h],
                     );
-                    let dz = &mut dp[step * g4..(step + 1) * g4];
-                    for k in 0..h {
-                        let dh = dh_out[step * h + k] + dh_next[k];
-                        let c = cs[step * h + k];
-                        let c_prev = prev.map_or(0.0, |p| cs[p * h + k]);
-                        let tc = tanh(c);
-                        let dc = dc_next[k] + dh * o[k] * (1.0 - tc * tc);
-                        dz[k] = dc * g[k] * i[k] * (1.0 - i[k]);
-                        dz[h + k] = dc * c_prev * f[k] * (1.0 - f[k]);
-                        dz[2 * h + k] = dh * tc * o[k] * (1.0 - o[k]);
-                        dz[3 * h + k] = dc * i[k] * (1.0 - g[k] * g[k]);
-                        dc_next[k] = dc * f[k];
-                    }
-                    // dW_h += h_prevᵀ·dz ; dh_prev = dz·W_hᵀ
-                    if let Some(p) = prev {
+                    let gs = &fwd.gates[s * t * g4..][..t * g4];
+                    let dh_out = &d_hidden[s * t * h..][..t * h];
+                    let mut dh_next = vec![0f32; h];
+                    let mut dc_next = vec![0f32; h];
+                    for (pos, &step) in order.iter().enumerate().rev() {
+                        let prev = pos.checked_sub(1).map(|p| order[p]);
+                        let gate = &gs[step * g4..(step + 1) * g4];
+                        let (i, f, o, g) = (
+                            &gate[..h],
+                            &gate[h..2 * h],
+                            &gate[2 * h..3 * h],
+                            &gate[3 * h..],
+                        );
+                        let dz = &mut dp[step * g4..(step + 1) * g4];
                         for k in 0..h {
-                            let hk = hs[p * h + k];
-                            let row = &wh[k * g4..(k + 1) * g4];
-                            let mut acc = 0f32;
-                            for ((dw, &w), &z) in d_wh[k * g4..(k + 1) * g4]
-                                .iter_mut()
-                                .zip(row)
-                                .zip(dz.iter())
-                            {
-                                *dw += hk * z;
-                                acc += w * z;
-                            }
-                            dh_next[k] = acc;
+                            let dh = dh_out[step * h + k] + dh_next[k];
+                            let c = cs[step * h + k];
+                            let c_prev = prev.map_or(0.0, |p| cs[p * h + k]);
+                            let tc = tanh(c);
+                            let dc = dc_next[k] + dh * o[k] * (1.0 - tc * tc);
+                            dz[k] = dc * g[k] * i[k] * (1.0 - i[k]);
+                            dz[h + k] = dc * c_prev * f[k] * (1.0 - f[k]);
+                            dz[2 * h + k] = dh * tc * o[k] * (1.0 - o[k]);
+                            dz[3 * h + k] = dc * i[k] * (1.0 - g[k] * g[k]);
+                            dc_next[k] = dc * f[k];
                         }
-                    } else {
-                        dh_next.fill(0.0);
+                        // dW_h += h_prevᵀ·dz ; dh_prev = dz·W_hᵀ
+                        if let Some(p) = prev {
+                            for k in 0..h {
+                                let hk = hs[p * h + k];
+                                let row = &wh[k * g4..(k + 1) * g4];
+                                let mut acc = 0f32;
+                                for ((dw, &w), &z) in d_wh[k * g4..(k + 1) * g4]
+                                    .iter_mut()
+                                    .zip(row)
+                                    .zip(dz.iter())
+                                {
+                                    *dw += hk * z;
+                                    acc += w * z;
+                                }
+                                dh_next[k] = acc;
+                            }
+                        } else {
+                            dh_next.fill(0.0);
+                        }
                     }
-                }
-                d_wh
+                    d_wh
+                })
             },
         )
         .reduce(

@@ -1,4 +1,23 @@
-//! Vectorisable `exp`, `σ` and `tanh` for the fused kernels.
+//! Vectorisable `exp`, `σ` and `tanh` for the fused kernels, and [`vectorised`], which runs a
+//! kernel compiled for AVX2 + FMA where the CPU has them.
+
+/// Runs `kernel` compiled for AVX2 + FMA when the CPU has them, else as the build targets it
+/// (baseline x86-64: SSE2, whose loops vectorise 4 wide instead of 8). `kernel` is inlined into a
+/// function with those target features, so its loops (and the `#[inline(always)]` helpers it
+/// calls) are compiled for them.
+#[inline(always)]
+pub(super) fn vectorised<R>(kernel: impl FnOnce() -> R) -> R {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+        #[target_feature(enable = "avx2,fma")]
+        fn with_avx2<R>(kernel: impl FnOnce() -> R) -> R {
+            kernel()
+        }
+        // SAFETY: the CPU has AVX2 and FMA (checked above).
+        return unsafe { with_avx2(kernel) };
+    }
+    kernel()
+}
 
 /// `eˣ` for `x ≤ 0` (the log-softmax's shifted scores), to a few ulp: `x = n·ln 2 + r` with
 /// |r| ≤ ½ ln 2 (Cody–Waite, ln 2 in two parts), `eʳ` as its degree-7 Taylor polynomial, `2ⁿ`

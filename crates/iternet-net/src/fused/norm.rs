@@ -9,6 +9,7 @@ use burn::backend::flex::FlexTensor;
 use burn::tensor::{DType, Tensor};
 use rayon::prelude::*;
 
+use super::math::vectorised;
 use super::{FusedOps, on_flex};
 use crate::fastconv::{dims4, flex_tensor, slice_of, values};
 
@@ -48,20 +49,22 @@ fn channel_stats(x: &[f32], [b, c, n]: [usize; 3]) -> (Vec<f32>, Vec<f32>) {
     (0..c)
         .into_par_iter()
         .map(|ch| {
-            let planes = (0..b).map(|i| &x[(i * c + ch) * n..][..n]);
-            let count = (b * n) as f64;
-            let mean = planes
-                .clone()
-                .flat_map(|p| p.iter())
-                .map(|&v| v as f64)
-                .sum::<f64>()
-                / count;
-            let var = planes
-                .flat_map(|p| p.iter())
-                .map(|&v| (v as f64 - mean) * (v as f64 - mean))
-                .sum::<f64>()
-                / count;
-            (mean as f32, var as f32)
+            vectorised(|| {
+                let planes = (0..b).map(|i| &x[(i * c + ch) * n..][..n]);
+                let count = (b * n) as f64;
+                let mean = planes
+                    .clone()
+                    .flat_map(|p| p.iter())
+                    .map(|&v| v as f64)
+                    .sum::<f64>()
+                    / count;
+                let var = planes
+                    .flat_map(|p| p.iter())
+                    .map(|&v| (v as f64 - mean) * (v as f64 - mean))
+                    .sum::<f64>()
+                    / count;
+                (mean as f32, var as f32)
+            })
         })
         .unzip()
 }
@@ -84,12 +87,14 @@ fn bn_relu_forward(
         .zip(x.par_chunks(n))
         .enumerate()
         .for_each(|(p, (out, src))| {
-            let ch = p % c;
-            let scale = gamma[ch] * inv_std[ch];
-            let shift = beta[ch] - mean[ch] * scale;
-            for (o, &v) in out.iter_mut().zip(src) {
-                *o = (v * scale + shift).max(0.0);
-            }
+            vectorised(|| {
+                let ch = p % c;
+                let scale = gamma[ch] * inv_std[ch];
+                let shift = beta[ch] - mean[ch] * scale;
+                for (o, &v) in out.iter_mut().zip(src) {
+                    *o = (v * scale + shift).max(0.0);
+                }
+            })
         });
     y
 }
@@ -112,36 +117,40 @@ fn bn_relu_backward(
     let (sum_g, sum_gx): (Vec<f64>, Vec<f64>) = (0..c)
         .into_par_iter()
         .map(|ch| {
-            let (mut sg, mut sgx) = (0f64, 0f64);
-            for i in 0..b {
-                let at = (i * c + ch) * n;
-                let (xs, ys, ds) = (&x[at..at + n], &y[at..at + n], &dy[at..at + n]);
-                let (mut pg, mut pgx) = (0f32, 0f32);
-                for ((&xv, &yv), &dv) in xs.iter().zip(ys).zip(ds) {
-                    let g = if yv > 0.0 { dv } else { 0.0 };
-                    pg += g;
-                    pgx += g * (xv - mean[ch]);
+            vectorised(|| {
+                let (mut sg, mut sgx) = (0f64, 0f64);
+                for i in 0..b {
+                    let at = (i * c + ch) * n;
+                    let (xs, ys, ds) = (&x[at..at + n], &y[at..at + n], &dy[at..at + n]);
+                    let (mut pg, mut pgx) = (0f32, 0f32);
+                    for ((&xv, &yv), &dv) in xs.iter().zip(ys).zip(ds) {
+                        let g = if yv > 0.0 { dv } else { 0.0 };
+                        pg += g;
+                        pgx += g * (xv - mean[ch]);
+                    }
+                    sg += pg as f64;
+                    sgx += pgx as f64 * inv_std[ch] as f64;
                 }
-                sg += pg as f64;
-                sgx += pgx as f64 * inv_std[ch] as f64;
-            }
-            (sg, sgx)
+                (sg, sgx)
+            })
         })
         .unzip();
     let mut dx = vec![0f32; x.len()];
     if !dx.is_empty() {
         dx.par_chunks_mut(n).enumerate().for_each(|(p, out)| {
-            let ch = p % c;
-            let at = p * n;
-            let (xs, ys, ds) = (&x[at..at + n], &y[at..at + n], &dy[at..at + n]);
-            let k = gamma[ch] * inv_std[ch];
-            let mean_g = (sum_g[ch] / count) as f32;
-            let mean_gx = (sum_gx[ch] / count) as f32;
-            for (((o, &xv), &yv), &dv) in out.iter_mut().zip(xs).zip(ys).zip(ds) {
-                let g = if yv > 0.0 { dv } else { 0.0 };
-                let xhat = (xv - mean[ch]) * inv_std[ch];
-                *o = k * (g - mean_g - xhat * mean_gx);
-            }
+            vectorised(|| {
+                let ch = p % c;
+                let at = p * n;
+                let (xs, ys, ds) = (&x[at..at + n], &y[at..at + n], &dy[at..at + n]);
+                let k = gamma[ch] * inv_std[ch];
+                let mean_g = (sum_g[ch] / count) as f32;
+                let mean_gx = (sum_gx[ch] / count) as f32;
+                for (((o, &xv), &yv), &dv) in out.iter_mut().zip(xs).zip(ys).zip(ds) {
+                    let g = if yv > 0.0 { dv } else { 0.0 };
+                    let xhat = (xv - mean[ch]) * inv_std[ch];
+                    *o = k * (g - mean_g - xhat * mean_gx);
+                }
+            })
         });
     }
     let dgamma = sum_gx.iter().map(|&v| v as f32).collect();
