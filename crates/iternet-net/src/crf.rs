@@ -99,11 +99,14 @@ impl CrfGuidance {
         let plane = h * w;
         let stored = taps / 2;
         let mut weights = vec![0f32; b * stored * plane];
+        // B̄(1): each stored weight counts at its pixel and at the tap's other end.
+        let mut norm = vec![0f32; b * plane];
         let off = (-1.0f32).exp();
         weights
             .par_chunks_mut(stored * plane)
+            .zip(norm.par_chunks_mut(plane))
             .enumerate()
-            .for_each(|(bi, out)| {
+            .for_each(|(bi, (out, norm))| {
                 let img = &g[bi * c * plane..(bi + 1) * c * plane];
                 for (t, &(dx, dy)) in offsets.iter().enumerate().take(stored) {
                     let row = &mut out[t * plane..(t + 1) * plane];
@@ -136,34 +139,14 @@ impl CrfGuidance {
                                     }
                                 }
                             };
-                            row[i] = spatial[t] * range;
+                            let weight = spatial[t] * range;
+                            row[i] = weight;
+                            norm[i] += weight;
+                            norm[j] += weight;
                         }
                     }
                 }
             });
-        // B̄(1): each stored weight counts at its pixel and at the tap's other end.
-        let mut norm = vec![0f32; b * plane];
-        for bi in 0..b {
-            let norm = &mut norm[bi * plane..(bi + 1) * plane];
-            for (t, &(dx, dy)) in offsets.iter().enumerate().take(stored) {
-                let src = &weights[(bi * stored + t) * plane..][..plane];
-                for y in 0..h as i64 {
-                    let sy = y + dy * d;
-                    if sy < 0 || sy >= h as i64 {
-                        continue;
-                    }
-                    for x in 0..w as i64 {
-                        let sx = x + dx * d;
-                        if sx < 0 || sx >= w as i64 {
-                            continue;
-                        }
-                        let (i, j) = ((y * w as i64 + x) as usize, (sy * w as i64 + sx) as usize);
-                        norm[i] += src[i];
-                        norm[j] += src[i];
-                    }
-                }
-            }
-        }
         let weights = Tensor::<3>::from_data(TensorData::new(weights, [b, stored, plane]), &device);
         let bilateral_norm = Tensor::<4>::from_data(TensorData::new(norm, [b, 1, h, w]), &device);
         let spatial_norm = spatial_filter(

@@ -94,8 +94,9 @@ pub trait Im2colOps: Backend {
     ) -> FloatTensor<Self>;
 }
 
-/// Whether `device` computes on Flex (with or without autodiff), where these kernels apply.
-fn on_flex(device: &Device) -> bool {
+/// Whether `device` computes on Flex (with or without autodiff), where these kernels (and those
+/// of [`crate::fused`]) apply.
+pub(crate) fn on_flex(device: &Device) -> bool {
     let flex = Device::flex();
     *device == flex || *device == flex.autodiff()
 }

@@ -147,6 +147,14 @@ impl PairReport {
         }
     }
 
+    /// Appends `; note` to the reason the pair was refused, if it has one.
+    fn append_reason(&mut self, note: &str) {
+        if let Some(r) = &mut self.reason {
+            r.push_str("; ");
+            r.push_str(note);
+        }
+    }
+
     /// Records what the pair's epipolar check found.
     fn record_epipolar(&mut self, epipolar: &EpipolarCheck) {
         self.essential_inliers = epipolar.essential_inliers;
@@ -631,11 +639,9 @@ pub fn add_structure(
     g.report.record_epipolar(epipolar);
     match (found, veto) {
         (Some(_), Some(d)) => {
-            if let Some(r) = &mut g.report.reason {
-                r.push_str(&format!(
-                    "; the Manhattan candidate's rotation and the essential matrix's disagree by {d:.1}°"
-                ));
-            }
+            g.report.append_reason(&format!(
+                "the Manhattan candidate's rotation and the essential matrix's disagree by {d:.1}°"
+            ));
         }
         (Some(p), None) => {
             g.report.rotation_disagreement_deg = epipolar.disagreement(&p.j_from_i);
@@ -650,9 +656,8 @@ pub fn add_structure(
             g.verified = p.inliers.iter().map(|&m| matches[m]).collect();
         }
         (None, _) => {
-            if let Some(r) = &mut g.report.reason {
-                r.push_str("; no Manhattan rotation candidate verified");
-            }
+            g.report
+                .append_reason("no Manhattan rotation candidate verified");
         }
     }
 }
@@ -715,11 +720,9 @@ pub fn add_guided(
     });
     match (found, veto) {
         (Some(_), Some(d)) => {
-            if let Some(r) = &mut g.report.reason {
-                r.push_str(&format!(
-                    "; the guided pose and the essential matrix disagree by {d:.1}°"
-                ));
-            }
+            g.report.append_reason(&format!(
+                "the guided pose and the essential matrix disagree by {d:.1}°"
+            ));
         }
         (Some(p), None) => {
             let best = p.best;
@@ -737,9 +740,7 @@ pub fn add_guided(
             g.verified = best.verified;
         }
         (None, _) => {
-            if let Some(r) = &mut g.report.reason {
-                r.push_str("; guided matching verified no pose");
-            }
+            g.report.append_reason("guided matching verified no pose");
         }
     }
 }

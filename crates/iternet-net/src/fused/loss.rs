@@ -72,20 +72,11 @@ fn taps(n: usize, m: usize) -> Vec<Tap> {
         .collect()
 }
 
-fn image_cross_entropy(
-    scores: &[f32],
-    labels: &[u8],
-    dims: [usize; 3],
-    size: [usize; 2],
-    want_grad: bool,
-) -> (f64, usize, Vec<f32>) {
-    vectorised(|| image_cross_entropy_generic(scores, labels, dims, size, want_grad))
-}
-
 /// Per image: the summed negative log-likelihood, the number of labelled pixels, and (when
 /// asked) the gradient of the *sum* with respect to the image's low-resolution scores.
+/// `#[inline(always)]` so that [`vectorised`] compiles it for AVX2.
 #[inline(always)]
-fn image_cross_entropy_generic(
+fn image_cross_entropy(
     scores: &[f32],
     labels: &[u8],
     dims: [usize; 3],
@@ -230,13 +221,15 @@ fn cross_entropy(
     let per_image: Vec<(f64, usize, Vec<f32>)> = (0..b)
         .into_par_iter()
         .map(|i| {
-            image_cross_entropy(
-                &scores[i * image..(i + 1) * image],
-                &labels[i * pixels..(i + 1) * pixels],
-                [c, h, w],
-                size,
-                want_grad,
-            )
+            vectorised(|| {
+                image_cross_entropy(
+                    &scores[i * image..(i + 1) * image],
+                    &labels[i * pixels..(i + 1) * pixels],
+                    [c, h, w],
+                    size,
+                    want_grad,
+                )
+            })
         })
         .collect();
     let count: usize = per_image.iter().map(|p| p.1).sum();
@@ -366,8 +359,8 @@ mod tests {
         let labels: Vec<u8> = (0..size[0] * size[1])
             .map(|i| ((i as u32).wrapping_mul(40_503) % 41) as u8)
             .collect();
-        let ours = image_cross_entropy(&scores, &labels, [c, h, w], size, true);
-        let baseline = image_cross_entropy_generic(&scores, &labels, [c, h, w], size, true);
+        let ours = vectorised(|| image_cross_entropy(&scores, &labels, [c, h, w], size, true));
+        let baseline = image_cross_entropy(&scores, &labels, [c, h, w], size, true);
         assert_eq!(ours.0.to_bits(), baseline.0.to_bits());
         assert_eq!(ours.1, baseline.1);
         assert!(

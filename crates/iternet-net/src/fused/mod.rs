@@ -56,9 +56,8 @@ use burn::backend::autodiff::ops::{Backward, OpsKind};
 use burn::backend::flex::FlexTensor;
 use burn::backend::tensor::{FloatTensor, IntTensor};
 use burn::backend::{Autodiff, Backend, Flex, backend_extension};
-use burn::tensor::Device;
 
-use crate::fastconv::{flex_tensor, slice_of, values};
+use crate::fastconv::{flex_tensor, on_flex, slice_of, values};
 use loss::{CrossEntropyBackward, flex_cross_entropy};
 use lstm::{LstmBackward, flex_lstm};
 use norm::{BnReluBackward, flex_bn_relu};
@@ -108,12 +107,6 @@ pub trait FusedOps: Backend {
         indices: IntTensor<Self>,
         size: [usize; 2],
     ) -> FloatTensor<Self>;
-}
-
-/// Whether `device` computes on Flex (with or without autodiff), where these kernels apply.
-fn on_flex(device: &Device) -> bool {
-    let flex = Device::flex();
-    *device == flex || *device == flex.autodiff()
 }
 
 impl FusedOps for Flex {
