@@ -173,16 +173,75 @@ def images_per_s(model, step, batch, iters):
     return batch / statistics.median(times)
 
 
+# The `small` SegNet's 3×3 conv + BN + ReLU layer shapes (c_in, c_out, H, W, dilation), as
+# iternet_net::bench::SEG_LAYER_SHAPES; the first takes the image (no input gradient).
+SEG_LAYER_SHAPES = [(3, 16, 96, 128, 1), (16, 32, 48, 64, 1), (32, 48, 24, 32, 1),
+                    (48, 48, 24, 32, 1), (48, 64, 12, 16, 2), (64, 64, 12, 16, 4)]
+
+
+def median_ms(f, iters):
+    times = []
+    for i in range(iters + 1):
+        t = time.perf_counter()
+        f()
+        if i > 0:
+            times.append((time.perf_counter() - t) * 1e3)
+    return statistics.median(times)
+
+
+def profile_seg(c, b, iters):
+    """What `iternet bench net --layers` prints: the SegNet step split, then each layer."""
+    h, w = c["size"]
+    sn = SegNet(c).train()
+    opt = torch.optim.SGD(sn.parameters(), lr=1e-4, momentum=0.9)
+    rgb, colour = torch.randn(b, 3, h, w), torch.rand(b, 3, h, w) * 255
+    labels = torch.randint(0, NUM_LABELS, (b, h, w))
+    fwd, bwd, step = [], [], []
+    for i in range(iters + 1):
+        t = time.perf_counter()
+        opt.zero_grad()
+        loss = F.cross_entropy(sn(rgb, colour), labels, ignore_index=0)
+        t1 = time.perf_counter()
+        loss.backward()
+        t2 = time.perf_counter()
+        opt.step()
+        if i > 0:
+            fwd.append((t1 - t) * 1e3); bwd.append((t2 - t1) * 1e3); step.append((time.perf_counter() - t) * 1e3)
+    r = dict(batch=b, step_forward_ms=statistics.median(fwd), step_backward_ms=statistics.median(bwd),
+             step_ms=statistics.median(step), layers=[])
+    print(f"small SegNet training step, batch {b}: {r['step_ms']:.1f} ms (forward {r['step_forward_ms']:.1f}, backward {r['step_backward_ms']:.1f})")
+    for cin, cout, lh, lw, dil in SEG_LAYER_SHAPES:
+        layer = ConvBnRelu(cin, cout, dil).train()
+        x = torch.randn(b, cin, lh, lw, requires_grad=cin != 3)
+
+        def fb():
+            layer.zero_grad()
+            layer(x).sum().backward()
+        ms, forward_ms = median_ms(fb, iters), median_ms(lambda: layer(x).sum().item(), iters)
+        name = f"{cin}->{cout} @{lh}x{lw} dil {dil}"
+        r["layers"].append(dict(layer=name, ms=ms, forward_ms=forward_ms))
+        print(f"  conv + BN + ReLU {name:<22} {ms:>6.2f} ms (forward {forward_ms:.2f})")
+    return r
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--iters", type=int, default=5)
     ap.add_argument("--batch", type=int, default=8)
     ap.add_argument("--json")
+    ap.add_argument("--layers", action="store_true",
+                    help="the SegNet step split into forward / backward and its conv layers one by one")
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
     torch.manual_seed(1)
     c, b = SMALL, a.batch
+    if a.layers:
+        r = profile_seg(c, b, a.iters)
+        if a.json:
+            with open(a.json, "w") as f:
+                json.dump(r, f, indent=2)
+        return
     h, w = c["size"]
     rgb, colour = torch.randn(b, 3, h, w), torch.rand(b, 3, h, w) * 255
     depth = torch.rand(b, 1, h, w) * 5.5 + 0.5

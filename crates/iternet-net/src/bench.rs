@@ -146,3 +146,112 @@ pub fn bench_preset(preset: Preset, batch: usize, iters: usize) -> NetBench {
         iternet_k3_mirror_ms,
     }
 }
+
+/// One conv + BN + ReLU layer of the `small` SegNet, timed in training.
+#[derive(Debug, Clone, Serialize)]
+pub struct LayerBench {
+    /// `"c_in->c_out @HxW dil d"`.
+    pub layer: String,
+    /// Forward + backward (input and weight gradients), ms, median.
+    pub ms: f64,
+    /// Forward alone, ms, median.
+    pub forward_ms: f64,
+}
+
+/// The `small` SegNet's training step split into forward and backward, and its 3×3
+/// conv + BN + ReLU layer shapes one by one (what `iternet bench net --layers` prints;
+/// `scripts/bench_torch.py --layers` times the same in PyTorch).
+#[derive(Debug, Clone, Serialize)]
+pub struct SegProfile {
+    pub batch: usize,
+    /// Forward pass and loss, ms, median.
+    pub step_forward_ms: f64,
+    /// `loss.backward()`, ms, median.
+    pub step_backward_ms: f64,
+    /// The whole step with the SGD update, ms, median.
+    pub step_ms: f64,
+    pub layers: Vec<LayerBench>,
+}
+
+/// The layer shapes of the `small` SegNet's RGB branch (batch, then `c_in, c_out, H, W,
+/// dilation`); the first takes the image, so it has no input gradient.
+pub const SEG_LAYER_SHAPES: [(usize, usize, usize, usize, usize); 6] = [
+    (3, 16, 96, 128, 1),
+    (16, 32, 48, 64, 1),
+    (32, 48, 24, 32, 1),
+    (48, 48, 24, 32, 1),
+    (48, 64, 12, 16, 2),
+    (64, 64, 12, 16, 4),
+];
+
+/// Measures [`SegProfile`] at `batch` over `iters` timed repetitions (after one warm-up).
+pub fn profile_seg(batch: usize, iters: usize) -> SegProfile {
+    use crate::blocks::ConvBnRelu;
+    let config = Preset::Small.config();
+    let device = crate::cpu_device().autodiff();
+    let mut model = IterNet::new_seeded(&config, &device, 1);
+    let [h, w] = config.seg_size;
+    let rgb = Tensor::<4>::random([batch, 3, h, w], Distribution::Normal(0.0, 1.0), &device);
+    let hha = Tensor::<4>::random([batch, 3, h, w], Distribution::Uniform(0.0, 255.0), &device);
+    let labels = Tensor::<3, Int>::random(
+        [batch, h, w],
+        Distribution::Uniform(0.0, NUM_LABELS as f64),
+        &device,
+    );
+    let mut optim = burn::optim::SgdConfig::new().init();
+    let (mut forward, mut backward, mut step) = (vec![], vec![], vec![]);
+    for i in 0..=iters {
+        let t = Instant::now();
+        let loss = upsampled_cross_entropy(
+            model.seg.coarse_scores(Some(rgb.clone()), hha.clone()),
+            labels.clone(),
+        );
+        let t_forward = t.elapsed().as_secs_f64();
+        let grads = loss.backward();
+        let t_backward = t.elapsed().as_secs_f64();
+        let grads = GradientsParams::from_grads(grads, &model);
+        model = optim.step(1e-4, model.clone(), grads);
+        if i > 0 {
+            forward.push(t_forward * 1e3);
+            backward.push((t_backward - t_forward) * 1e3);
+            step.push(t.elapsed().as_secs_f64() * 1e3);
+        }
+    }
+    let layers = SEG_LAYER_SHAPES
+        .iter()
+        .map(|&(c_in, c_out, lh, lw, dilation)| {
+            let layer = ConvBnRelu::new(c_in, c_out, 3, dilation, &device);
+            let x = Tensor::<4>::random(
+                [batch, c_in, lh, lw],
+                Distribution::Normal(0.0, 1.0),
+                &device,
+            );
+            let x = if c_in == 3 { x } else { x.require_grad() };
+            let (mut total, mut fwd) = (vec![], vec![]);
+            for i in 0..=iters {
+                let t = Instant::now();
+                let y = layer.forward(x.clone());
+                let _: f32 = y.clone().sum().into_scalar();
+                let t_forward = t.elapsed().as_secs_f64();
+                let grads = y.sum().backward();
+                let _ = layer.conv.weight.val().grad(&grads);
+                if i > 0 {
+                    total.push(t.elapsed().as_secs_f64() * 1e3);
+                    fwd.push(t_forward * 1e3);
+                }
+            }
+            LayerBench {
+                layer: format!("{c_in}->{c_out} @{lh}x{lw} dil {dilation}"),
+                ms: median(total),
+                forward_ms: median(fwd),
+            }
+        })
+        .collect();
+    SegProfile {
+        batch,
+        step_forward_ms: median(forward),
+        step_backward_ms: median(backward),
+        step_ms: median(step),
+        layers,
+    }
+}

@@ -475,12 +475,15 @@ fn conv_backward(
                 let image = &x[b * d.image_len()..(b + 1) * d.image_len()];
                 let grad = Mat::rows(&dy[b * o * n..(b + 1) * o * n], o, n);
                 if wanted.weight {
+                    // dWᵀ [K, O] += col · dYᵀ: stored this way round, gemm's microkernel runs
+                    // along the O output channels (multiples of its 16 lanes) rather than
+                    // along K (27 for an RGB input).
                     if d.pointwise() {
-                        gemm(&mut p.dw, true, grad, Mat::rows(image, k, n).t(), threads);
+                        gemm(&mut p.dw, true, Mat::rows(image, k, n), grad.t(), threads);
                     } else {
                         with_scratch(&COL, k * n, |col| {
                             im2col(image, d, col);
-                            gemm(&mut p.dw, true, grad, Mat::rows(col, k, n).t(), threads);
+                            gemm(&mut p.dw, true, Mat::rows(col, k, n), grad.t(), threads);
                         });
                     }
                 }
@@ -516,6 +519,18 @@ fn conv_backward(
                 (dw, db)
             },
         );
+    // dW [O, K] from the accumulated dWᵀ.
+    let dw = if wanted.weight {
+        let mut out = vec![0f32; o * k];
+        for (ki, row) in dw.chunks(o).enumerate() {
+            for (oi, &v) in row.iter().enumerate() {
+                out[oi * k + ki] = v;
+            }
+        }
+        out
+    } else {
+        dw
+    };
     (dx, dw, db)
 }
 

@@ -46,6 +46,11 @@ pub struct NetBenchArgs {
     /// Write the results as JSON.
     #[arg(long)]
     json: Option<PathBuf>,
+    /// Instead of the presets: the `small` SegNet's training step split into forward and
+    /// backward, and each of its 3×3 conv + BN + ReLU layer shapes timed on its own (compare
+    /// with `scripts/bench_torch.py --layers`).
+    #[arg(long)]
+    layers: bool,
 }
 
 #[derive(Args, Debug)]
@@ -277,6 +282,23 @@ fn bench_register(args: RegisterBenchArgs) -> Result<()> {
 
 fn net(a: NetBenchArgs) -> Result<()> {
     super::set_threads(a.threads);
+    if a.layers {
+        let r = iternet_net::bench::profile_seg(a.batch, a.iters);
+        println!(
+            "small SegNet training step, batch {}: {:.1} ms (forward {:.1}, backward {:.1})",
+            r.batch, r.step_ms, r.step_forward_ms, r.step_backward_ms
+        );
+        for l in &r.layers {
+            println!(
+                "  conv + BN + ReLU {:<22} {:>6.2} ms (forward {:.2})",
+                l.layer, l.ms, l.forward_ms
+            );
+        }
+        if let Some(p) = &a.json {
+            super::write_json(p, &r)?;
+        }
+        return Ok(());
+    }
     let presets = a
         .presets
         .split(',')

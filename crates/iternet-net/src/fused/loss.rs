@@ -9,7 +9,7 @@ use burn::backend::flex::FlexTensor;
 use burn::tensor::{DType, Int, Tensor, TensorData};
 use rayon::prelude::*;
 
-use super::math::{exp_nonpositive, vectorised};
+use super::math::{exp_nonpositive, vectorised_kernel};
 use super::{FusedOps, on_flex};
 use crate::blocks::resize_bilinear;
 use crate::fastconv::{dims4, flex_tensor, slice_of, values};
@@ -72,10 +72,9 @@ fn taps(n: usize, m: usize) -> Vec<Tap> {
         .collect()
 }
 
+vectorised_kernel! {
 /// Per image: the summed negative log-likelihood, the number of labelled pixels, and (when
 /// asked) the gradient of the *sum* with respect to the image's low-resolution scores.
-/// `#[inline(always)]` so that [`vectorised`] compiles it for AVX2.
-#[inline(always)]
 fn image_cross_entropy(
     scores: &[f32],
     labels: &[u8],
@@ -199,6 +198,7 @@ fn image_cross_entropy(
     }
     (nll, count, grad)
 }
+}
 
 /// The mean loss and, when asked, its gradient with respect to `scores` (`[B, C, h, w]`).
 fn cross_entropy(
@@ -221,15 +221,13 @@ fn cross_entropy(
     let per_image: Vec<(f64, usize, Vec<f32>)> = (0..b)
         .into_par_iter()
         .map(|i| {
-            vectorised(|| {
-                image_cross_entropy(
-                    &scores[i * image..(i + 1) * image],
-                    &labels[i * pixels..(i + 1) * pixels],
-                    [c, h, w],
-                    size,
-                    want_grad,
-                )
-            })
+            image_cross_entropy(
+                &scores[i * image..(i + 1) * image],
+                &labels[i * pixels..(i + 1) * pixels],
+                [c, h, w],
+                size,
+                want_grad,
+            )
         })
         .collect();
     let count: usize = per_image.iter().map(|p| p.1).sum();
@@ -346,29 +344,6 @@ mod tests {
         assert_eq!(loss.clone().into_scalar::<f32>(), 0.0);
         let g = scores.grad(&loss.backward()).expect("grad");
         assert_eq!(g.abs().sum().into_scalar::<f32>(), 0.0);
-    }
-
-    /// The kernel compiled for AVX2 + FMA (where the CPU has them) gives the baseline build's
-    /// values bit for bit: no reassociation, no contraction into FMAs.
-    #[test]
-    fn the_vectorised_kernel_equals_the_baseline_one() {
-        let (c, h, w, size) = (41, 12, 16, [96, 128]);
-        let scores: Vec<f32> = (0..c * h * w)
-            .map(|i| ((i as u32).wrapping_mul(2_654_435_761) % 2000) as f32 / 250.0 - 4.0)
-            .collect();
-        let labels: Vec<u8> = (0..size[0] * size[1])
-            .map(|i| ((i as u32).wrapping_mul(40_503) % 41) as u8)
-            .collect();
-        let ours = vectorised(|| image_cross_entropy(&scores, &labels, [c, h, w], size, true));
-        let baseline = image_cross_entropy(&scores, &labels, [c, h, w], size, true);
-        assert_eq!(ours.0.to_bits(), baseline.0.to_bits());
-        assert_eq!(ours.1, baseline.1);
-        assert!(
-            ours.2
-                .iter()
-                .zip(&baseline.2)
-                .all(|(a, b)| a.to_bits() == b.to_bits())
-        );
     }
 
     #[test]

@@ -9,7 +9,7 @@ use burn::backend::flex::FlexTensor;
 use burn::tensor::{DType, Tensor};
 use rayon::prelude::*;
 
-use super::math::{sigmoid, tanh, vectorised};
+use super::math::{sigmoid, tanh, vectorised_kernel};
 use super::{FusedOps, on_flex};
 use crate::fastconv::{flex_tensor, slice_of, values};
 
@@ -86,39 +86,52 @@ fn lstm_forward(projected: &[f32], wh: &[f32], d: LstmDims, reverse: bool) -> Ls
         .zip(out.gates.par_chunks_mut(t * g4))
         .zip(out.cells.par_chunks_mut(t * h))
         .zip(projected.par_chunks(t * g4))
-        .for_each(|(((hs, gs), cs), proj)| {
-            vectorised(|| {
-                let mut hidden = vec![0f32; h];
-                let mut cell = vec![0f32; h];
-                let mut z = vec![0f32; g4];
-                for &step in &order {
-                    z.copy_from_slice(&proj[step * g4..(step + 1) * g4]);
-                    for (&hk, row) in hidden.iter().zip(wh.chunks_exact(g4)) {
-                        for (zj, &w) in z.iter_mut().zip(row) {
-                            *zj += hk * w;
-                        }
-                    }
-                    let gate = &mut gs[step * g4..(step + 1) * g4];
-                    let (sig, cand) = gate.split_at_mut(3 * h);
-                    for (a, &v) in sig.iter_mut().zip(&z[..3 * h]) {
-                        *a = sigmoid(v);
-                    }
-                    for (a, &v) in cand.iter_mut().zip(&z[3 * h..]) {
-                        *a = tanh(v);
-                    }
-                    let (i, rest) = gate.split_at(h);
-                    let (f, rest) = rest.split_at(h);
-                    let (o, g) = rest.split_at(h);
-                    for k in 0..h {
-                        cell[k] = f[k] * cell[k] + i[k] * g[k];
-                        hidden[k] = o[k] * tanh(cell[k]);
-                    }
-                    cs[step * h..(step + 1) * h].copy_from_slice(&cell);
-                    hs[step * h..(step + 1) * h].copy_from_slice(&hidden);
-                }
-            })
-        });
+        .for_each(|(((hs, gs), cs), proj)| sequence_forward(proj, wh, &order, h, hs, gs, cs));
     out
+}
+
+vectorised_kernel! {
+/// One sequence's recurrence (`proj` `[T, 4H]` → hidden states `hs` and cells `cs` `[T, H]`,
+/// gate activations `gs` `[T, 4H]`), steps in `order`.
+fn sequence_forward(
+    proj: &[f32],
+    wh: &[f32],
+    order: &[usize],
+    h: usize,
+    hs: &mut [f32],
+    gs: &mut [f32],
+    cs: &mut [f32],
+) {
+    let g4 = 4 * h;
+    let mut hidden = vec![0f32; h];
+    let mut cell = vec![0f32; h];
+    let mut z = vec![0f32; g4];
+    for &step in order {
+        z.copy_from_slice(&proj[step * g4..(step + 1) * g4]);
+        for (&hk, row) in hidden.iter().zip(wh.chunks_exact(g4)) {
+            for (zj, &w) in z.iter_mut().zip(row) {
+                *zj += hk * w;
+            }
+        }
+        let gate = &mut gs[step * g4..(step + 1) * g4];
+        let (sig, cand) = gate.split_at_mut(3 * h);
+        for (a, &v) in sig.iter_mut().zip(&z[..3 * h]) {
+            *a = sigmoid(v);
+        }
+        for (a, &v) in cand.iter_mut().zip(&z[3 * h..]) {
+            *a = tanh(v);
+        }
+        let (i, rest) = gate.split_at(h);
+        let (f, rest) = rest.split_at(h);
+        let (o, g) = rest.split_at(h);
+        for k in 0..h {
+            cell[k] = f[k] * cell[k] + i[k] * g[k];
+            hidden[k] = o[k] * tanh(cell[k]);
+        }
+        cs[step * h..(step + 1) * h].copy_from_slice(&cell);
+        hs[step * h..(step + 1) * h].copy_from_slice(&hidden);
+    }
+}
 }
 
 /// Backpropagation through time: the gradients of `projected` (`[N, T, 4H]`) and of the
@@ -137,66 +150,27 @@ fn lstm_backward(
         return (d_proj, vec![0f32; h * g4]);
     }
     let order = d.order(reverse);
+    // W_hᵀ [4H, H], for dh_prev = dz·W_hᵀ along k.
+    let mut wt = vec![0f32; g4 * h];
+    for (k, row) in wh.chunks_exact(g4).enumerate() {
+        for (j, &w) in row.iter().enumerate() {
+            wt[j * h + k] = w;
+        }
+    }
     let d_wh = d_proj
         .par_chunks_mut(t * g4)
         .enumerate()
         .fold(
             || vec![0f32; h * g4],
-            |d_wh, (s, dp)| {
-                vectorised(|| {
-                    let mut d_wh = d_wh;
-                    let (hs, cs) = (
-                        &fwd.hidden[s * t * h..][..t * h],
-                        &fwd.cells[s * t * h..][..t * h],
-                    );
-                    let gs = &fwd.gates[s * t * g4..][..t * g4];
-                    let dh_out = &d_hidden[s * t * h..][..t * h];
-                    let mut dh_next = vec![0f32; h];
-                    let mut dc_next = vec![0f32; h];
-                    for (pos, &step) in order.iter().enumerate().rev() {
-                        let prev = pos.checked_sub(1).map(|p| order[p]);
-                        let gate = &gs[step * g4..(step + 1) * g4];
-                        let (i, f, o, g) = (
-                            &gate[..h],
-                            &gate[h..2 * h],
-                            &gate[2 * h..3 * h],
-                            &gate[3 * h..],
-                        );
-                        let dz = &mut dp[step * g4..(step + 1) * g4];
-                        for k in 0..h {
-                            let dh = dh_out[step * h + k] + dh_next[k];
-                            let c = cs[step * h + k];
-                            let c_prev = prev.map_or(0.0, |p| cs[p * h + k]);
-                            let tc = tanh(c);
-                            let dc = dc_next[k] + dh * o[k] * (1.0 - tc * tc);
-                            dz[k] = dc * g[k] * i[k] * (1.0 - i[k]);
-                            dz[h + k] = dc * c_prev * f[k] * (1.0 - f[k]);
-                            dz[2 * h + k] = dh * tc * o[k] * (1.0 - o[k]);
-                            dz[3 * h + k] = dc * i[k] * (1.0 - g[k] * g[k]);
-                            dc_next[k] = dc * f[k];
-                        }
-                        // dW_h += h_prevᵀ·dz ; dh_prev = dz·W_hᵀ
-                        if let Some(p) = prev {
-                            for k in 0..h {
-                                let hk = hs[p * h + k];
-                                let row = &wh[k * g4..(k + 1) * g4];
-                                let mut acc = 0f32;
-                                for ((dw, &w), &z) in d_wh[k * g4..(k + 1) * g4]
-                                    .iter_mut()
-                                    .zip(row)
-                                    .zip(dz.iter())
-                                {
-                                    *dw += hk * z;
-                                    acc += w * z;
-                                }
-                                dh_next[k] = acc;
-                            }
-                        } else {
-                            dh_next.fill(0.0);
-                        }
-                    }
-                    d_wh
-                })
+            |mut d_wh, (s, dp)| {
+                let (hs, cs) = (
+                    &fwd.hidden[s * t * h..][..t * h],
+                    &fwd.cells[s * t * h..][..t * h],
+                );
+                let gs = &fwd.gates[s * t * g4..][..t * g4];
+                let dh_out = &d_hidden[s * t * h..][..t * h];
+                sequence_backward(hs, cs, gs, dh_out, &wt, &order, h, dp, &mut d_wh);
+                d_wh
             },
         )
         .reduce(
@@ -207,6 +181,75 @@ fn lstm_backward(
             },
         );
     (d_proj, d_wh)
+}
+
+vectorised_kernel! {
+/// One sequence's backpropagation through time: `dp` (`[T, 4H]`) gets the gradient of its
+/// projected inputs, `d_wh` (`[H, 4H]`) accumulates the hidden weights' gradient.
+#[allow(clippy::too_many_arguments)]
+fn sequence_backward(
+    hs: &[f32],
+    cs: &[f32],
+    gs: &[f32],
+    dh_out: &[f32],
+    wt: &[f32],
+    order: &[usize],
+    h: usize,
+    dp: &mut [f32],
+    d_wh: &mut [f32],
+) {
+    let g4 = 4 * h;
+    let zeros = vec![0f32; h];
+    let mut dh_next = vec![0f32; h];
+    let mut dc_next = vec![0f32; h];
+    for (pos, &step) in order.iter().enumerate().rev() {
+        let prev = pos.checked_sub(1).map(|p| order[p]);
+        let gate = &gs[step * g4..(step + 1) * g4];
+        let (i, f, o, g) = (
+            &gate[..h],
+            &gate[h..2 * h],
+            &gate[2 * h..3 * h],
+            &gate[3 * h..4 * h],
+        );
+        let dh_step = &dh_out[step * h..][..h];
+        let c_step = &cs[step * h..][..h];
+        let c_prev = prev.map_or(&zeros[..], |p| &cs[p * h..][..h]);
+        let dz = &mut dp[step * g4..(step + 1) * g4];
+        let (dz_i, rest) = dz.split_at_mut(h);
+        let (dz_f, rest) = rest.split_at_mut(h);
+        let (dz_o, dz_g) = rest.split_at_mut(h);
+        let (dz_g, dc_next, dh_next_ro) = (&mut dz_g[..h], &mut dc_next[..h], &dh_next[..h]);
+        for k in 0..h {
+            let dh = dh_step[k] + dh_next_ro[k];
+            let tc = tanh(c_step[k]);
+            let dc = dc_next[k] + dh * o[k] * (1.0 - tc * tc);
+            dz_i[k] = dc * g[k] * i[k] * (1.0 - i[k]);
+            dz_f[k] = dc * c_prev[k] * f[k] * (1.0 - f[k]);
+            dz_o[k] = dh * tc * o[k] * (1.0 - o[k]);
+            dz_g[k] = dc * i[k] * (1.0 - g[k] * g[k]);
+            dc_next[k] = dc * f[k];
+        }
+        let dz = &dp[step * g4..(step + 1) * g4];
+        // dW_h += h_prevᵀ·dz ; dh_prev = dz·W_hᵀ, summed over the gate inputs j in order (as
+        // a dot product per k would), one row of W_hᵀ at a time so the loop runs along k.
+        if let Some(p) = prev {
+            let h_prev = &hs[p * h..][..h];
+            for (&hk, row) in h_prev.iter().zip(d_wh.chunks_exact_mut(g4)) {
+                for (dw, &z) in row.iter_mut().zip(dz) {
+                    *dw += hk * z;
+                }
+            }
+            dh_next.fill(0.0);
+            for (&z, w_col) in dz.iter().zip(wt.chunks_exact(h)) {
+                for (acc, &w) in dh_next.iter_mut().zip(w_col) {
+                    *acc += w * z;
+                }
+            }
+        } else {
+            dh_next.fill(0.0);
+        }
+    }
+}
 }
 
 fn lstm_dims(projected: &[usize], hidden_weights: &[usize]) -> LstmDims {

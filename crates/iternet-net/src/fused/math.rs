@@ -1,23 +1,68 @@
-//! Vectorisable `exp`, `σ` and `tanh` for the fused kernels, and [`vectorised`], which runs a
-//! kernel compiled for AVX2 + FMA where the CPU has them.
+//! Vectorisable `exp`, `σ` and `tanh` for the fused kernels, and [`vectorised_kernel!`], which
+//! compiles a kernel for AVX2 + FMA as well and runs that version where the CPU has them.
 
-/// Runs `kernel` compiled for AVX2 + FMA when the CPU has them, else as the build targets it
-/// (baseline x86-64: SSE2, whose loops vectorise 4 wide instead of 8). `kernel` is inlined into a
-/// function with those target features, so its loops (and the `#[inline(always)]` helpers it
-/// calls) are compiled for them.
-#[inline(always)]
-pub(super) fn vectorised<R>(kernel: impl FnOnce() -> R) -> R {
+use std::sync::atomic::{AtomicBool, Ordering};
+
+/// Set by tests to run the baseline versions of the kernels (see [`avx2_enabled`]).
+static BASELINE_ONLY: AtomicBool = AtomicBool::new(false);
+
+/// Whether the kernels of [`vectorised_kernel!`] run their AVX2 + FMA versions: the CPU has
+/// both (detected once and cached by std) and tests have not asked for the baseline ones.
+pub(crate) fn avx2_enabled() -> bool {
     #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
-        #[target_feature(enable = "avx2,fma")]
-        fn with_avx2<R>(kernel: impl FnOnce() -> R) -> R {
-            kernel()
-        }
-        // SAFETY: the CPU has AVX2 and FMA (checked above).
-        return unsafe { with_avx2(kernel) };
+    {
+        !BASELINE_ONLY.load(Ordering::Relaxed)
+            && std::arch::is_x86_feature_detected!("avx2")
+            && std::arch::is_x86_feature_detected!("fma")
     }
-    kernel()
+    #[cfg(not(target_arch = "x86_64"))]
+    false
 }
+
+/// Makes [`avx2_enabled`] false (`true`) or CPU-dependent again (`false`), for the tests that
+/// compare the two versions of a kernel.
+#[cfg(test)]
+pub(crate) fn set_baseline_only(on: bool) {
+    BASELINE_ONLY.store(on, Ordering::Relaxed);
+}
+
+/// Defines a kernel function whose body is compiled twice: for AVX2 + FMA, run where
+/// [`avx2_enabled`], and for the build's baseline target (x86-64: SSE2, whose loops vectorise
+/// 4 wide instead of 8). The body is an `#[inline(always)]` function called from a
+/// `#[target_feature]` one, so it — and the `#[inline(always)]` helpers it calls — is
+/// compiled with those features. (A closure handed to such a function is inlined only when
+/// LLVM finds it small enough, and a kernel's closure usually is not: it then runs as
+/// baseline code behind the feature check.) No reassociation and no contraction into FMAs
+/// happen implicitly, so both versions give the same bits.
+///
+/// Arguments must be plain identifiers with types (no patterns, no `mut`).
+macro_rules! vectorised_kernel {
+    (
+        $(#[$meta:meta])*
+        $vis:vis fn $name:ident($($arg:ident: $ty:ty),* $(,)?) $(-> $ret:ty)? $body:block
+    ) => {
+        $(#[$meta])*
+        $vis fn $name($($arg: $ty),*) $(-> $ret)? {
+            #[inline(always)]
+            #[allow(clippy::too_many_arguments)]
+            fn kernel($($arg: $ty),*) $(-> $ret)? $body
+            #[cfg(target_arch = "x86_64")]
+            {
+                #[target_feature(enable = "avx2,fma")]
+                #[allow(clippy::too_many_arguments)]
+                fn avx2($($arg: $ty),*) $(-> $ret)? {
+                    kernel($($arg),*)
+                }
+                if $crate::fused::math::avx2_enabled() {
+                    // SAFETY: the CPU has AVX2 and FMA (`avx2_enabled` checked).
+                    return unsafe { avx2($($arg),*) };
+                }
+            }
+            kernel($($arg),*)
+        }
+    };
+}
+pub(crate) use vectorised_kernel;
 
 /// `eˣ` for `x ≤ 0` (the log-softmax's shifted scores), to a few ulp: `x = n·ln 2 + r` with
 /// |r| ≤ ½ ln 2 (Cody–Waite, ln 2 in two parts), `eʳ` as its degree-7 Taylor polynomial, `2ⁿ`

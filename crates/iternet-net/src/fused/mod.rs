@@ -284,3 +284,149 @@ impl<C: CheckpointStrategy> FusedOps for Autodiff<Flex, C> {
 fn max_abs_diff(a: burn::tensor::Tensor<4>, b: burn::tensor::Tensor<4>) -> f32 {
     (a - b).abs().max().into_scalar::<f32>()
 }
+
+#[cfg(test)]
+mod tests {
+    use burn::tensor::{Device, Int, Tensor, TensorData};
+
+    use super::math::{avx2_enabled, set_baseline_only};
+    use super::*;
+
+    fn values(n: usize, seed: u32, scale: f32) -> Vec<f32> {
+        (0..n)
+            .map(|i| {
+                let v = (i as u32).wrapping_mul(2_654_435_761) ^ seed.wrapping_mul(40_503);
+                ((v % 2001) as f32 / 1000.0 - 1.0) * scale
+            })
+            .collect()
+    }
+
+    fn bits<const D: usize>(t: Tensor<D>) -> Vec<u32> {
+        t.into_data()
+            .to_vec::<f32>()
+            .expect("f32")
+            .iter()
+            .map(|v| v.to_bits())
+            .collect()
+    }
+
+    /// Every fused operation forward and backward on a small graph: the outputs and the
+    /// gradients of all inputs, as raw bits.
+    fn run_graph() -> Vec<Vec<u32>> {
+        let device = Device::flex().autodiff();
+        let tensor = |shape: [usize; 4], seed, scale| {
+            let n = shape.iter().product();
+            Tensor::<4>::from_data(TensorData::new(values(n, seed, scale), shape), &device)
+                .require_grad()
+        };
+        // Batch norm + ReLU → 2×2 pooling → unpooling.
+        let x = tensor([2, 3, 8, 10], 1, 2.0);
+        let gamma = Tensor::<1>::from_data(TensorData::new(vec![1.3, 0.7, 1.1], [3]), &device)
+            .require_grad();
+        let beta = Tensor::<1>::from_data(TensorData::new(vec![0.1, -0.2, 0.3], [3]), &device)
+            .require_grad();
+        let (y, mean, var) = batch_norm_relu_train(x.clone(), gamma.clone(), beta.clone(), 1e-5);
+        let (pooled, indices) = max_pool2x2(y.clone());
+        let unpooled = unpool(pooled.clone() * 1.5, indices, [8, 10]);
+        // The CRF's window sum, 3×3 (four stored taps), on one channel of the pooled map.
+        let depth = tensor([2, 1, 4, 5], 2, 3.0);
+        let weights = Tensor::<3>::from_data(
+            TensorData::new(values(2 * 4 * 20, 3, 0.5), [2, 4, 20]),
+            &device,
+        )
+        .require_grad();
+        let message = window_sum(
+            depth.clone() + pooled.clone().narrow(1, 0, 1),
+            weights.clone(),
+            3,
+            1,
+        );
+        // An LSTM recurrence both ways (H = 16: the AVX2 loops run full width).
+        let projected = Tensor::<3>::from_data(
+            TensorData::new(values(3 * 5 * 64, 4, 1.5), [3, 5, 64]),
+            &device,
+        )
+        .require_grad();
+        let hidden =
+            Tensor::<2>::from_data(TensorData::new(values(16 * 64, 5, 0.4), [16, 64]), &device)
+                .require_grad();
+        let forward = lstm_recurrence(projected.clone(), hidden.clone(), false).expect("flex");
+        let backward = lstm_recurrence(projected.clone(), hidden.clone(), true).expect("flex");
+        // The upsampled cross-entropy of 41 class scores at stride 8 of a 16×24 label map.
+        let scores = tensor([2, 41, 2, 3], 6, 4.0);
+        let labels = Tensor::<3, Int>::from_data(
+            TensorData::new(
+                (0..2 * 16 * 24)
+                    .map(|i| ((i as u32).wrapping_mul(40_503) % 41) as i64)
+                    .collect::<Vec<_>>(),
+                [2, 16, 24],
+            ),
+            &device,
+        );
+        let ce = upsampled_cross_entropy(scores.clone(), labels);
+        let weight = |shape: [usize; 4], seed| {
+            let n = shape.iter().product();
+            Tensor::<4>::from_data(TensorData::new(values(n, seed, 1.0), shape), &device)
+        };
+        let total = (unpooled.clone() * weight([2, 3, 8, 10], 7)).sum()
+            + (message.clone() * weight([2, 1, 4, 5], 8)).sum()
+            + (forward.clone() * weight([3, 5, 16, 1], 9).reshape([3, 5, 16])).sum()
+            + (backward.clone() * weight([3, 5, 16, 1], 10).reshape([3, 5, 16])).sum()
+            + ce.clone();
+        let grads = total.backward();
+        vec![
+            bits(y),
+            bits(mean),
+            bits(var),
+            bits(unpooled),
+            bits(message),
+            bits(forward),
+            bits(backward),
+            bits(ce),
+            bits(x.grad(&grads).expect("x")),
+            bits(gamma.grad(&grads).expect("γ")),
+            bits(beta.grad(&grads).expect("β")),
+            bits(depth.grad(&grads).expect("depth")),
+            bits(weights.grad(&grads).expect("weights")),
+            bits(projected.grad(&grads).expect("projected")),
+            bits(hidden.grad(&grads).expect("hidden")),
+            bits(scores.grad(&grads).expect("scores")),
+        ]
+    }
+
+    /// The kernels' AVX2 + FMA versions (where the CPU has them) give the baseline versions'
+    /// values and gradients bit for bit: no reassociation, no contraction into FMAs.
+    #[test]
+    fn every_kernel_gives_the_same_bits_with_and_without_avx2() {
+        let has_avx2 = avx2_enabled();
+        set_baseline_only(true);
+        let baseline = run_graph();
+        set_baseline_only(false);
+        let vectorised = run_graph();
+        if !has_avx2 {
+            eprintln!("this CPU has no AVX2 + FMA: both runs used the baseline kernels");
+        }
+        let names = [
+            "bn output",
+            "bn mean",
+            "bn variance",
+            "unpooled",
+            "window sum",
+            "lstm forward",
+            "lstm reverse",
+            "cross-entropy",
+            "dx",
+            "dγ",
+            "dβ",
+            "d depth",
+            "d weights",
+            "d projected",
+            "d hidden weights",
+            "d scores",
+        ];
+        for ((a, b), name) in baseline.iter().zip(&vectorised).zip(names) {
+            assert!(!a.is_empty(), "{name} is empty");
+            assert_eq!(a, b, "{name} differs between the baseline and AVX2 kernels");
+        }
+    }
+}

@@ -9,7 +9,7 @@ use burn::backend::flex::FlexTensor;
 use burn::tensor::{DType, Tensor};
 use rayon::prelude::*;
 
-use super::math::vectorised;
+use super::math::vectorised_kernel;
 use super::{FusedOps, on_flex};
 use crate::fastconv::{dims4, flex_tensor, slice_of, values};
 
@@ -44,29 +44,119 @@ pub fn batch_norm_relu_train(
     )
 }
 
-/// Per channel of `x` (`[B, C, N]`): mean and biased variance (accumulated in f64).
+/// Independent f32 partial sums a reduction keeps (one AVX-512 or two AVX2 registers): the
+/// loops below then vectorise without reassociating anything, so the result is the same on
+/// every CPU — a single running sum would be one dependent add per value.
+const LANES: usize = 16;
+/// Values per block whose lane sums are carried into the f64 total (keeps the f32 partial sums
+/// short enough to stay accurate over the millions of values of a channel).
+const BLOCK: usize = 1024;
+
+/// `Σ term(v)` over `xs`: [`LANES`] f32 partial sums per [`BLOCK`], blocks added in f64.
+/// (`#[inline(always)]`: compiled into the kernels that call it, AVX2 included.)
+#[inline(always)]
+fn lane_sum(xs: &[f32], term: impl Fn(f32) -> f32) -> f64 {
+    let mut total = 0f64;
+    for block in xs.chunks(BLOCK) {
+        let (chunks, rest) = block.as_chunks::<LANES>();
+        let mut lanes = [0f32; LANES];
+        for chunk in chunks {
+            for l in 0..LANES {
+                lanes[l] += term(chunk[l]);
+            }
+        }
+        total += lanes.iter().map(|&l| l as f64).sum::<f64>();
+        total += rest.iter().map(|&v| term(v) as f64).sum::<f64>();
+    }
+    total
+}
+
+/// `Σ g·(x − mean)` in the lanes and blocks of [`lane_sum`] (`g`, `x` of one block).
+#[inline(always)]
+fn lane_dot_centred(g: &[f32], x: &[f32], mean: f32) -> f64 {
+    let ((gc, gr), (xc, xr)) = (g.as_chunks::<LANES>(), x.as_chunks::<LANES>());
+    let mut lanes = [0f32; LANES];
+    for (ga, xa) in gc.iter().zip(xc) {
+        for l in 0..LANES {
+            lanes[l] += ga[l] * (xa[l] - mean);
+        }
+    }
+    let rest: f64 = gr
+        .iter()
+        .zip(xr)
+        .map(|(&g, &x)| (g * (x - mean)) as f64)
+        .sum();
+    lanes.iter().map(|&l| l as f64).sum::<f64>() + rest
+}
+
+/// `(Σ g, Σ g·(x − mean))` with `g = dy` where `y > 0` (the ReLU passes) and 0 elsewhere, in
+/// the lanes and blocks of [`lane_sum`]: each block's `g` is written out first, so that each
+/// sum is a single-accumulator loop that vectorises.
+#[inline(always)]
+fn masked_grad_sums(x: &[f32], y: &[f32], dy: &[f32], mean: f32) -> (f64, f64) {
+    let mut block = [0f32; BLOCK];
+    let (mut total_g, mut total_gx) = (0f64, 0f64);
+    for ((xb, yb), db) in x.chunks(BLOCK).zip(y.chunks(BLOCK)).zip(dy.chunks(BLOCK)) {
+        let g = &mut block[..xb.len()];
+        for ((o, &yv), &dv) in g.iter_mut().zip(yb).zip(db) {
+            *o = if yv > 0.0 { dv } else { 0.0 };
+        }
+        total_g += lane_sum(g, |v| v);
+        total_gx += lane_dot_centred(g, xb, mean);
+    }
+    (total_g, total_gx)
+}
+
+vectorised_kernel! {
+/// Channel `ch`'s `(Σ g, Σ g·(x − mean))` over the batch ([`masked_grad_sums`] per plane).
+fn channel_grad_sums(tensors: [&[f32]; 3], dims: [usize; 3], ch: usize, mean: f32) -> (f64, f64) {
+    let ([x, y, dy], [b, c, n]) = (tensors, dims);
+    let (mut g, mut gx) = (0f64, 0f64);
+    for i in 0..b {
+        let r = (i * c + ch) * n..(i * c + ch + 1) * n;
+        let (pg, pgx) = masked_grad_sums(&x[r.clone()], &y[r.clone()], &dy[r], mean);
+        g += pg;
+        gx += pgx;
+    }
+    (g, gx)
+}
+}
+
+/// Per channel of `x` (`[B, C, N]`): mean and biased variance (two passes; [`lane_sum`]).
 fn channel_stats(x: &[f32], [b, c, n]: [usize; 3]) -> (Vec<f32>, Vec<f32>) {
     (0..c)
         .into_par_iter()
-        .map(|ch| {
-            vectorised(|| {
-                let planes = (0..b).map(|i| &x[(i * c + ch) * n..][..n]);
-                let count = (b * n) as f64;
-                let mean = planes
-                    .clone()
-                    .flat_map(|p| p.iter())
-                    .map(|&v| v as f64)
-                    .sum::<f64>()
-                    / count;
-                let var = planes
-                    .flat_map(|p| p.iter())
-                    .map(|&v| (v as f64 - mean) * (v as f64 - mean))
-                    .sum::<f64>()
-                    / count;
-                (mean as f32, var as f32)
-            })
-        })
+        .map(|ch| channel_mean_var(x, [b, c, n], ch))
         .unzip()
+}
+
+vectorised_kernel! {
+/// Channel `ch`'s mean and biased variance.
+fn channel_mean_var(x: &[f32], dims: [usize; 3], ch: usize) -> (f32, f32) {
+    let [b, c, n] = dims;
+    let count = (b * n) as f64;
+    // Plain loops: a closure between the kernel and `lane_sum` would be compiled on its own,
+    // for the baseline target.
+    let mut sum = 0f64;
+    for i in 0..b {
+        sum += lane_sum(&x[(i * c + ch) * n..][..n], |v| v);
+    }
+    let m = (sum / count) as f32;
+    let mut squares = 0f64;
+    for i in 0..b {
+        squares += lane_sum(&x[(i * c + ch) * n..][..n], |v| (v - m) * (v - m));
+    }
+    (m, (squares / count) as f32)
+}
+}
+
+vectorised_kernel! {
+/// `out = relu(src·scale + shift)`.
+fn affine_relu(out: &mut [f32], src: &[f32], scale: f32, shift: f32) {
+    for (o, &v) in out.iter_mut().zip(src) {
+        *o = (v * scale + shift).max(0.0);
+    }
+}
 }
 
 /// The forward pass: `relu(γ·x̂ + β)` plane by plane.
@@ -87,14 +177,10 @@ fn bn_relu_forward(
         .zip(x.par_chunks(n))
         .enumerate()
         .for_each(|(p, (out, src))| {
-            vectorised(|| {
-                let ch = p % c;
-                let scale = gamma[ch] * inv_std[ch];
-                let shift = beta[ch] - mean[ch] * scale;
-                for (o, &v) in out.iter_mut().zip(src) {
-                    *o = (v * scale + shift).max(0.0);
-                }
-            })
+            let ch = p % c;
+            let scale = gamma[ch] * inv_std[ch];
+            let shift = beta[ch] - mean[ch] * scale;
+            affine_relu(out, src, scale, shift)
         });
     y
 }
@@ -117,45 +203,43 @@ fn bn_relu_backward(
     let (sum_g, sum_gx): (Vec<f64>, Vec<f64>) = (0..c)
         .into_par_iter()
         .map(|ch| {
-            vectorised(|| {
-                let (mut sg, mut sgx) = (0f64, 0f64);
-                for i in 0..b {
-                    let at = (i * c + ch) * n;
-                    let (xs, ys, ds) = (&x[at..at + n], &y[at..at + n], &dy[at..at + n]);
-                    let (mut pg, mut pgx) = (0f32, 0f32);
-                    for ((&xv, &yv), &dv) in xs.iter().zip(ys).zip(ds) {
-                        let g = if yv > 0.0 { dv } else { 0.0 };
-                        pg += g;
-                        pgx += g * (xv - mean[ch]);
-                    }
-                    sg += pg as f64;
-                    sgx += pgx as f64 * inv_std[ch] as f64;
-                }
-                (sg, sgx)
-            })
+            let (sg, sgx) = channel_grad_sums([x, y, dy], dims, ch, mean[ch]);
+            (sg, sgx * inv_std[ch] as f64)
         })
         .unzip();
     let mut dx = vec![0f32; x.len()];
     if !dx.is_empty() {
         dx.par_chunks_mut(n).enumerate().for_each(|(p, out)| {
-            vectorised(|| {
-                let ch = p % c;
-                let at = p * n;
-                let (xs, ys, ds) = (&x[at..at + n], &y[at..at + n], &dy[at..at + n]);
-                let k = gamma[ch] * inv_std[ch];
-                let mean_g = (sum_g[ch] / count) as f32;
-                let mean_gx = (sum_gx[ch] / count) as f32;
-                for (((o, &xv), &yv), &dv) in out.iter_mut().zip(xs).zip(ys).zip(ds) {
-                    let g = if yv > 0.0 { dv } else { 0.0 };
-                    let xhat = (xv - mean[ch]) * inv_std[ch];
-                    *o = k * (g - mean_g - xhat * mean_gx);
-                }
-            })
+            let ch = p % c;
+            let at = p * n;
+            let (xs, ys, ds) = (&x[at..at + n], &y[at..at + n], &dy[at..at + n]);
+            let k = gamma[ch] * inv_std[ch];
+            let means = [(sum_g[ch] / count) as f32, (sum_gx[ch] / count) as f32];
+            bn_relu_input_grad(out, [xs, ys, ds], k, means, mean[ch], inv_std[ch])
         });
     }
     let dgamma = sum_gx.iter().map(|&v| v as f32).collect();
     let dbeta = sum_g.iter().map(|&v| v as f32).collect();
     (dx, dgamma, dbeta)
+}
+
+vectorised_kernel! {
+/// `dx = k·(g − mean(g) − x̂·mean(g·x̂))` with `g = dy` where `y > 0`, for one plane.
+fn bn_relu_input_grad(
+    out: &mut [f32],
+    planes: [&[f32]; 3],
+    k: f32,
+    means: [f32; 2],
+    mean: f32,
+    inv_std: f32,
+) {
+    let ([xs, ys, ds], [mean_g, mean_gx]) = (planes, means);
+    for (((o, &xv), &yv), &dv) in out.iter_mut().zip(xs).zip(ys).zip(ds) {
+        let g = if yv > 0.0 { dv } else { 0.0 };
+        let xhat = (xv - mean) * inv_std;
+        *o = k * (g - mean_g - xhat * mean_gx);
+    }
+}
 }
 
 /// What the forward pass of batch norm + ReLU computes and its backward pass needs.

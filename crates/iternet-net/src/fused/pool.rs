@@ -9,7 +9,7 @@ use burn::backend::flex::FlexTensor;
 use burn::tensor::{DType, Int, Tensor, TensorData};
 use rayon::prelude::*;
 
-use super::math::vectorised;
+use super::math::vectorised_kernel;
 use super::{FusedOps, on_flex};
 use crate::fastconv::{dims4, slice_of, values};
 
@@ -58,41 +58,48 @@ fn pool_forward(x: &[f32], planes: usize, h: usize, w: usize) -> (Vec<f32>, Vec<
         .zip(indices.par_chunks_mut(oh * ow))
         .enumerate()
         .for_each(|(p, (vals, idx))| {
-            vectorised(|| {
-                let plane = &x[p * h * w..(p + 1) * h * w];
-                for (y, (vals, idx)) in vals
-                    .chunks_exact_mut(ow)
-                    .zip(idx.chunks_exact_mut(ow))
-                    .enumerate()
-                {
-                    let (r0, r1) = (2 * y * w, (2 * y + 1) * w);
-                    let (top, bottom) = (&plane[r0..r0 + 2 * ow], &plane[r1..r1 + 2 * ow]);
-                    for (xo, (((v, i), t), b)) in vals
-                        .iter_mut()
-                        .zip(idx.iter_mut())
-                        .zip(top.chunks_exact(2))
-                        .zip(bottom.chunks_exact(2))
-                        .enumerate()
-                    {
-                        // scan order: top-left, top-right, bottom-left, bottom-right
-                        let (mut best, mut at) = (t[0], r0 + 2 * xo);
-                        for (cand, pos) in [
-                            (t[1], r0 + 2 * xo + 1),
-                            (b[0], r1 + 2 * xo),
-                            (b[1], r1 + 2 * xo + 1),
-                        ] {
-                            if cand > best || cand.is_nan() {
-                                best = cand;
-                                at = pos;
-                            }
-                        }
-                        *v = best;
-                        *i = at as i64;
-                    }
-                }
-            })
+            let plane = &x[p * h * w..(p + 1) * h * w];
+            pool_plane(plane, w, vals, idx)
         });
     (values, indices)
+}
+
+vectorised_kernel! {
+/// One plane's 2×2 maxima and their flat indices (rows of `w` values in, `vals.len() / (w / 2)`
+/// rows out).
+fn pool_plane(plane: &[f32], w: usize, vals: &mut [f32], idx: &mut [i64]) {
+    let ow = w / 2;
+    for (y, (vals, idx)) in vals
+        .chunks_exact_mut(ow)
+        .zip(idx.chunks_exact_mut(ow))
+        .enumerate()
+    {
+        let (r0, r1) = (2 * y * w, (2 * y + 1) * w);
+        let (top, bottom) = (&plane[r0..r0 + 2 * ow], &plane[r1..r1 + 2 * ow]);
+        for (xo, (((v, i), t), b)) in vals
+            .iter_mut()
+            .zip(idx.iter_mut())
+            .zip(top.chunks_exact(2))
+            .zip(bottom.chunks_exact(2))
+            .enumerate()
+        {
+            // scan order: top-left, top-right, bottom-left, bottom-right
+            let (mut best, mut at) = (t[0], r0 + 2 * xo);
+            for (cand, pos) in [
+                (t[1], r0 + 2 * xo + 1),
+                (b[0], r1 + 2 * xo),
+                (b[1], r1 + 2 * xo + 1),
+            ] {
+                if cand > best || cand.is_nan() {
+                    best = cand;
+                    at = pos;
+                }
+            }
+            *v = best;
+            *i = at as i64;
+        }
+    }
+}
 }
 
 /// Scatter-add of `src` (`[planes, n]`) into zero planes of `plane_len` at `indices`.

@@ -9,7 +9,7 @@ use burn::backend::flex::FlexTensor;
 use burn::tensor::{DType, Tensor};
 use rayon::prelude::*;
 
-use super::math::vectorised;
+use super::math::vectorised_kernel;
 use super::{FusedOps, on_flex};
 use crate::fastconv::{dims4, flex_tensor, slice_of, values};
 
@@ -141,29 +141,43 @@ pub(super) fn window_sum_forward(x: &[f32], weights: &[f32], d: WindowDims) -> V
         return out;
     }
     out.par_chunks_mut(plane).enumerate().for_each(|(b, o)| {
-        vectorised(|| {
-            let img = &x[b * plane..(b + 1) * plane];
-            for (t, &(dy, dx, [y0, y1, x0, x1])) in taps[..nh].iter().enumerate() {
-                let wt = &weights[(b * nh + t) * plane..][..plane];
-                let n = x1 - x0;
-                for y in y0..y1 {
-                    let (p, q) = (
-                        y * d.w + x0,
-                        ((y as isize + dy) as usize) * d.w + (x0 as isize + dx) as usize,
-                    );
-                    let wr = &wt[p..p + n];
-                    // out[p] += w(p, p+o)·x[p+o] ; out[p+o] += w(p, p+o)·x[p]
-                    for ((v, &wv), &s) in o[p..p + n].iter_mut().zip(wr).zip(&img[q..q + n]) {
-                        *v += wv * s;
-                    }
-                    for ((v, &wv), &s) in o[q..q + n].iter_mut().zip(wr).zip(&img[p..p + n]) {
-                        *v += wv * s;
-                    }
-                }
-            }
-        })
+        let img = &x[b * plane..(b + 1) * plane];
+        let wb = &weights[b * nh * plane..][..nh * plane];
+        window_image(o, img, wb, &taps[..nh], d)
     });
     out
+}
+
+vectorised_kernel! {
+/// One image's window sum `o += W img` over the stored half of the taps (`weights` `[nh,
+/// plane]`).
+fn window_image(
+    o: &mut [f32],
+    img: &[f32],
+    weights: &[f32],
+    taps: &[(isize, isize, [usize; 4])],
+    d: WindowDims,
+) {
+    let plane = d.h * d.w;
+    for (t, &(dy, dx, [y0, y1, x0, x1])) in taps.iter().enumerate() {
+        let wt = &weights[t * plane..][..plane];
+        let n = x1 - x0;
+        for y in y0..y1 {
+            let (p, q) = (
+                y * d.w + x0,
+                ((y as isize + dy) as usize) * d.w + (x0 as isize + dx) as usize,
+            );
+            let wr = &wt[p..p + n];
+            // out[p] += w(p, p+o)·x[p+o] ; out[p+o] += w(p, p+o)·x[p]
+            for ((v, &wv), &s) in o[p..p + n].iter_mut().zip(wr).zip(&img[q..q + n]) {
+                *v += wv * s;
+            }
+            for ((v, &wv), &s) in o[q..q + n].iter_mut().zip(wr).zip(&img[p..p + n]) {
+                *v += wv * s;
+            }
+        }
+    }
+}
 }
 
 /// The gradient of the stored weights: `dw[t, p] = g[p]·x[p+o] + g[p+o]·x[p]`.
