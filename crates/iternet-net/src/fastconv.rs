@@ -30,6 +30,7 @@ use burn::nn::conv::Conv2d;
 use burn::tensor::ops::{ConvOptions, UnfoldOptions};
 use burn::tensor::{DType, Device, Tensor, TensorData};
 use std::cell::RefCell;
+use std::mem::MaybeUninit;
 
 use rayon::prelude::*;
 
@@ -382,22 +383,28 @@ fn gemm_threads(batch: usize) -> gemm::Parallelism {
 /// The convolution's forward pass on contiguous f32 data.
 fn conv_forward(x: &[f32], w: &[f32], bias: &[f32], d: &ConvDims) -> Vec<f32> {
     let (k, n, o) = (d.k(), d.n(), d.c_out);
-    let mut out = vec![0f32; d.batch * o * n];
-    if out.is_empty() {
-        return out;
+    let len = d.batch * o * n;
+    if len == 0 {
+        return Vec::new();
     }
     let threads = gemm_threads(d.batch);
     let weight = Mat::rows(w, o, k);
-    out.par_chunks_mut(o * n).enumerate().for_each(|(b, y)| {
-        let image = &x[b * d.image_len()..(b + 1) * d.image_len()];
-        if d.pointwise() {
-            gemm(y, false, weight, Mat::rows(image, k, n), threads);
-        } else {
-            with_scratch(&COL, k * n, |col| {
-                im2col(image, d, col);
-                gemm(y, false, weight, Mat::rows(col, k, n), threads);
-            });
-        }
+    let fill = |out: &mut [MaybeUninit<f32>]| {
+        out.par_chunks_mut(o * n).enumerate().for_each(|(b, y)| {
+            let image = &x[b * d.image_len()..(b + 1) * d.image_len()];
+            if d.pointwise() {
+                gemm_into(y, weight, Mat::rows(image, k, n), threads);
+            } else {
+                with_scratch(&COL, k * n, |col| {
+                    im2col(image, d, col);
+                    gemm_into(y, weight, Mat::rows(col, k, n), threads);
+                });
+            }
+        })
+    };
+    // SAFETY: `gemm_into` writes every element of each image's `[O, N]` block.
+    let mut out = unsafe { uninit_vec(len, fill) };
+    out.par_chunks_mut(o * n).for_each(|y| {
         for (row, &b) in y.chunks_mut(n).zip(bias) {
             if b != 0.0 {
                 row.iter_mut().for_each(|v| *v += b);
@@ -407,17 +414,74 @@ fn conv_forward(x: &[f32], w: &[f32], bias: &[f32], d: &ConvDims) -> Vec<f32> {
     out
 }
 
+/// `dst [m, n] (row-major) = lhs · rhs` into memory not yet written: every element of `dst`
+/// is written (gemm does not read a destination it is told not to accumulate into).
+fn gemm_into(dst: &mut [MaybeUninit<f32>], lhs: Mat, rhs: Mat, threads: gemm::Parallelism) {
+    let (m, k, n) = (lhs.rows, lhs.cols, rhs.cols);
+    assert_eq!(rhs.rows, k, "gemm: inner dimensions differ");
+    assert!(dst.len() >= m * n, "gemm: destination too small");
+    if m == 0 || n == 0 {
+        return;
+    }
+    if k == 0 {
+        dst[..m * n].iter_mut().for_each(|v| {
+            v.write(0.0);
+        });
+        return;
+    }
+    // SAFETY: as in `gemm`; with `read_dst = false` gemm only writes the destination, so it
+    // may be uninitialised (a raw pointer is all gemm takes).
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            dst.as_mut_ptr().cast::<f32>(),
+            1,
+            n as isize,
+            false,
+            lhs.data.as_ptr(),
+            lhs.col_stride,
+            lhs.row_stride,
+            rhs.data.as_ptr(),
+            rhs.col_stride,
+            rhs.row_stride,
+            1.0,
+            1.0,
+            false,
+            false,
+            false,
+            threads,
+        );
+    }
+}
+
 thread_local! {
     /// Per-thread im2col buffers, kept between calls: allocating (and zeroing) a fresh
     /// several-MB matrix per image and layer cost more than filling it.
     static COL: RefCell<Vec<f32>> = const { RefCell::new(Vec::new()) };
     static DCOL: RefCell<Vec<f32>> = const { RefCell::new(Vec::new()) };
+    /// The cross-entropy's full-resolution scores of one image ([`crate::fused`]).
+    pub(crate) static LOSS_SCORES: RefCell<Vec<f32>> = const { RefCell::new(Vec::new()) };
+}
+
+/// A vector of `len` values that `fill` writes, without zeroing the memory first (zeroing the
+/// outputs of the convolutions, batch norm and pooling was ~5 % of a SegNet training step).
+///
+/// # Safety
+/// `fill` must write every element of the slice it is given (with [`MaybeUninit::write`]).
+pub(crate) unsafe fn uninit_vec<T>(len: usize, fill: impl FnOnce(&mut [MaybeUninit<T>])) -> Vec<T> {
+    let mut v = Vec::with_capacity(len);
+    fill(&mut v.spare_capacity_mut()[..len]);
+    // SAFETY: the caller's `fill` initialised all `len` elements.
+    unsafe { v.set_len(len) };
+    v
 }
 
 /// Runs `f` on `len` floats of this thread's `buffer` (contents unspecified: `f` must write
 /// before it reads). A buffer already in use on this thread (rayon may run another task here
 /// while a GEMM waits) gives way to a fresh one.
-fn with_scratch<R>(
+pub(crate) fn with_scratch<R>(
     buffer: &'static std::thread::LocalKey<RefCell<Vec<f32>>>,
     len: usize,
     f: impl FnOnce(&mut [f32]) -> R,

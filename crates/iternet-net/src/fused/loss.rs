@@ -12,7 +12,7 @@ use rayon::prelude::*;
 use super::math::{exp_nonpositive, vectorised_kernel};
 use super::{FusedOps, on_flex};
 use crate::blocks::resize_bilinear;
-use crate::fastconv::{dims4, flex_tensor, slice_of, values};
+use crate::fastconv::{LOSS_SCORES, dims4, flex_tensor, slice_of, values, with_scratch};
 use crate::loss::seg_loss;
 use burn::backend::Dispatch;
 
@@ -81,13 +81,15 @@ fn image_cross_entropy(
     dims: [usize; 3],
     size: [usize; 2],
     want_grad: bool,
+    full: &mut [f32],
 ) -> (f64, usize, Vec<f32>) {
     let [classes, h, w] = dims;
     let [oh, ow] = size;
     let (ytaps, xtaps) = (taps(h, oh), taps(w, ow));
     let plane = oh * ow;
-    // Full-resolution scores, class-major: rows first (h × ow), then columns.
-    let mut full = vec![0f32; classes * plane];
+    // Full-resolution scores, class-major (`full`: scratch of classes·plane values, all
+    // written here first): rows first (h × ow), then columns.
+    let full = &mut full[..classes * plane];
     let mut rows = vec![0f32; h * ow];
     for c in 0..classes {
         let low = &scores[c * h * w..(c + 1) * h * w];
@@ -221,13 +223,16 @@ fn cross_entropy(
     let per_image: Vec<(f64, usize, Vec<f32>)> = (0..b)
         .into_par_iter()
         .map(|i| {
-            image_cross_entropy(
-                &scores[i * image..(i + 1) * image],
-                &labels[i * pixels..(i + 1) * pixels],
-                [c, h, w],
-                size,
-                want_grad,
-            )
+            with_scratch(&LOSS_SCORES, c * pixels, |full| {
+                image_cross_entropy(
+                    &scores[i * image..(i + 1) * image],
+                    &labels[i * pixels..(i + 1) * pixels],
+                    [c, h, w],
+                    size,
+                    want_grad,
+                    full,
+                )
+            })
         })
         .collect();
     let count: usize = per_image.iter().map(|p| p.1).sum();

@@ -11,7 +11,8 @@ use rayon::prelude::*;
 
 use super::math::vectorised_kernel;
 use super::{FusedOps, on_flex};
-use crate::fastconv::{dims4, flex_tensor, slice_of, values};
+use crate::fastconv::{dims4, flex_tensor, slice_of, uninit_vec, values};
+use std::mem::MaybeUninit;
 
 /// `relu(γ·(x − μ)/√(σ² + ε) + β)` with μ, σ² the mean and biased variance of each channel
 /// over the batch and the pixels (`x` `[B, C, H, W]`, `gamma` and `beta` `[C]`): the output of
@@ -151,10 +152,10 @@ fn channel_mean_var(x: &[f32], dims: [usize; 3], ch: usize) -> (f32, f32) {
 }
 
 vectorised_kernel! {
-/// `out = relu(src·scale + shift)`.
-fn affine_relu(out: &mut [f32], src: &[f32], scale: f32, shift: f32) {
+/// `out = relu(src·scale + shift)` (every element of `out` written).
+fn affine_relu(out: &mut [MaybeUninit<f32>], src: &[f32], scale: f32, shift: f32) {
     for (o, &v) in out.iter_mut().zip(src) {
-        *o = (v * scale + shift).max(0.0);
+        o.write((v * scale + shift).max(0.0));
     }
 }
 }
@@ -169,20 +170,22 @@ fn bn_relu_forward(
     inv_std: &[f32],
 ) -> Vec<f32> {
     let [_, c, n] = dims;
-    let mut y = vec![0f32; x.len()];
-    if y.is_empty() {
-        return y;
+    if x.is_empty() {
+        return Vec::new();
     }
-    y.par_chunks_mut(n)
-        .zip(x.par_chunks(n))
-        .enumerate()
-        .for_each(|(p, (out, src))| {
-            let ch = p % c;
-            let scale = gamma[ch] * inv_std[ch];
-            let shift = beta[ch] - mean[ch] * scale;
-            affine_relu(out, src, scale, shift)
-        });
-    y
+    let fill = |y: &mut [MaybeUninit<f32>]| {
+        y.par_chunks_mut(n)
+            .zip(x.par_chunks(n))
+            .enumerate()
+            .for_each(|(p, (out, src))| {
+                let ch = p % c;
+                let scale = gamma[ch] * inv_std[ch];
+                let shift = beta[ch] - mean[ch] * scale;
+                affine_relu(out, src, scale, shift)
+            })
+    };
+    // SAFETY: the planes of `y` and `x` pair up one to one and `affine_relu` writes each.
+    unsafe { uninit_vec(x.len(), fill) }
 }
 
 /// The backward pass: (dx, dγ, dβ) for the output gradient `dy`, with `y` the forward output
@@ -207,8 +210,7 @@ fn bn_relu_backward(
             (sg, sgx * inv_std[ch] as f64)
         })
         .unzip();
-    let mut dx = vec![0f32; x.len()];
-    if !dx.is_empty() {
+    let fill = |dx: &mut [MaybeUninit<f32>]| {
         dx.par_chunks_mut(n).enumerate().for_each(|(p, out)| {
             let ch = p % c;
             let at = p * n;
@@ -216,8 +218,10 @@ fn bn_relu_backward(
             let k = gamma[ch] * inv_std[ch];
             let means = [(sum_g[ch] / count) as f32, (sum_gx[ch] / count) as f32];
             bn_relu_input_grad(out, [xs, ys, ds], k, means, mean[ch], inv_std[ch])
-        });
-    }
+        })
+    };
+    // SAFETY: each plane of `dx` is written by `bn_relu_input_grad` (its inputs have its length).
+    let dx = unsafe { uninit_vec(x.len(), fill) };
     let dgamma = sum_gx.iter().map(|&v| v as f32).collect();
     let dbeta = sum_g.iter().map(|&v| v as f32).collect();
     (dx, dgamma, dbeta)
@@ -226,7 +230,7 @@ fn bn_relu_backward(
 vectorised_kernel! {
 /// `dx = k·(g − mean(g) − x̂·mean(g·x̂))` with `g = dy` where `y > 0`, for one plane.
 fn bn_relu_input_grad(
-    out: &mut [f32],
+    out: &mut [MaybeUninit<f32>],
     planes: [&[f32]; 3],
     k: f32,
     means: [f32; 2],
@@ -237,7 +241,7 @@ fn bn_relu_input_grad(
     for (((o, &xv), &yv), &dv) in out.iter_mut().zip(xs).zip(ys).zip(ds) {
         let g = if yv > 0.0 { dv } else { 0.0 };
         let xhat = (xv - mean) * inv_std;
-        *o = k * (g - mean_g - xhat * mean_gx);
+        o.write(k * (g - mean_g - xhat * mean_gx));
     }
 }
 }

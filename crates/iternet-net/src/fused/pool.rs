@@ -11,7 +11,8 @@ use rayon::prelude::*;
 
 use super::math::vectorised_kernel;
 use super::{FusedOps, on_flex};
-use crate::fastconv::{dims4, slice_of, values};
+use crate::fastconv::{dims4, slice_of, uninit_vec, values};
+use std::mem::MaybeUninit;
 
 /// 2×2 max pooling with stride 2 (odd sizes floored) of `x` `[B, C, H, W]`: the pooled map
 /// and, per output cell, the flat index within its `H × W` plane of the maximum (the first of
@@ -48,26 +49,38 @@ pub fn unpool(x: Tensor<4>, indices: Tensor<4, Int>, size: [usize; 2]) -> Tensor
 /// 2×2 max pooling of contiguous `[planes, h, w]` data: values and flat argmax indices.
 fn pool_forward(x: &[f32], planes: usize, h: usize, w: usize) -> (Vec<f32>, Vec<i64>) {
     let (oh, ow) = (h / 2, w / 2);
-    let mut values = vec![0f32; planes * oh * ow];
-    let mut indices = vec![0i64; planes * oh * ow];
-    if values.is_empty() {
-        return (values, indices);
+    let len = planes * oh * ow;
+    if len == 0 {
+        return (Vec::new(), Vec::new());
     }
-    values
-        .par_chunks_mut(oh * ow)
-        .zip(indices.par_chunks_mut(oh * ow))
-        .enumerate()
-        .for_each(|(p, (vals, idx))| {
-            let plane = &x[p * h * w..(p + 1) * h * w];
-            pool_plane(plane, w, vals, idx)
-        });
+    let mut indices = Vec::with_capacity(len);
+    let fill = |values: &mut [MaybeUninit<f32>]| {
+        values
+            .par_chunks_mut(oh * ow)
+            .zip(indices.spare_capacity_mut()[..len].par_chunks_mut(oh * ow))
+            .enumerate()
+            .for_each(|(p, (vals, idx))| {
+                let plane = &x[p * h * w..(p + 1) * h * w];
+                pool_plane(plane, w, vals, idx)
+            })
+    };
+    // SAFETY: `pool_plane` writes every value and index of its plane (`oh` rows of `ow`), and
+    // the planes of both outputs pair up one to one.
+    let values = unsafe { uninit_vec(len, fill) };
+    // SAFETY: written by `fill` above, plane for plane with the values.
+    unsafe { indices.set_len(len) };
     (values, indices)
 }
 
 vectorised_kernel! {
 /// One plane's 2×2 maxima and their flat indices (rows of `w` values in, `vals.len() / (w / 2)`
-/// rows out).
-fn pool_plane(plane: &[f32], w: usize, vals: &mut [f32], idx: &mut [i64]) {
+/// rows out), every one written.
+fn pool_plane(
+    plane: &[f32],
+    w: usize,
+    vals: &mut [MaybeUninit<f32>],
+    idx: &mut [MaybeUninit<i64>],
+) {
     let ow = w / 2;
     for (y, (vals, idx)) in vals
         .chunks_exact_mut(ow)
@@ -95,8 +108,8 @@ fn pool_plane(plane: &[f32], w: usize, vals: &mut [f32], idx: &mut [i64]) {
                     at = pos;
                 }
             }
-            *v = best;
-            *i = at as i64;
+            v.write(best);
+            i.write(at as i64);
         }
     }
 }
