@@ -34,6 +34,8 @@ use std::mem::MaybeUninit;
 
 use rayon::prelude::*;
 
+use crate::fused::math::lane_sum;
+
 /// Stride, symmetric zero padding and dilation of a 2-D convolution or unfold window.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct ConvGeometry {
@@ -553,7 +555,7 @@ fn conv_backward(
                 }
                 if wanted.bias {
                     for (sum, row) in p.db.iter_mut().zip(grad.data.chunks(n)) {
-                        *sum += row.iter().sum::<f32>();
+                        *sum += lane_sum(row, |v| v) as f32;
                     }
                 }
                 if let Some(dx_image) = dx_image {

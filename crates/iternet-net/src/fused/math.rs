@@ -64,6 +64,33 @@ macro_rules! vectorised_kernel {
 }
 pub(crate) use vectorised_kernel;
 
+/// Independent f32 partial sums a reduction keeps (one AVX-512 or two AVX2 registers): the
+/// loops below then vectorise without reassociating anything, so the result is the same on
+/// every CPU — a single running sum would be one dependent add per value.
+pub(crate) const LANES: usize = 16;
+/// Values per block whose lane sums are carried into the f64 total (keeps the f32 partial sums
+/// short enough to stay accurate over the millions of values of a channel).
+pub(crate) const BLOCK: usize = 1024;
+
+/// `Σ term(v)` over `xs`: [`LANES`] f32 partial sums per [`BLOCK`], blocks added in f64.
+/// (`#[inline(always)]`: compiled into the kernels that call it, AVX2 included.)
+#[inline(always)]
+pub(crate) fn lane_sum(xs: &[f32], term: impl Fn(f32) -> f32) -> f64 {
+    let mut total = 0f64;
+    for block in xs.chunks(BLOCK) {
+        let (chunks, rest) = block.as_chunks::<LANES>();
+        let mut lanes = [0f32; LANES];
+        for chunk in chunks {
+            for l in 0..LANES {
+                lanes[l] += term(chunk[l]);
+            }
+        }
+        total += lanes.iter().map(|&l| l as f64).sum::<f64>();
+        total += rest.iter().map(|&v| term(v) as f64).sum::<f64>();
+    }
+    total
+}
+
 /// `eˣ` for `x ≤ 0` (the log-softmax's shifted scores), to a few ulp: `x = n·ln 2 + r` with
 /// |r| ≤ ½ ln 2 (Cody–Waite, ln 2 in two parts), `eʳ` as its degree-7 Taylor polynomial, `2ⁿ`
 /// set in the exponent bits. Branch-free, so the class loops vectorise (libm's `expf` does

@@ -40,7 +40,7 @@
 
 mod loss;
 mod lstm;
-mod math;
+pub(crate) mod math;
 mod norm;
 mod pool;
 mod window;

@@ -9,7 +9,7 @@ use burn::backend::flex::FlexTensor;
 use burn::tensor::{DType, Tensor};
 use rayon::prelude::*;
 
-use super::math::vectorised_kernel;
+use super::math::{BLOCK, LANES, lane_sum, vectorised_kernel};
 use super::{FusedOps, on_flex};
 use crate::fastconv::{dims4, flex_tensor, slice_of, uninit_vec, values};
 use std::mem::MaybeUninit;
@@ -43,33 +43,6 @@ pub fn batch_norm_relu_train(
         Tensor::<1>::from_dispatch(mean).detach(),
         Tensor::<1>::from_dispatch(var).detach(),
     )
-}
-
-/// Independent f32 partial sums a reduction keeps (one AVX-512 or two AVX2 registers): the
-/// loops below then vectorise without reassociating anything, so the result is the same on
-/// every CPU — a single running sum would be one dependent add per value.
-const LANES: usize = 16;
-/// Values per block whose lane sums are carried into the f64 total (keeps the f32 partial sums
-/// short enough to stay accurate over the millions of values of a channel).
-const BLOCK: usize = 1024;
-
-/// `Σ term(v)` over `xs`: [`LANES`] f32 partial sums per [`BLOCK`], blocks added in f64.
-/// (`#[inline(always)]`: compiled into the kernels that call it, AVX2 included.)
-#[inline(always)]
-fn lane_sum(xs: &[f32], term: impl Fn(f32) -> f32) -> f64 {
-    let mut total = 0f64;
-    for block in xs.chunks(BLOCK) {
-        let (chunks, rest) = block.as_chunks::<LANES>();
-        let mut lanes = [0f32; LANES];
-        for chunk in chunks {
-            for l in 0..LANES {
-                lanes[l] += term(chunk[l]);
-            }
-        }
-        total += lanes.iter().map(|&l| l as f64).sum::<f64>();
-        total += rest.iter().map(|&v| term(v) as f64).sum::<f64>();
-    }
-    total
 }
 
 /// `Σ g·(x − mean)` in the lanes and blocks of [`lane_sum`] (`g`, `x` of one block).
