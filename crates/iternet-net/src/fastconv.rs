@@ -31,6 +31,7 @@ use burn::tensor::ops::{ConvOptions, UnfoldOptions};
 use burn::tensor::{DType, Device, Tensor, TensorData};
 use std::cell::RefCell;
 use std::mem::MaybeUninit;
+use std::sync::Arc;
 
 use rayon::prelude::*;
 
@@ -232,8 +233,13 @@ impl ConvDims {
     }
 }
 
-/// col `[K, N]` of one image `[C, H, W]`.
-fn im2col(image: &[f32], d: &ConvDims, col: &mut [f32]) {
+/// col `[K, N]` of one image `[C, H, W]`, every element written.
+fn im2col(image: &[f32], d: &ConvDims, col: &mut [MaybeUninit<f32>]) {
+    let zero = |out: &mut [MaybeUninit<f32>]| {
+        for v in out {
+            v.write(0.0);
+        }
+    };
     let (n, ow, plane) = (d.n(), d.ow, d.h * d.w);
     let stride = d.geometry.stride[1];
     for c in 0..d.c_in {
@@ -245,24 +251,32 @@ fn im2col(image: &[f32], d: &ConvDims, col: &mut [f32]) {
                 for oy in 0..d.oh {
                     let out = &mut dst[oy * ow..(oy + 1) * ow];
                     let Some((iy, lo, hi, offset)) = d.tap_row(ky, kx, oy) else {
-                        out.fill(0.0);
+                        zero(out);
                         continue;
                     };
                     let src = &channel[iy * d.w..(iy + 1) * d.w];
-                    out[..lo].fill(0.0);
-                    out[hi..].fill(0.0);
+                    zero(&mut out[..lo]);
+                    zero(&mut out[hi..]);
                     if stride == 1 {
                         let start = (lo as isize + offset) as usize;
-                        out[lo..hi].copy_from_slice(&src[start..start + (hi - lo)]);
+                        out[lo..hi].write_copy_of_slice(&src[start..start + (hi - lo)]);
                     } else {
                         for (ox, v) in out[lo..hi].iter_mut().enumerate() {
-                            *v = src[(((ox + lo) * stride) as isize + offset) as usize];
+                            v.write(src[(((ox + lo) * stride) as isize + offset) as usize]);
                         }
                     }
                 }
             }
         }
     }
+}
+
+/// [`im2col`] into an initialised buffer (a scratch buffer or a fresh matrix).
+fn im2col_into(image: &[f32], d: &ConvDims, col: &mut [f32]) {
+    // SAFETY: `im2col` only ever writes initialised values, so viewing initialised floats as
+    // `MaybeUninit` for it cannot leave any of them uninitialised.
+    let col = unsafe { &mut *(col as *mut [f32] as *mut [MaybeUninit<f32>]) };
+    im2col(image, d, col);
 }
 
 /// Adds col `[K, N]` back onto the image `[C, H, W]` it was taken from (the adjoint of im2col).
@@ -382,30 +396,62 @@ fn gemm_threads(batch: usize) -> gemm::Parallelism {
     }
 }
 
-/// The convolution's forward pass on contiguous f32 data.
-fn conv_forward(x: &[f32], w: &[f32], bias: &[f32], d: &ConvDims) -> Vec<f32> {
+/// The im2col matrices of a convolution's forward pass are kept for its weight gradient (saving
+/// the backward pass an im2col) when the batch's take at most this many floats (32 MB).
+const KEEP_COLUMNS_MAX: usize = 8 << 20;
+
+/// The convolution's forward pass on contiguous f32 data; with `keep_columns` (and a matrix
+/// within [`KEEP_COLUMNS_MAX`], not a pointwise convolution) also the batch's im2col matrices
+/// `[B, K, N]`.
+fn conv_forward(
+    x: &[f32],
+    w: &[f32],
+    bias: &[f32],
+    d: &ConvDims,
+    keep_columns: bool,
+) -> (Vec<f32>, Option<Vec<f32>>) {
     let (k, n, o) = (d.k(), d.n(), d.c_out);
     let len = d.batch * o * n;
     if len == 0 {
-        return Vec::new();
+        return (Vec::new(), None);
     }
     let threads = gemm_threads(d.batch);
     let weight = Mat::rows(w, o, k);
-    let fill = |out: &mut [MaybeUninit<f32>]| {
-        out.par_chunks_mut(o * n).enumerate().for_each(|(b, y)| {
+    let keep = keep_columns && !d.pointwise() && d.batch * k * n <= KEEP_COLUMNS_MAX;
+    let mut columns = keep.then(|| Vec::<f32>::with_capacity(d.batch * k * n));
+    let kept: Option<&mut [MaybeUninit<f32>]> = columns
+        .as_mut()
+        .map(|c| &mut c.spare_capacity_mut()[..d.batch * k * n]);
+    let fill = |out: &mut [MaybeUninit<f32>]| match kept {
+        Some(kept) => out
+            .par_chunks_mut(o * n)
+            .zip(kept.par_chunks_mut(k * n))
+            .enumerate()
+            .for_each(|(b, (y, col))| {
+                let image = &x[b * d.image_len()..(b + 1) * d.image_len()];
+                im2col(image, d, col);
+                // SAFETY: `im2col` has just written every element of `col`.
+                let col = unsafe { &*(col as *const [MaybeUninit<f32>] as *const [f32]) };
+                gemm_into(y, weight, Mat::rows(col, k, n), threads);
+            }),
+        None => out.par_chunks_mut(o * n).enumerate().for_each(|(b, y)| {
             let image = &x[b * d.image_len()..(b + 1) * d.image_len()];
             if d.pointwise() {
                 gemm_into(y, weight, Mat::rows(image, k, n), threads);
             } else {
                 with_scratch(&COL, k * n, |col| {
-                    im2col(image, d, col);
+                    im2col_into(image, d, col);
                     gemm_into(y, weight, Mat::rows(col, k, n), threads);
                 });
             }
-        })
+        }),
     };
     // SAFETY: `gemm_into` writes every element of each image's `[O, N]` block.
     let mut out = unsafe { uninit_vec(len, fill) };
+    if let Some(c) = columns.as_mut() {
+        // SAFETY: `fill` ran `im2col` on every image's `[K, N]` block of the kept matrices.
+        unsafe { c.set_len(d.batch * k * n) };
+    }
     out.par_chunks_mut(o * n).for_each(|y| {
         for (row, &b) in y.chunks_mut(n).zip(bias) {
             if b != 0.0 {
@@ -413,7 +459,7 @@ fn conv_forward(x: &[f32], w: &[f32], bias: &[f32], d: &ConvDims) -> Vec<f32> {
             }
         }
     });
-    out
+    (out, columns)
 }
 
 /// `dst [m, n] (row-major) = lhs · rhs` into memory not yet written: every element of `dst`
@@ -507,14 +553,22 @@ struct Wanted {
     bias: bool,
 }
 
+/// What [`conv_backward`] reads of the forward pass.
+struct ConvInputs<'a> {
+    x: &'a [f32],
+    w: &'a [f32],
+    /// The batch's im2col matrices `[B, K, N]`, where the forward pass kept them.
+    columns: Option<&'a [f32]>,
+}
+
 /// The convolution's backward pass: (dX, dW, db) for the gradient `dy` of its output.
 fn conv_backward(
-    x: &[f32],
-    w: &[f32],
+    inputs: ConvInputs,
     dy: &[f32],
     d: &ConvDims,
     wanted: Wanted,
 ) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+    let ConvInputs { x, w, columns } = inputs;
     let (k, n, o) = (d.k(), d.n(), d.c_out);
     let threads = gemm_threads(d.batch);
     let weight = Mat::rows(w, o, k);
@@ -544,11 +598,14 @@ fn conv_backward(
                     // dWᵀ [K, O] += col · dYᵀ: stored this way round, gemm's microkernel runs
                     // along the O output channels (multiples of its 16 lanes) rather than
                     // along K (27 for an RGB input).
-                    if d.pointwise() {
+                    if let Some(columns) = columns {
+                        let col = &columns[b * k * n..(b + 1) * k * n];
+                        gemm(&mut p.dw, true, Mat::rows(col, k, n), grad.t(), threads);
+                    } else if d.pointwise() {
                         gemm(&mut p.dw, true, Mat::rows(image, k, n), grad.t(), threads);
                     } else {
                         with_scratch(&COL, k * n, |col| {
-                            im2col(image, d, col);
+                            im2col_into(image, d, col);
                             gemm(&mut p.dw, true, Mat::rows(col, k, n), grad.t(), threads);
                         });
                     }
@@ -609,7 +666,7 @@ fn unfold_forward(x: &[f32], d: &ConvDims) -> Vec<f32> {
     }
     out.par_chunks_mut(k * n)
         .zip(x.par_chunks(d.image_len()))
-        .for_each(|(col, image)| im2col(image, d, col));
+        .for_each(|(col, image)| im2col_into(image, d, col));
     out
 }
 
@@ -668,13 +725,23 @@ fn flex_conv(
     weight: &FlexTensor,
     bias: &FlexTensor,
     geometry: ConvGeometry,
-) -> FlexTensor {
+    keep_columns: bool,
+) -> (FlexTensor, Option<Arc<Vec<f32>>>) {
     let (x, x_shape) = values(x);
     let (w, w_shape) = values(weight);
     let (bias, _) = values(bias);
     let d = conv_dims(&x_shape, &w_shape, geometry);
-    let out = conv_forward(slice_of(&x), slice_of(&w), slice_of(&bias), &d);
-    flex_tensor(out, vec![d.batch, d.c_out, d.oh, d.ow])
+    let (out, columns) = conv_forward(
+        slice_of(&x),
+        slice_of(&w),
+        slice_of(&bias),
+        &d,
+        keep_columns,
+    );
+    (
+        flex_tensor(out, vec![d.batch, d.c_out, d.oh, d.ow]),
+        columns.map(Arc::new),
+    )
 }
 
 fn unfold_dims(x: &[usize], kernel: [usize; 2], geometry: ConvGeometry) -> ConvDims {
@@ -689,7 +756,7 @@ impl Im2colOps for Flex {
         bias: FlexTensor,
         geometry: ConvGeometry,
     ) -> FlexTensor {
-        flex_conv(&x, &weight, &bias, geometry)
+        flex_conv(&x, &weight, &bias, geometry, false).0
     }
 
     fn im2col_unfold(x: FlexTensor, kernel: [usize; 2], geometry: ConvGeometry) -> FlexTensor {
@@ -700,16 +767,22 @@ impl Im2colOps for Flex {
     }
 }
 
-/// What the convolution's backward pass keeps: its input, its weight and the geometry.
-type ConvState = (FlexTensor, FlexTensor, ConvGeometry);
+/// What the convolution's backward pass keeps: its input, its weight, the geometry and, where
+/// the forward pass kept them, the batch's im2col matrices.
+type ConvState = (FlexTensor, FlexTensor, ConvGeometry, Option<Arc<Vec<f32>>>);
 
 fn conv_grads(state: ConvState, grad: FlexTensor, wanted: Wanted) -> [Option<FlexTensor>; 3] {
-    let (x, weight, geometry) = state;
+    let (x, weight, geometry, columns) = state;
     let (x, x_shape) = values(&x);
     let (w, w_shape) = values(&weight);
     let (grad, _) = values(&grad);
     let d = conv_dims(&x_shape, &w_shape, geometry);
-    let (dx, dw, db) = conv_backward(slice_of(&x), slice_of(&w), slice_of(&grad), &d, wanted);
+    let inputs = ConvInputs {
+        x: slice_of(&x),
+        w: slice_of(&w),
+        columns: columns.as_deref().map(Vec::as_slice),
+    };
+    let (dx, dw, db) = conv_backward(inputs, slice_of(&grad), &d, wanted);
     [
         wanted.x.then(|| flex_tensor(dx, x_shape)),
         wanted.weight.then(|| flex_tensor(dw, w_shape)),
@@ -766,11 +839,13 @@ impl<C: CheckpointStrategy> Im2colOps for Autodiff<Flex, C> {
         bias: FloatTensor<Self>,
         geometry: ConvGeometry,
     ) -> FloatTensor<Self> {
-        let out = flex_conv(
+        // A weight that will get a gradient: keep the im2col matrices for it.
+        let (out, columns) = flex_conv(
             x.primitive(),
             weight.primitive(),
             bias.primitive(),
             geometry,
+            weight.is_tracked(),
         );
         match ConvBackward
             .prepare::<C>([x.node(), weight.node(), bias.node()])
@@ -778,7 +853,12 @@ impl<C: CheckpointStrategy> Im2colOps for Autodiff<Flex, C> {
             .stateful()
         {
             OpsKind::Tracked(prep) => prep.finish(
-                (x.primitive().clone(), weight.primitive().clone(), geometry),
+                (
+                    x.primitive().clone(),
+                    weight.primitive().clone(),
+                    geometry,
+                    columns,
+                ),
                 out,
             ),
             OpsKind::UnTracked(prep) => prep.finish(out),
@@ -937,5 +1017,49 @@ mod tests {
         let ours = conv2d(x.clone(), w.clone(), None, geometry);
         let theirs = burn::tensor::module::conv2d(x, w, None, geometry.conv_options());
         assert!(max_abs_diff(ours, theirs) < 1e-4);
+    }
+
+    /// The weight gradient from the im2col matrices the forward pass kept is the one from
+    /// recomputing them (the path of matrices over `KEEP_COLUMNS_MAX` and of frozen weights),
+    /// bit for bit, for a strided dilated geometry with padding.
+    #[test]
+    fn kept_columns_give_the_recomputed_gradients() {
+        let geometry = ConvGeometry {
+            stride: [2, 1],
+            padding: [2, 1],
+            dilation: [2, 1],
+        };
+        let (xs, ws) = ([3, 5, 11, 13], [6, 5, 3, 3]);
+        let (x, w, bias) = (
+            values_from(1, xs.iter().product()),
+            values_from(2, ws.iter().product()),
+            values_from(3, 6),
+        );
+        let d = ConvDims::new(xs, ws[0], [ws[2], ws[3]], geometry);
+        let (out, columns) = conv_forward(&x, &w, &bias, &d, true);
+        let (plain, none) = conv_forward(&x, &w, &bias, &d, false);
+        assert!(none.is_none());
+        assert_eq!(out, plain);
+        let columns = columns.expect("kept");
+        assert_eq!(columns.len(), d.batch * d.k() * d.n());
+        let dy = values_from(4, out.len());
+        let wanted = Wanted {
+            x: true,
+            weight: true,
+            bias: true,
+        };
+        let with_kept = |columns| {
+            conv_backward(
+                ConvInputs {
+                    x: &x,
+                    w: &w,
+                    columns,
+                },
+                &dy,
+                &d,
+                wanted,
+            )
+        };
+        assert_eq!(with_kept(Some(&columns)), with_kept(None));
     }
 }
