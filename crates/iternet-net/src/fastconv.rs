@@ -235,38 +235,96 @@ impl ConvDims {
 
 /// col `[K, N]` of one image `[C, H, W]`, every element written.
 fn im2col(image: &[f32], d: &ConvDims, col: &mut [MaybeUninit<f32>]) {
-    let zero = |out: &mut [MaybeUninit<f32>]| {
-        for v in out {
-            v.write(0.0);
-        }
-    };
-    let (n, ow, plane) = (d.n(), d.ow, d.h * d.w);
-    let stride = d.geometry.stride[1];
+    let (n, plane) = (d.n(), d.h * d.w);
+    let same_width = d.geometry.stride == [1, 1] && d.ow == d.w;
     for c in 0..d.c_in {
         let channel = &image[c * plane..(c + 1) * plane];
         for ky in 0..d.kh {
             for kx in 0..d.kw {
                 let row = (c * d.kh + ky) * d.kw + kx;
                 let dst = &mut col[row * n..(row + 1) * n];
-                for oy in 0..d.oh {
-                    let out = &mut dst[oy * ow..(oy + 1) * ow];
-                    let Some((iy, lo, hi, offset)) = d.tap_row(ky, kx, oy) else {
-                        zero(out);
-                        continue;
-                    };
-                    let src = &channel[iy * d.w..(iy + 1) * d.w];
-                    zero(&mut out[..lo]);
-                    zero(&mut out[hi..]);
-                    if stride == 1 {
-                        let start = (lo as isize + offset) as usize;
-                        out[lo..hi].write_copy_of_slice(&src[start..start + (hi - lo)]);
-                    } else {
-                        for (ox, v) in out[lo..hi].iter_mut().enumerate() {
-                            v.write(src[(((ox + lo) * stride) as isize + offset) as usize]);
-                        }
-                    }
+                if same_width {
+                    im2col_row_shifted(channel, d, ky, kx, dst);
+                } else {
+                    im2col_row(channel, d, ky, kx, dst);
                 }
             }
+        }
+    }
+}
+
+fn write_zeros(out: &mut [MaybeUninit<f32>]) {
+    for v in out {
+        v.write(0.0);
+    }
+}
+
+/// One row of the im2col matrix (the tap `(ky, kx)` of one channel), output row by output row.
+fn im2col_row(channel: &[f32], d: &ConvDims, ky: usize, kx: usize, dst: &mut [MaybeUninit<f32>]) {
+    let (ow, stride) = (d.ow, d.geometry.stride[1]);
+    for oy in 0..d.oh {
+        let out = &mut dst[oy * ow..(oy + 1) * ow];
+        let Some((iy, lo, hi, offset)) = d.tap_row(ky, kx, oy) else {
+            write_zeros(out);
+            continue;
+        };
+        let src = &channel[iy * d.w..(iy + 1) * d.w];
+        write_zeros(&mut out[..lo]);
+        write_zeros(&mut out[hi..]);
+        if hi == lo {
+            // The whole row falls off the image (an image narrower than the dilated window).
+        } else if stride == 1 {
+            let start = (lo as isize + offset) as usize;
+            out[lo..hi].write_copy_of_slice(&src[start..start + (hi - lo)]);
+        } else {
+            for (ox, v) in out[lo..hi].iter_mut().enumerate() {
+                v.write(src[(((ox + lo) * stride) as isize + offset) as usize]);
+            }
+        }
+    }
+}
+
+/// [`im2col_row`] for a stride-1 convolution as wide as its input: the tap's values are the
+/// channel shifted by `dy·W + dx`, so the rows it reaches are one block copy (a copy per
+/// output row of 16–128 values cost more in calls than in bytes); the columns that fall off
+/// the image's left or right edge, which the block copy filled from the neighbouring row, are
+/// then zeroed, as are the rows above or below the image.
+fn im2col_row_shifted(
+    channel: &[f32],
+    d: &ConvDims,
+    ky: usize,
+    kx: usize,
+    dst: &mut [MaybeUninit<f32>],
+) {
+    let (w, ow) = (d.w as isize, d.ow);
+    let g = &d.geometry;
+    let dy = (ky * g.dilation[0]) as isize - g.padding[0] as isize;
+    let dx = (kx * g.dilation[1]) as isize - g.padding[1] as isize;
+    // Output rows whose input row lies inside the image.
+    let oy0 = (-dy).clamp(0, d.oh as isize) as usize;
+    let oy1 = (d.h as isize - dy).clamp(oy0 as isize, d.oh as isize) as usize;
+    write_zeros(&mut dst[..oy0 * ow]);
+    write_zeros(&mut dst[oy1 * ow..]);
+    if oy0 == oy1 {
+        return;
+    }
+    // dst[p] = channel[p + shift] for p in rows oy0..oy1, clipped to the channel (what the clip
+    // leaves out lies in the edge columns, zeroed below).
+    let shift = dy * w + dx;
+    let (rows_start, rows_end) = ((oy0 * ow) as isize, (oy1 * ow) as isize);
+    let p0 = (-shift).clamp(rows_start, rows_end);
+    let p1 = (channel.len() as isize - shift).clamp(p0, rows_end);
+    if p1 > p0 {
+        let (p0, p1, s0) = (p0 as usize, p1 as usize, (p0 + shift) as usize);
+        dst[p0..p1].write_copy_of_slice(&channel[s0..s0 + (p1 - p0)]);
+    }
+    // Columns whose input column is off the image: ox + dx < 0 or ≥ W.
+    let lo = (-dx).clamp(0, ow as isize) as usize;
+    let hi = (w - dx).clamp(lo as isize, ow as isize) as usize;
+    let rows = &mut dst[oy0 * ow..oy1 * ow];
+    for ox in (0..lo).chain(hi..ow) {
+        for v in rows[ox..].iter_mut().step_by(ow) {
+            v.write(0.0);
         }
     }
 }
@@ -293,6 +351,9 @@ fn col2im_add(col: &[f32], d: &ConvDims, image: &mut [f32]) {
                     let Some((iy, lo, hi, offset)) = d.tap_row(ky, kx, oy) else {
                         continue;
                     };
+                    if hi == lo {
+                        continue; // the whole row falls off the image
+                    }
                     let src = &src_row[oy * ow + lo..oy * ow + hi];
                     let dst = &mut channel[iy * d.w..(iy + 1) * d.w];
                     if stride == 1 {
@@ -926,6 +987,11 @@ mod tests {
             ([3, 6, 5, 7], 2, 1, 1, 0, 1, true),
             ([1, 3, 9, 10], 4, 3, 2, 1, 1, true),
             ([2, 2, 6, 6], 3, 3, 1, 0, 1, false),
+            // An image narrower and lower than the dilated window: whole tap rows fall off
+            // it (a 3-wide, 2-high map under SegNet's dilation 4).
+            ([2, 3, 2, 3], 4, 3, 1, 4, 4, true),
+            // A strided convolution the same: the row-by-row im2col.
+            ([1, 2, 3, 3], 2, 3, 2, 4, 4, false),
         ];
         for (i, (xs, c_out, k, s, p, dil, with_bias)) in cases.into_iter().enumerate() {
             let geometry = ConvGeometry {
@@ -1061,5 +1127,47 @@ mod tests {
             )
         };
         assert_eq!(with_kept(Some(&columns)), with_kept(None));
+    }
+
+    /// The block-copy im2col of same-width convolutions gives the row-by-row one's matrix, for
+    /// kernels 1–7, dilations 1–4 and images smaller than the window (taps wholly outside).
+    #[test]
+    fn shifted_im2col_rows_equal_the_row_by_row_ones() {
+        for (h, w) in [(9, 13), (2, 3), (1, 1), (16, 5)] {
+            for k in [1, 3, 5, 7] {
+                for dilation in [1, 2, 4] {
+                    let pad = dilation * (k - 1) / 2;
+                    let geometry = ConvGeometry {
+                        stride: [1, 1],
+                        padding: [pad, pad],
+                        dilation: [dilation, dilation],
+                    };
+                    let d = ConvDims::new([1, 2, h, w], 1, [k, k], geometry);
+                    assert_eq!((d.oh, d.ow), (h, w));
+                    let image = values_from((h * w + k + dilation) as u64, 2 * h * w);
+                    let channel = &image[h * w..];
+                    for ky in 0..k {
+                        for kx in 0..k {
+                            let mut a = vec![MaybeUninit::new(f32::NAN); h * w];
+                            let mut b = vec![MaybeUninit::new(f32::NAN); h * w];
+                            im2col_row(channel, &d, ky, kx, &mut a);
+                            im2col_row_shifted(channel, &d, ky, kx, &mut b);
+                            // SAFETY: initialised (NaN) before, so reading is defined either way.
+                            let (a, b): (Vec<f32>, Vec<f32>) = unsafe {
+                                (
+                                    a.iter().map(|v| v.assume_init()).collect(),
+                                    b.iter().map(|v| v.assume_init()).collect(),
+                                )
+                            };
+                            assert!(
+                                a.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits()),
+                                "{h}x{w}, k {k}, dilation {dilation}, tap ({ky}, {kx}): {a:?} vs {b:?}"
+                            );
+                            assert!(b.iter().all(|v| !v.is_nan()), "an element was not written");
+                        }
+                    }
+                }
+            }
+        }
     }
 }
