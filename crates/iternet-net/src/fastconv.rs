@@ -253,6 +253,16 @@ fn im2col(image: &[f32], d: &ConvDims, col: &mut [MaybeUninit<f32>]) {
     }
 }
 
+/// `dst = src` (of equal lengths) into memory that may not be initialised yet.
+fn copy_into(dst: &mut [MaybeUninit<f32>], src: &[f32]) {
+    assert_eq!(dst.len(), src.len(), "copy of unequal lengths");
+    // SAFETY: both slices are valid for `src.len()` elements, do not overlap (`dst` is borrowed
+    // mutably) and `MaybeUninit<f32>` has the layout of `f32`.
+    unsafe {
+        std::ptr::copy_nonoverlapping(src.as_ptr(), dst.as_mut_ptr().cast::<f32>(), src.len());
+    }
+}
+
 fn write_zeros(out: &mut [MaybeUninit<f32>]) {
     for v in out {
         v.write(0.0);
@@ -275,7 +285,7 @@ fn im2col_row(channel: &[f32], d: &ConvDims, ky: usize, kx: usize, dst: &mut [Ma
             // The whole row falls off the image (an image narrower than the dilated window).
         } else if stride == 1 {
             let start = (lo as isize + offset) as usize;
-            out[lo..hi].write_copy_of_slice(&src[start..start + (hi - lo)]);
+            copy_into(&mut out[lo..hi], &src[start..start + (hi - lo)]);
         } else {
             for (ox, v) in out[lo..hi].iter_mut().enumerate() {
                 v.write(src[(((ox + lo) * stride) as isize + offset) as usize]);
@@ -316,7 +326,7 @@ fn im2col_row_shifted(
     let p1 = (channel.len() as isize - shift).clamp(p0, rows_end);
     if p1 > p0 {
         let (p0, p1, s0) = (p0 as usize, p1 as usize, (p0 + shift) as usize);
-        dst[p0..p1].write_copy_of_slice(&channel[s0..s0 + (p1 - p0)]);
+        copy_into(&mut dst[p0..p1], &channel[s0..s0 + (p1 - p0)]);
     }
     // Columns whose input column is off the image: ox + dx < 0 or ≥ W.
     let lo = (-dx).clamp(0, ow as isize) as usize;
