@@ -303,7 +303,7 @@ mod tests {
 
     fn bits<const D: usize>(t: Tensor<D>) -> Vec<u32> {
         t.into_data()
-            .to_vec::<f32>()
+            .try_to_vec::<f32>()
             .expect("f32")
             .iter()
             .map(|v| v.to_bits())
