@@ -35,6 +35,28 @@ pub const DEPTH_OFFSET: f32 = 2.5;
 /// channels).
 pub const SEMANTIC_EMBEDDING: usize = 8;
 
+/// How the semantic branch refines the cascade's depth at inference: `strength` scales its
+/// correction (1: as trained), `label_crf` runs CRF5, the label-guided CRF, on the corrected
+/// depth (off: the corrected depth is the output). The default is the network as trained
+/// (Yang et al. §III-A). On rooms the model never saw, with *predicted* labels, both parts made
+/// depth worse than the cascade alone — CRF5 smooths along wrong label boundaries and the
+/// correction adds wrong classes' offsets — and a quarter of the correction without CRF5 made it
+/// better (README, "Ablation"); the weaker setting is offered, not the default.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SemanticRefinement {
+    pub strength: f32,
+    pub label_crf: bool,
+}
+
+impl Default for SemanticRefinement {
+    fn default() -> Self {
+        SemanticRefinement {
+            strength: 1.0,
+            label_crf: true,
+        }
+    }
+}
+
 /// Everything the depth network computes for one batch, each `[B, 1, H, W]` at input size.
 #[derive(Debug, Clone)]
 pub struct DepthOutput {
@@ -159,8 +181,28 @@ impl DepthNet {
         cascade: Tensor<4>,
         labels: Tensor<3, Int>,
     ) -> (Tensor<4>, Tensor<4>) {
+        self.refine_with_labels_as(cascade, labels, SemanticRefinement::default())
+    }
+
+    /// [`DepthNet::refine_with_labels`] with the correction scaled and CRF5 optional
+    /// ([`SemanticRefinement`]); the default is the trained network.
+    pub fn refine_with_labels_as(
+        &self,
+        cascade: Tensor<4>,
+        labels: Tensor<3, Int>,
+        refinement: SemanticRefinement,
+    ) -> (Tensor<4>, Tensor<4>) {
         let onehot = crate::tensors::one_hot(labels.clone());
-        let semantic = cascade.clone() + self.semantic_correction(onehot);
+        let correction = self.semantic_correction(onehot);
+        let correction = if refinement.strength == 1.0 {
+            correction
+        } else {
+            correction.mul_scalar(refinement.strength)
+        };
+        let semantic = cascade.clone() + correction;
+        if !refinement.label_crf {
+            return (semantic.clone(), semantic);
+        }
         let [b, h, w] = labels.dims();
         let ids = labels.float().reshape([b, 1, h, w]);
         let label_guidance = CrfGuidance::new(ids, GuidanceKind::Labels, self.crf_window());
@@ -205,5 +247,57 @@ impl DepthNet {
             semantic,
             depth,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use burn::tensor::{Device, Distribution, Int, Tensor};
+
+    use super::SemanticRefinement;
+    use crate::model::IterNet;
+    use crate::preset::{NUM_LABELS, Preset};
+
+    fn max_abs_diff(a: Tensor<4>, b: Tensor<4>) -> f32 {
+        (a - b).abs().max().into_scalar()
+    }
+
+    /// The default refinement is the trained network's; without CRF5 the output is the
+    /// cascade plus the scaled correction (0: the cascade itself).
+    #[test]
+    fn semantic_refinement_scales_the_correction_and_skips_crf5() {
+        let device = Device::flex();
+        let model = IterNet::new_seeded(&Preset::Tiny.config(), &device, 3);
+        let [h, w] = Preset::Tiny.config().depth_size;
+        let cascade = Tensor::<4>::random([1, 1, h, w], Distribution::Uniform(1.0, 4.0), &device);
+        let labels = Tensor::<3, Int>::random(
+            [1, h, w],
+            Distribution::Uniform(0.0, NUM_LABELS as f64),
+            &device,
+        );
+        let net = &model.depth;
+        let trained = net.refine_with_labels(cascade.clone(), labels.clone());
+        let default = net.refine_with_labels_as(
+            cascade.clone(),
+            labels.clone(),
+            SemanticRefinement::default(),
+        );
+        assert_eq!(max_abs_diff(trained.1.clone(), default.1), 0.0);
+        let correction = trained.0.clone() - cascade.clone();
+        assert!(max_abs_diff(correction.clone(), correction.zeros_like()) > 0.0);
+        let off = |strength| SemanticRefinement {
+            strength,
+            label_crf: false,
+        };
+        let (obs, out) = net.refine_with_labels_as(cascade.clone(), labels.clone(), off(0.25));
+        assert_eq!(
+            max_abs_diff(obs, out.clone()),
+            0.0,
+            "without CRF5 the observation is the output"
+        );
+        let expected = cascade.clone() + correction.mul_scalar(0.25);
+        assert!(max_abs_diff(out, expected) < 1e-6);
+        let (_, none) = net.refine_with_labels_as(cascade.clone(), labels, off(0.0));
+        assert_eq!(max_abs_diff(none, cascade), 0.0);
     }
 }

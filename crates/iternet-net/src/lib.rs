@@ -30,6 +30,7 @@ pub mod train;
 
 use std::path::PathBuf;
 
+pub use depth::SemanticRefinement;
 pub use model::{InferenceOptions, IterNet, Iteration};
 pub use preset::{NetConfig, Preset};
 

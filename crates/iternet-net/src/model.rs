@@ -13,7 +13,7 @@ use iternet_geometry::hha::{self, HhaConfig};
 use crate::NetError;
 use crate::blocks::resize_bilinear;
 use crate::camera::CanonicalCamera;
-use crate::depth::DepthNet;
+use crate::depth::{DepthNet, SemanticRefinement};
 use crate::preset::{NetConfig, Preset};
 use crate::seg::SegNet;
 use crate::tensors;
@@ -54,6 +54,8 @@ pub struct InferenceOptions {
     /// and class scores of the two are averaged (the mirror's flipped back) before the next
     /// pass — about twice the network time.
     pub mirror_average: bool,
+    /// How the semantic branch refines the depth (default: as trained).
+    pub refinement: SemanticRefinement,
 }
 
 impl Default for InferenceOptions {
@@ -63,6 +65,7 @@ impl Default for InferenceOptions {
             semantic_branch: true,
             depth_for_seg: true,
             mirror_average: false,
+            refinement: SemanticRefinement::default(),
         }
     }
 }
@@ -312,7 +315,11 @@ impl IterNet {
                 let maps: Vec<&LabelMap> =
                     std::iter::once(&small).chain(flipped.as_ref()).collect();
                 let ids = tensors::label_ids(&maps, &device);
-                depth_t = mirror_merged(self.depth.refine_with_labels(cascade.clone(), ids).1);
+                depth_t = mirror_merged(
+                    self.depth
+                        .refine_with_labels_as(cascade.clone(), ids, options.refinement)
+                        .1,
+                );
             }
             out.push(Iteration {
                 depth: to_input(depth_t.clone()),

@@ -63,6 +63,8 @@ pub struct RealArgs {
     iterations: usize,
     #[command(flatten)]
     mirror: super::netio::MirrorArgs,
+    #[command(flatten)]
+    refinement: super::netio::RefinementArgs,
 }
 
 #[derive(Args, Debug)]
@@ -426,6 +428,8 @@ pub struct AblationArgs {
     iterations: usize,
     #[command(flatten)]
     mirror: super::netio::MirrorArgs,
+    #[command(flatten)]
+    refinement: super::netio::RefinementArgs,
     /// Write all metrics as JSON.
     #[arg(long)]
     json: Option<PathBuf>,
@@ -448,6 +452,7 @@ fn ablation(a: AblationArgs) -> Result<()> {
         iternet_net::InferenceOptions {
             iterations: a.iterations,
             mirror_average: a.mirror.enabled(),
+            refinement: a.refinement.refinement(),
             ..Default::default()
         },
         &mut |i, n| {
@@ -480,9 +485,21 @@ fn ablation(a: AblationArgs) -> Result<()> {
             miou,
         ]
     };
+    let r = a.refinement.refinement();
     println!(
-        "Ablation (Table VIII) on {} frames of `{}`, K = {}:",
-        study.frames, study.split, study.iterations
+        "Ablation (Table VIII) on {} frames of `{}`, K = {}{}:",
+        study.frames,
+        study.split,
+        study.iterations,
+        if r == iternet_net::SemanticRefinement::default() {
+            String::new()
+        } else {
+            format!(
+                ", semantic correction × {}{}",
+                r.strength,
+                if r.label_crf { "" } else { ", no CRF5" }
+            )
+        }
     );
     println!(
         "{}",
@@ -536,6 +553,7 @@ fn real(args: RealArgs) -> Result<()> {
     let options = iternet_net::InferenceOptions {
         iterations: args.iterations,
         mirror_average: args.mirror.enabled(),
+        refinement: args.refinement.refinement(),
         ..Default::default()
     };
     let pb = progress::bar(frames.len() as u64, "real frames");

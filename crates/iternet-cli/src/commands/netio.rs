@@ -26,6 +26,36 @@ impl MirrorArgs {
     }
 }
 
+/// `--semantic-strength` and `--no-label-crf`: how DepthNet's semantic branch refines the
+/// depth at inference (`iternet_net::SemanticRefinement`), flattened into the commands that
+/// evaluate the networks. The defaults are the network as trained.
+#[derive(clap::Args, Debug, Clone, Copy)]
+pub struct RefinementArgs {
+    /// Scale of the semantic branch's depth correction (1: as trained; 0: none).
+    #[arg(long, default_value_t = 1.0, value_parser = parse_strength)]
+    semantic_strength: f32,
+    /// Skip CRF5, the label-guided CRF, after the semantic branch's correction.
+    #[arg(long)]
+    no_label_crf: bool,
+}
+
+fn parse_strength(s: &str) -> Result<f32, String> {
+    let v: f32 = s.parse().map_err(|_| format!("`{s}` is not a number"))?;
+    if !(0.0..=2.0).contains(&v) {
+        return Err(format!("{v} is outside 0–2"));
+    }
+    Ok(v)
+}
+
+impl RefinementArgs {
+    pub fn refinement(self) -> iternet_net::SemanticRefinement {
+        iternet_net::SemanticRefinement {
+            strength: self.semantic_strength,
+            label_crf: !self.no_label_crf,
+        }
+    }
+}
+
 /// Loads `--model` (a `.bpk` file or a training run directory holding `model.bpk`), or the
 /// bundled model when none is given. Returns the model and a description for logs/reports.
 pub fn load_model(path: Option<&Path>) -> Result<(IterNet, String)> {

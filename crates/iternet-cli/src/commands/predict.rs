@@ -41,6 +41,8 @@ pub struct PredictArgs {
     iterations: usize,
     #[command(flatten)]
     mirror: netio::MirrorArgs,
+    #[command(flatten)]
+    refinement: netio::RefinementArgs,
     /// Intrinsics fx,fy,cx,cy in pixels of the photo (default: EXIF, else 60° FOV).
     #[arg(long, conflicts_with = "fov")]
     intrinsics: Option<String>,
@@ -80,6 +82,7 @@ pub fn run(args: PredictArgs) -> Result<()> {
                 InferenceOptions {
                     iterations: args.iterations,
                     mirror_average: args.mirror.enabled(),
+                    refinement: args.refinement.refinement(),
                     ..Default::default()
                 },
             )
@@ -132,6 +135,7 @@ fn predict_dataset(
             InferenceOptions {
                 iterations: args.iterations,
                 mirror_average: args.mirror.enabled(),
+                refinement: args.refinement.refinement(),
                 ..Default::default()
             },
         )?;
