@@ -488,7 +488,7 @@ fn conv_forward(
     }
     let threads = gemm_threads(d.batch);
     let weight = Mat::rows(w, o, k);
-    let keep = keep_columns && !d.pointwise() && d.batch * k * n <= KEEP_COLUMNS_MAX;
+    let keep = keep_columns && !d.pointwise() && k > 0 && d.batch * k * n <= KEEP_COLUMNS_MAX;
     let mut columns = keep.then(|| Vec::<f32>::with_capacity(d.batch * k * n));
     let kept: Option<&mut [MaybeUninit<f32>]> = columns
         .as_mut()

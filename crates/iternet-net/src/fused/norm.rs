@@ -173,6 +173,12 @@ fn bn_relu_backward(
     mean: &[f32],
     inv_std: &[f32],
 ) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+    if x.is_empty() {
+        // No values (an empty batch or plane): no gradient to spread, and `par_chunks_mut`
+        // below would be given a chunk size of 0.
+        let c = dims[1];
+        return (Vec::new(), vec![0.0; c], vec![0.0; c]);
+    }
     let [b, c, n] = dims;
     let count = (b * n) as f64;
     // Per channel Σg and Σg·x̂, g = dy where y > 0.
