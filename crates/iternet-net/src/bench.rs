@@ -40,6 +40,24 @@ fn median(mut v: Vec<f64>) -> f64 {
     v[v.len() / 2]
 }
 
+/// Random network inputs of `batch` images of `size`: normalised RGB, a 0..255 image (DepthNet's
+/// colour guidance, or SegNet's HHA) and label ids.
+fn random_inputs(
+    batch: usize,
+    [h, w]: [usize; 2],
+    device: &burn::tensor::Device,
+) -> (Tensor<4>, Tensor<4>, Tensor<3, Int>) {
+    (
+        Tensor::random([batch, 3, h, w], Distribution::Normal(0.0, 1.0), device),
+        Tensor::random([batch, 3, h, w], Distribution::Uniform(0.0, 255.0), device),
+        Tensor::random(
+            [batch, h, w],
+            Distribution::Uniform(0.0, NUM_LABELS as f64),
+            device,
+        ),
+    )
+}
+
 /// Runs `iters` timed steps (after one warm-up) of each measurement.
 pub fn bench_preset(preset: Preset, batch: usize, iters: usize) -> NetBench {
     let config = preset.config();
@@ -47,15 +65,9 @@ pub fn bench_preset(preset: Preset, batch: usize, iters: usize) -> NetBench {
     let mut model = IterNet::new_seeded(&config, &device, 1);
     let parameters = model.parameter_count();
     let [h, w] = config.depth_size;
-    let rgb = Tensor::<4>::random([batch, 3, h, w], Distribution::Normal(0.0, 1.0), &device);
-    let colour = Tensor::<4>::random([batch, 3, h, w], Distribution::Uniform(0.0, 255.0), &device);
+    let (rgb, colour, labels) = random_inputs(batch, [h, w], &device);
     let depth = Tensor::<4>::random([batch, 1, h, w], Distribution::Uniform(0.5, 6.0), &device);
     let mask = Tensor::<4>::ones([batch, 1, h, w], &device);
-    let labels = Tensor::<3, Int>::random(
-        [batch, h, w],
-        Distribution::Uniform(0.0, NUM_LABELS as f64),
-        &device,
-    );
     let mut optim = burn::optim::SgdConfig::new().init();
     let mut time_steps = |model: &mut IterNet, depth_net: bool| {
         let mut times = Vec::new();
@@ -85,13 +97,7 @@ pub fn bench_preset(preset: Preset, batch: usize, iters: usize) -> NetBench {
 
     let inference = model.valid();
     let dev = crate::cpu_device();
-    let rgb1 = Tensor::<4>::random([1, 3, h, w], Distribution::Normal(0.0, 1.0), &dev);
-    let colour1 = Tensor::<4>::random([1, 3, h, w], Distribution::Uniform(0.0, 255.0), &dev);
-    let labels1 = Tensor::<3, Int>::random(
-        [1, h, w],
-        Distribution::Uniform(0.0, NUM_LABELS as f64),
-        &dev,
-    );
+    let (rgb1, colour1, labels1) = random_inputs(1, [h, w], &dev);
     let timed = |f: &dyn Fn()| {
         let mut t = Vec::new();
         for i in 0..=iters {
@@ -190,14 +196,7 @@ pub fn profile_seg(batch: usize, iters: usize) -> SegProfile {
     let config = Preset::Small.config();
     let device = crate::cpu_device().autodiff();
     let mut model = IterNet::new_seeded(&config, &device, 1);
-    let [h, w] = config.seg_size;
-    let rgb = Tensor::<4>::random([batch, 3, h, w], Distribution::Normal(0.0, 1.0), &device);
-    let hha = Tensor::<4>::random([batch, 3, h, w], Distribution::Uniform(0.0, 255.0), &device);
-    let labels = Tensor::<3, Int>::random(
-        [batch, h, w],
-        Distribution::Uniform(0.0, NUM_LABELS as f64),
-        &device,
-    );
+    let (rgb, hha, labels) = random_inputs(batch, config.seg_size, &device);
     let mut optim = burn::optim::SgdConfig::new().init();
     let (mut forward, mut backward, mut step) = (vec![], vec![], vec![]);
     for i in 0..=iters {

@@ -216,7 +216,8 @@ impl ConvDims {
     }
 
     /// For kernel tap (ky, kx) and output row `oy`: the input row, and the output columns
-    /// `[lo, hi)` whose input column `ox·s + offset` lies inside the image.
+    /// `[lo, hi)` (never empty) whose input column `ox·s + offset` lies inside the image;
+    /// `None` where the tap's input row or every input column of it is outside.
     fn tap_row(&self, ky: usize, kx: usize, oy: usize) -> Option<(usize, usize, usize, isize)> {
         let g = &self.geometry;
         let iy = (oy * g.stride[0] + ky * g.dilation[0]) as isize - g.padding[0] as isize;
@@ -229,7 +230,9 @@ impl ConvDims {
         let ceil_div = |a: isize| if a <= 0 { 0 } else { (a + s - 1) / s };
         let lo = (ceil_div(-offset) as usize).min(self.ow);
         let hi = (ceil_div(self.w as isize - offset) as usize).min(self.ow);
-        Some((iy as usize, lo, hi.max(lo), offset))
+        // No column inside the image (a map narrower than the dilated window): the row falls
+        // off it as a row above or below would.
+        (hi > lo).then_some((iy as usize, lo, hi, offset))
     }
 }
 
@@ -281,9 +284,7 @@ fn im2col_row(channel: &[f32], d: &ConvDims, ky: usize, kx: usize, dst: &mut [Ma
         let src = &channel[iy * d.w..(iy + 1) * d.w];
         write_zeros(&mut out[..lo]);
         write_zeros(&mut out[hi..]);
-        if hi == lo {
-            // The whole row falls off the image (an image narrower than the dilated window).
-        } else if stride == 1 {
+        if stride == 1 {
             let start = (lo as isize + offset) as usize;
             copy_into(&mut out[lo..hi], &src[start..start + (hi - lo)]);
         } else {
@@ -361,9 +362,6 @@ fn col2im_add(col: &[f32], d: &ConvDims, image: &mut [f32]) {
                     let Some((iy, lo, hi, offset)) = d.tap_row(ky, kx, oy) else {
                         continue;
                     };
-                    if hi == lo {
-                        continue; // the whole row falls off the image
-                    }
                     let src = &src_row[oy * ow + lo..oy * ow + hi];
                     let dst = &mut channel[iy * d.w..(iy + 1) * d.w];
                     if stride == 1 {
@@ -419,26 +417,52 @@ impl<'a> Mat<'a> {
 
 /// `dst [m, n] (row-major) = (accumulate ? dst : 0) + lhs · rhs`.
 fn gemm(dst: &mut [f32], accumulate: bool, lhs: Mat, rhs: Mat, threads: gemm::Parallelism) {
+    // SAFETY: `dst` is `dst.len()` initialised floats (read only when accumulating).
+    unsafe { gemm_raw(dst.as_mut_ptr(), dst.len(), accumulate, lhs, rhs, threads) }
+}
+
+/// `dst [m, n] (row-major) = lhs · rhs` into memory not yet written: every element of `dst`
+/// is written (gemm does not read a destination it is told not to accumulate into).
+fn gemm_into(dst: &mut [MaybeUninit<f32>], lhs: Mat, rhs: Mat, threads: gemm::Parallelism) {
+    // SAFETY: `dst` is valid for `dst.len()` writes, and without `accumulate` it is not read.
+    unsafe { gemm_raw(dst.as_mut_ptr().cast(), dst.len(), false, lhs, rhs, threads) }
+}
+
+/// The matrix product of [`gemm`] and [`gemm_into`] on a destination of `len` floats.
+///
+/// # Safety
+/// `dst` must be valid for `len` writes, and for `len` reads of initialised floats when
+/// `accumulate`.
+unsafe fn gemm_raw(
+    dst: *mut f32,
+    len: usize,
+    accumulate: bool,
+    lhs: Mat,
+    rhs: Mat,
+    threads: gemm::Parallelism,
+) {
     let (m, k, n) = (lhs.rows, lhs.cols, rhs.cols);
     assert_eq!(rhs.rows, k, "gemm: inner dimensions differ");
-    assert!(dst.len() >= m * n, "gemm: destination too small");
+    assert!(len >= m * n, "gemm: destination too small");
     if m == 0 || n == 0 {
         return;
     }
     if k == 0 {
         if !accumulate {
-            dst[..m * n].fill(0.0);
+            // SAFETY: `m·n ≤ len` floats are writable (the caller's contract).
+            unsafe { std::ptr::write_bytes(dst, 0, m * n) };
         }
         return;
     }
     // SAFETY: the asserts above and in `Mat::rows` keep every index of the three matrices inside
-    // their slices (transposition only swaps the two strides of an in-bounds view).
+    // their slices (transposition only swaps the two strides of an in-bounds view); gemm reads
+    // the destination only when `accumulate` (its `read_dst`).
     unsafe {
         gemm::gemm(
             m,
             n,
             k,
-            dst.as_mut_ptr(),
+            dst,
             1,
             n as isize,
             accumulate,
@@ -490,89 +514,50 @@ fn conv_forward(
     let weight = Mat::rows(w, o, k);
     let keep = keep_columns && !d.pointwise() && k > 0 && d.batch * k * n <= KEEP_COLUMNS_MAX;
     let mut columns = keep.then(|| Vec::<f32>::with_capacity(d.batch * k * n));
-    let kept: Option<&mut [MaybeUninit<f32>]> = columns
-        .as_mut()
-        .map(|c| &mut c.spare_capacity_mut()[..d.batch * k * n]);
-    let fill = |out: &mut [MaybeUninit<f32>]| match kept {
-        Some(kept) => out
-            .par_chunks_mut(o * n)
-            .zip(kept.par_chunks_mut(k * n))
-            .enumerate()
-            .for_each(|(b, (y, col))| {
-                let image = &x[b * d.image_len()..(b + 1) * d.image_len()];
-                im2col(image, d, col);
-                // SAFETY: `im2col` has just written every element of `col`.
-                let col = unsafe { &*(col as *const [MaybeUninit<f32>] as *const [f32]) };
-                gemm_into(y, weight, Mat::rows(col, k, n), threads);
-            }),
-        None => out.par_chunks_mut(o * n).enumerate().for_each(|(b, y)| {
+    // One image: its im2col matrix (into `kept`, the kept matrices' block, or this thread's
+    // scratch), the GEMM, then the bias while the output block is in cache.
+    let image_forward =
+        |b: usize, y: &mut [MaybeUninit<f32>], kept: Option<&mut [MaybeUninit<f32>]>| {
             let image = &x[b * d.image_len()..(b + 1) * d.image_len()];
-            if d.pointwise() {
-                gemm_into(y, weight, Mat::rows(image, k, n), threads);
-            } else {
-                with_scratch(&COL, k * n, |col| {
+            match kept {
+                Some(col) => {
+                    im2col(image, d, col);
+                    // SAFETY: `im2col` has just written every element of `col`.
+                    let col = unsafe { &*(col as *const [MaybeUninit<f32>] as *const [f32]) };
+                    gemm_into(y, weight, Mat::rows(col, k, n), threads);
+                }
+                None if d.pointwise() => gemm_into(y, weight, Mat::rows(image, k, n), threads),
+                None => with_scratch(&COL, k * n, |col| {
                     im2col_into(image, d, col);
                     gemm_into(y, weight, Mat::rows(col, k, n), threads);
-                });
+                }),
             }
-        }),
+            // SAFETY: `gemm_into` has just written every element of `y`.
+            let y = unsafe { &mut *(y as *mut [MaybeUninit<f32>] as *mut [f32]) };
+            for (row, &b) in y.chunks_mut(n).zip(bias) {
+                if b != 0.0 {
+                    row.iter_mut().for_each(|v| *v += b);
+                }
+            }
+        };
+    let fill = |out: &mut [MaybeUninit<f32>]| match columns.as_mut() {
+        Some(c) => out
+            .par_chunks_mut(o * n)
+            .zip(c.spare_capacity_mut()[..d.batch * k * n].par_chunks_mut(k * n))
+            .enumerate()
+            .for_each(|(b, (y, col))| image_forward(b, y, Some(col))),
+        None => out
+            .par_chunks_mut(o * n)
+            .enumerate()
+            .for_each(|(b, y)| image_forward(b, y, None)),
     };
-    // SAFETY: `gemm_into` writes every element of each image's `[O, N]` block.
-    let mut out = unsafe { uninit_vec(len, fill) };
+    // SAFETY: `image_forward` writes every element of each image's `[O, N]` block.
+    let out = unsafe { uninit_vec(len, fill) };
     if let Some(c) = columns.as_mut() {
         // SAFETY: `fill` ran `im2col` on every image's `[K, N]` block of the kept matrices.
         unsafe { c.set_len(d.batch * k * n) };
     }
-    out.par_chunks_mut(o * n).for_each(|y| {
-        for (row, &b) in y.chunks_mut(n).zip(bias) {
-            if b != 0.0 {
-                row.iter_mut().for_each(|v| *v += b);
-            }
-        }
-    });
     (out, columns)
-}
-
-/// `dst [m, n] (row-major) = lhs · rhs` into memory not yet written: every element of `dst`
-/// is written (gemm does not read a destination it is told not to accumulate into).
-fn gemm_into(dst: &mut [MaybeUninit<f32>], lhs: Mat, rhs: Mat, threads: gemm::Parallelism) {
-    let (m, k, n) = (lhs.rows, lhs.cols, rhs.cols);
-    assert_eq!(rhs.rows, k, "gemm: inner dimensions differ");
-    assert!(dst.len() >= m * n, "gemm: destination too small");
-    if m == 0 || n == 0 {
-        return;
-    }
-    if k == 0 {
-        dst[..m * n].iter_mut().for_each(|v| {
-            v.write(0.0);
-        });
-        return;
-    }
-    // SAFETY: as in `gemm`; with `read_dst = false` gemm only writes the destination, so it
-    // may be uninitialised (a raw pointer is all gemm takes).
-    unsafe {
-        gemm::gemm(
-            m,
-            n,
-            k,
-            dst.as_mut_ptr().cast::<f32>(),
-            1,
-            n as isize,
-            false,
-            lhs.data.as_ptr(),
-            lhs.col_stride,
-            lhs.row_stride,
-            rhs.data.as_ptr(),
-            rhs.col_stride,
-            rhs.row_stride,
-            1.0,
-            1.0,
-            false,
-            false,
-            false,
-            threads,
-        );
-    }
 }
 
 thread_local! {
