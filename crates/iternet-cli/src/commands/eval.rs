@@ -445,6 +445,7 @@ fn ablation(a: AblationArgs) -> Result<()> {
     let (model, name) = super::netio::load_model(a.model.as_deref())?;
     tracing::info!("model: {name}");
     let pb = crate::progress::bar(0, "ablation");
+    let refinement = a.refinement.refinement();
     let study = iternet_net::ablation::run_ablation(
         &model,
         &a.data,
@@ -452,7 +453,7 @@ fn ablation(a: AblationArgs) -> Result<()> {
         iternet_net::InferenceOptions {
             iterations: a.iterations,
             mirror_average: a.mirror.enabled(),
-            refinement: a.refinement.refinement(),
+            refinement,
             ..Default::default()
         },
         &mut |i, n| {
@@ -485,19 +486,22 @@ fn ablation(a: AblationArgs) -> Result<()> {
             miou,
         ]
     };
-    let r = a.refinement.refinement();
     println!(
         "Ablation (Table VIII) on {} frames of `{}`, K = {}{}:",
         study.frames,
         study.split,
         study.iterations,
-        if r == iternet_net::SemanticRefinement::default() {
+        if refinement == iternet_net::SemanticRefinement::default() {
             String::new()
         } else {
             format!(
                 ", semantic correction × {}{}",
-                r.strength,
-                if r.label_crf { "" } else { ", no CRF5" }
+                refinement.strength,
+                if refinement.label_crf {
+                    ""
+                } else {
+                    ", no CRF5"
+                }
             )
         }
     );
