@@ -46,6 +46,12 @@ pub const SEMANTIC_EMBEDDING: usize = 8;
 pub struct SemanticRefinement {
     pub strength: f32,
     pub label_crf: bool,
+    /// Exponent γ of a per-pixel confidence gate: the refinement's change to the cascade's
+    /// depth is weighted by pᵞ, p being SegNet's softmax probability of the label it gave
+    /// the pixel, so unsure labels leave the cascade's depth alone. 0 (the default): no gate,
+    /// the network as trained. Applied by the alternating inference (`IterNet::infer`), which
+    /// has the class scores; [`DepthNet::refine_with_labels_as`] sees hard labels only.
+    pub confidence_power: f32,
 }
 
 impl Default for SemanticRefinement {
@@ -53,6 +59,7 @@ impl Default for SemanticRefinement {
         SemanticRefinement {
             strength: 1.0,
             label_crf: true,
+            confidence_power: 0.0,
         }
     }
 }
@@ -288,6 +295,7 @@ mod tests {
         let off = |strength| SemanticRefinement {
             strength,
             label_crf: false,
+            ..SemanticRefinement::default()
         };
         let (obs, out) = net.refine_with_labels_as(cascade.clone(), labels.clone(), off(0.25));
         assert_eq!(

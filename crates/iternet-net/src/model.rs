@@ -246,7 +246,7 @@ impl IterNet {
         depth: Option<&DepthMap>,
         k: &Intrinsics,
         device: &Device,
-    ) -> Result<LabelMap, NetError> {
+    ) -> Result<(LabelMap, Tensor<4>), NetError> {
         let [h, w] = self.config.seg_size;
         let batch = rgb_input.dims()[0];
         let hha = match depth {
@@ -260,7 +260,8 @@ impl IterNet {
             None => Tensor::zeros([batch, 3, h, w], device),
         };
         let scores = mirror_merged(self.seg.forward(rgb_input, hha));
-        Ok(tensors::to_label_maps(scores).remove(0))
+        let labels = tensors::to_label_maps(scores.clone()).remove(0);
+        Ok((labels, scores))
     }
 
     /// The alternating inference on one image; `intrinsics` are those of `rgb` (any size) and
@@ -296,7 +297,8 @@ impl IterNet {
         let mirrored = options.mirror_average.then(|| rgb.flipped_horizontal());
         let photos: Vec<&RgbImage> = std::iter::once(rgb).chain(mirrored.as_ref()).collect();
         let cascade = self.depth_pass(&photos, &device);
-        let mut depth_t = mirror_merged(cascade.clone());
+        let depth_0 = mirror_merged(cascade.clone());
+        let mut depth_t = depth_0.clone();
         let mut out = vec![Iteration {
             depth: to_input(depth_t.clone()),
             labels: None,
@@ -307,7 +309,7 @@ impl IterNet {
         let seg_rgb = tensors::normalise_rgb(&seg_photos.iter().collect::<Vec<_>>(), &device);
         for _ in 0..options.iterations {
             let depth_small = options.depth_for_seg.then(|| to_preset(depth_t.clone()));
-            let labels_seg =
+            let (labels_seg, scores) =
                 self.seg_pass(seg_rgb.clone(), depth_small.as_ref(), &k_depth, &device)?;
             if options.semantic_branch {
                 let small = labels_seg.resize_nearest(dw, dh);
@@ -315,11 +317,21 @@ impl IterNet {
                 let maps: Vec<&LabelMap> =
                     std::iter::once(&small).chain(flipped.as_ref()).collect();
                 let ids = tensors::label_ids(&maps, &device);
-                depth_t = mirror_merged(
+                let refined = mirror_merged(
                     self.depth
                         .refine_with_labels_as(cascade.clone(), ids, options.refinement)
                         .1,
                 );
+                let power = options.refinement.confidence_power;
+                depth_t = if power > 0.0 {
+                    let gate = resize_bilinear(
+                        tensors::label_confidence(scores).powf_scalar(power),
+                        [dh, dw],
+                    );
+                    depth_0.clone() + gate * (refined - depth_0.clone())
+                } else {
+                    refined
+                };
             }
             out.push(Iteration {
                 depth: to_input(depth_t.clone()),

@@ -88,6 +88,14 @@ pub fn to_depth_maps(t: Tensor<4>) -> Vec<DepthMap> {
         .collect()
 }
 
+/// SegNet's confidence in the labels [`to_label_maps`] gives: the softmax probability of the
+/// winning class among classes 1..40, `[B, 1, H, W]` from scores `[B, 41, H, W]`.
+pub fn label_confidence(scores: Tensor<4>) -> Tensor<4> {
+    let [b, c, h, w] = scores.dims();
+    let scores = scores.slice([0..b, 1..c, 0..h, 0..w]);
+    burn::tensor::activation::softmax(scores, 1).max_dim(1)
+}
+
 /// Labels (argmax over classes 1..40; void is never predicted) from scores `[B, 41, H, W]`.
 pub fn to_label_maps(scores: Tensor<4>) -> Vec<LabelMap> {
     let [b, c, h, w] = scores.dims();

@@ -51,7 +51,8 @@ pub enum Network {
 pub enum Stage {
     /// DepthNet on RGB → depth: side outputs and CRF cascade, all supervised.
     DepthRgb,
-    /// The semantic branch on ground-truth labels: its correction of the (fixed) RGB cascade.
+    /// The semantic branch on ground-truth labels: its correction of the (fixed) RGB cascade
+    /// and CRF5, which fuses the corrected depth with the cascade's.
     DepthSem,
     /// RGB + ground-truth labels → depth end to end (CRF5), at a 10× lower rate.
     DepthFt,
@@ -180,6 +181,17 @@ pub struct TrainOptions {
     /// K: what it sees in iteration K + 1). Runs written before it existed used 0.
     #[serde(default)]
     pub predicted_hha_iterations: usize,
+    /// Learning-rate multiplier of the CRF blocks' two weights (w_s, w_b; Caffe's `lr_mult`).
+    /// Each is one scalar shared by every pixel, so its mean-loss gradient is tiny and at the
+    /// network's rate it stays where DESIGN §5 initialises it (3, 5): measured on the bundled
+    /// round 9, CRF5 had moved to 2.98 / 4.88 after all of its training. Runs written before it
+    /// existed used 1.
+    #[serde(default = "one")]
+    pub crf_lr_mult: f64,
+}
+
+fn one() -> f64 {
+    1.0
 }
 
 impl TrainOptions {
@@ -200,6 +212,7 @@ impl TrainOptions {
             camera_effects: true,
             predicted_labels: 0.0,
             predicted_hha_iterations: 0,
+            crf_lr_mult: 1.0,
         }
     }
 
@@ -345,6 +358,23 @@ fn sgd(stage: Stage) -> ModuleOptimizer {
         .init()
 }
 
+/// Multiplies the gradients of every CRF block's weights by `factor`: with momentum SGD, the
+/// same as a `factor` times higher learning rate for them (`TrainOptions::crf_lr_mult`).
+fn scale_crf_gradients(model: &IterNet, grads: &mut GradientsParams, factor: f64) {
+    let blocks = model
+        .depth
+        .cascade
+        .iter()
+        .chain([&model.depth.semantic_crf]);
+    for block in blocks {
+        for id in [block.w_spatial.id, block.w_bilateral.id] {
+            if let Some(g) = grads.remove::<1>(id) {
+                grads.register(id, g.mul_scalar(factor));
+            }
+        }
+    }
+}
+
 /// Batch tensors of one stage.
 struct Batch {
     rgb: Tensor<4>,
@@ -473,8 +503,14 @@ fn stage_loss(model: &IterNet, stage: Stage, loss: &DepthLoss, batch: Batch) -> 
                 .forward(rgb.inner(), colour.inner(), None)
                 .cascade
                 .autodiff();
-            let observation = cascade + model.depth.semantic_correction(tensors::one_hot(labels));
-            loss.of(observation, depth, mask)
+            // Both what the branch observes and what CRF5 makes of it are supervised: CRF5 is
+            // trained here on the labels the branch is given (with `predicted_labels`, those of
+            // SegNet), so it learns how far to trust label boundaries it will see at test time.
+            // (Before round 10 only the observation was, and CRF5 learnt its weights in depth-ft,
+            // from labels that were ground truth half the time: on rooms the model never saw
+            // it made the depth worse than the observation it smooths.)
+            let (observation, refined) = model.depth.refine_with_labels(cascade, labels);
+            loss.of(observation, depth.clone(), mask.clone()) + loss.of(refined, depth, mask)
         }
         Stage::DepthFt => {
             // The cascade stays supervised so that the semantic-branch-off model (F-S) remains
@@ -504,12 +540,6 @@ pub fn validate(
                 let batch = make_batch(chunk, stage, &model.canonical, None, 0.0, device);
                 let pred = match stage {
                     Stage::DepthRgb => model.depth.forward(batch.rgb, batch.colour, None).depth,
-                    Stage::DepthSem => {
-                        let out = model
-                            .depth
-                            .forward(batch.rgb, batch.colour, Some(batch.labels));
-                        out.semantic.expect("labels given")
-                    }
                     _ => {
                         model
                             .depth
@@ -822,7 +852,10 @@ pub fn train(
                         bi + 1
                     )));
                 }
-                let grads = GradientsParams::from_grads(loss.backward(), &model);
+                let mut grads = GradientsParams::from_grads(loss.backward(), &model);
+                if options.crf_lr_mult != 1.0 {
+                    scale_crf_gradients(&model, &mut grads, options.crf_lr_mult);
+                }
                 model = optim.step(lr, model, grads);
                 loss_sum += value;
                 let seen = (bi + 1) * batch;

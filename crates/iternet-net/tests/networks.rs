@@ -388,3 +388,73 @@ fn mirror_averaging_makes_inference_mirror_symmetric() {
         }
     }
 }
+
+/// The confidence gate of `SemanticRefinement::confidence_power`: γ = 0 is the trained
+/// refinement; with γ > 0 each pixel moves from the cascade's depth (iteration 0) by pᵞ of the
+/// refinement's change, so a higher γ keeps every pixel closer to the cascade, and an untrained
+/// SegNet (p ≈ 1/40 for every class) leaves the depth at the cascade's under a large γ.
+#[test]
+fn the_confidence_gate_scales_the_refinement_by_label_probability() {
+    let dev = device();
+    let model = IterNet::new_seeded(&Preset::Tiny.config(), &dev, 7);
+    let (w, h) = (64usize, 48usize);
+    let rgb = iternet_core::RgbImage::from_vec(
+        w,
+        h,
+        (0..w * h)
+            .map(|i| [(i % w * 4) as u8, (i / w * 5) as u8, ((i * 3) % 199) as u8])
+            .collect(),
+    )
+    .unwrap();
+    let k = iternet_core::Intrinsics::from_horizontal_fov(w, h, 60f64.to_radians());
+    let run = |power: f32| {
+        let options = iternet_net::InferenceOptions {
+            iterations: 1,
+            refinement: iternet_net::SemanticRefinement {
+                confidence_power: power,
+                ..Default::default()
+            },
+            ..Default::default()
+        };
+        model.infer(&rgb, &k, options).unwrap()
+    };
+    let trained = run(0.0);
+    let default = model
+        .infer(
+            &rgb,
+            &k,
+            iternet_net::InferenceOptions {
+                iterations: 1,
+                ..Default::default()
+            },
+        )
+        .unwrap();
+    assert_eq!(trained[1].depth.data, default[1].depth.data);
+    let cascade = &trained[0].depth.data;
+    let change = |its: &[iternet_net::Iteration]| -> Vec<f32> {
+        its[1]
+            .depth
+            .data
+            .iter()
+            .zip(cascade)
+            .map(|(d, c)| (d - c).abs())
+            .collect()
+    };
+    let (full, half, none) = (change(&trained), change(&run(1.0)), change(&run(8.0)));
+    let total = |v: &[f32]| v.iter().sum::<f32>();
+    assert!(
+        total(&full) > 1e-3,
+        "the refinement changed nothing to gate"
+    );
+    assert!(
+        total(&half) < 0.2 * total(&full),
+        "γ = 1: {} vs {}",
+        total(&half),
+        total(&full)
+    );
+    assert!(total(&half) > 0.0);
+    assert!(
+        none.iter().zip(cascade).all(|(d, c)| *d <= 1e-4 * c),
+        "γ = 8 left a pixel away from the cascade's depth"
+    );
+}

@@ -113,6 +113,57 @@ fn depth_stages_can_train_the_semantic_branch_on_predicted_labels() {
     );
 }
 
+fn scalar(p: &burn::module::Param<burn::tensor::Tensor<1>>) -> f32 {
+    p.val().into_data().try_to_vec::<f32>().unwrap()[0]
+}
+
+/// depth-sem trains the semantic branch *and* CRF5 on the fixed RGB cascade, and
+/// `crf_lr_mult` makes CRF5's weights move much further in the same epoch.
+#[test]
+fn depth_sem_trains_crf5_on_the_fixed_cascade_and_crf_lr_mult_speeds_its_weights() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("data");
+    tiny_dataset(&data);
+    let device = iternet_net::cpu_device();
+    let init = IterNet::new_seeded(&Preset::Tiny.config(), &device, 3);
+    let init_path = tmp.path().join("init.bpk");
+    init.save(&init_path).unwrap();
+    let trained = |name: &str, mult: f64| {
+        first_epoch_loss(tmp.path(), &data, name, Stage::DepthSem, |o| {
+            o.init = Some(init_path.clone());
+            o.crf_lr_mult = mult;
+        });
+        IterNet::load(&tmp.path().join(name).join("model.bpk"), &device).unwrap()
+    };
+    let plain = trained("plain", 1.0);
+    let fast = trained("fast", 100.0);
+    let moved = |m: &IterNet| {
+        (scalar(&m.depth.semantic_crf.w_spatial) - scalar(&init.depth.semantic_crf.w_spatial)).abs()
+            + (scalar(&m.depth.semantic_crf.w_bilateral)
+                - scalar(&init.depth.semantic_crf.w_bilateral))
+            .abs()
+    };
+    assert!(moved(&plain) > 0.0, "depth-sem left CRF5 untrained");
+    assert!(
+        moved(&fast) > 10.0 * moved(&plain),
+        "crf_lr_mult 100 moved CRF5 by {} vs {} at 1",
+        moved(&fast),
+        moved(&plain)
+    );
+    for m in [&plain, &fast] {
+        for (a, b) in m.depth.cascade.iter().zip(&init.depth.cascade) {
+            assert_eq!(
+                scalar(&a.w_spatial),
+                scalar(&b.w_spatial),
+                "the cascade trained"
+            );
+            assert_eq!(scalar(&a.w_bilateral), scalar(&b.w_bilateral));
+        }
+        let side = |n: &IterNet| n.depth.side_heads[0].weight.val().into_data();
+        assert_eq!(side(m), side(&init), "a side head trained in depth-sem");
+    }
+}
+
 #[test]
 fn a_killed_run_resumes_from_its_last_checkpoint_with_the_same_history() {
     let tmp = tempfile::tempdir().unwrap();

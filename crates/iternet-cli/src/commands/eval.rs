@@ -495,12 +495,20 @@ fn ablation(a: AblationArgs) -> Result<()> {
             String::new()
         } else {
             format!(
-                ", semantic correction × {}{}",
+                ", semantic correction × {}{}{}",
                 refinement.strength,
                 if refinement.label_crf {
                     ""
                 } else {
                     ", no CRF5"
+                },
+                if refinement.confidence_power > 0.0 {
+                    format!(
+                        ", gated by label confidence^{}",
+                        refinement.confidence_power
+                    )
+                } else {
+                    String::new()
                 }
             )
         }

@@ -26,7 +26,7 @@ impl MirrorArgs {
     }
 }
 
-/// `--semantic-strength` and `--no-label-crf`: how DepthNet's semantic branch refines the
+/// `--semantic-strength`, `--no-label-crf` and `--confidence-gate`: how DepthNet's semantic branch refines the
 /// depth at inference (`iternet_net::SemanticRefinement`), flattened into the commands that
 /// evaluate the networks. The defaults are the network as trained.
 #[derive(clap::Args, Debug, Clone, Copy)]
@@ -37,6 +37,18 @@ pub struct RefinementArgs {
     /// Skip CRF5, the label-guided CRF, after the semantic branch's correction.
     #[arg(long)]
     no_label_crf: bool,
+    /// Weight the semantic refinement's change to the depth per pixel by pᵞ, p being SegNet's
+    /// probability of the label it gave the pixel (0: no gate, the network as trained).
+    #[arg(long, value_name = "GAMMA", default_value_t = 0.0, value_parser = parse_gate)]
+    confidence_gate: f32,
+}
+
+fn parse_gate(s: &str) -> Result<f32, String> {
+    let v: f32 = s.parse().map_err(|_| format!("`{s}` is not a number"))?;
+    if !(0.0..=8.0).contains(&v) {
+        return Err(format!("{v} is outside 0–8"));
+    }
+    Ok(v)
 }
 
 fn parse_strength(s: &str) -> Result<f32, String> {
@@ -52,6 +64,7 @@ impl RefinementArgs {
         iternet_net::SemanticRefinement {
             strength: self.semantic_strength,
             label_crf: !self.no_label_crf,
+            confidence_power: self.confidence_gate,
         }
     }
 }

@@ -13,7 +13,7 @@ use crate::progress;
 #[derive(Args, Debug)]
 #[command(after_help = "Stages (DESIGN §5, run in this order by `all`):
   depth-rgb  DepthNet on RGB → depth (side outputs + CRF cascade supervised)
-  depth-sem  the semantic branch on ground-truth labels → depth
+  depth-sem  the semantic branch and CRF5 on ground-truth labels → depth (cascade fixed)
   depth-ft   RGB + ground-truth labels → depth end to end (lr / 10)
   seg-rgb    SegNet's RGB branch (HHA input zero) → labels
   seg-hha    SegNet with HHA of the ground-truth depth → labels
@@ -80,6 +80,10 @@ pub struct TrainArgs {
     /// SegNet was trained on.
     #[arg(long, default_value_t = 0)]
     predicted_hha_iterations: usize,
+    /// Learning-rate multiplier of the CRF blocks' weights (w_s, w_b; Caffe's lr_mult): one
+    /// scalar each for the whole image, they barely move at the network's rate (1: as before).
+    #[arg(long, default_value_t = 1.0)]
+    crf_lr_mult: f64,
     /// Continue the run in --out from its last checkpoint (options come from its state.json).
     #[arg(long)]
     resume: bool,
@@ -114,6 +118,12 @@ pub fn run(args: TrainArgs) -> Result<()> {
         args.predicted_hha_iterations
     );
     options.predicted_hha_iterations = args.predicted_hha_iterations;
+    anyhow::ensure!(
+        args.crf_lr_mult.is_finite() && (0.0..=10_000.0).contains(&args.crf_lr_mult),
+        "--crf-lr-mult {} is outside 0–10000",
+        args.crf_lr_mult
+    );
+    options.crf_lr_mult = args.crf_lr_mult;
     options.depth_loss = train::DepthLoss::parse(&args.depth_loss)
         .map_err(|e| anyhow::anyhow!("--depth-loss: {e}"))?;
     let cancel = AtomicBool::new(false);
