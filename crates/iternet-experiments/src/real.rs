@@ -127,6 +127,36 @@ pub fn score_real(frame: &RealFrame, pred: &DepthMap) -> Result<RealScore, Exper
     })
 }
 
+/// The frames issue #11's real-photo targets are stated on.
+pub const TARGET_FRAMES: [&str; 4] = ["redwood-00000", "redwood-00004", "TUM", "SUN"];
+
+/// Issue #11's real-photo targets over [`TARGET_FRAMES`]: the mean median-scaled δ<1.25
+/// (target ≥ 0.75) and how many frames have their metric scale within 0.8–1.25.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct RealSummary {
+    pub mean_median_scaled_delta1: f64,
+    pub scale_within: usize,
+    pub frames: usize,
+}
+
+/// [`RealSummary`] of `scores`; `None` when a target frame is missing from them.
+pub fn summarise_targets(scores: &[RealScore]) -> Option<RealSummary> {
+    let picked: Vec<&RealScore> = TARGET_FRAMES
+        .iter()
+        .map(|name| scores.iter().find(|s| s.name == *name))
+        .collect::<Option<_>>()?;
+    let n = picked.len();
+    Some(RealSummary {
+        mean_median_scaled_delta1: picked.iter().map(|s| s.median_scaled.delta1).sum::<f64>()
+            / n as f64,
+        scale_within: picked
+            .iter()
+            .filter(|s| (0.8..=1.25).contains(&s.scale_ratio))
+            .count(),
+        frames: n,
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -179,5 +209,35 @@ mod tests {
                 .contains("/nonexistent/rgbd/redwood/color/00000.jpg"),
             "{err}"
         );
+    }
+
+    #[test]
+    fn the_target_summary_averages_the_four_frames_and_counts_scales_in_range() {
+        let frames = load_real_frames(&shared()).unwrap();
+        // Each frame's sensor depth scaled by its own factor: δ = 1 after median scaling, the
+        // scale ratio is 1 / factor.
+        let factors = |name: &str| match name {
+            "redwood-00000" => 1.0,
+            "redwood-00004" => 1.5,
+            "TUM" => 0.9,
+            "SUN" => 0.5,
+            _ => 3.0,
+        };
+        let scores: Vec<RealScore> = frames
+            .iter()
+            .map(|f| {
+                let pred = f
+                    .depth
+                    .map(|&d| if d > 0.0 { d * factors(&f.name) } else { 2.0 });
+                score_real(f, &pred).unwrap()
+            })
+            .collect();
+        let s = summarise_targets(&scores).unwrap();
+        assert_eq!(s.frames, 4);
+        assert!((s.mean_median_scaled_delta1 - 1.0).abs() < 1e-9, "{s:?}");
+        // Ratios 1, 0.67, 1.11, 2: two within 0.8–1.25.
+        assert_eq!(s.scale_within, 2);
+        let without_sun: Vec<RealScore> = scores.into_iter().filter(|s| s.name != "SUN").collect();
+        assert_eq!(summarise_targets(&without_sun), None);
     }
 }

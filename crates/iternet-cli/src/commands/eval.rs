@@ -638,13 +638,35 @@ fn real(args: RealArgs) -> Result<()> {
     for r in &rows {
         md += &format!("| {} |\n", r.join(" | "));
     }
+    let summaries: Vec<_> = models
+        .iter()
+        .zip(&scores)
+        .map(|((_, d), s)| (d, iternet_experiments::real::summarise_targets(s)))
+        .collect();
+    for (description, summary) in &summaries {
+        if let Some(s) = summary {
+            let line = format!(
+                "{description}: over {} (issue #11), mean median-scaled δ<1.25 {:.3} (target ≥ 0.75), \
+                 metric scale within 0.8–1.25 on {} of {} frames",
+                iternet_experiments::real::TARGET_FRAMES.join(", "),
+                s.mean_median_scaled_delta1,
+                s.scale_within,
+                s.frames
+            );
+            println!("{line}");
+            md += &format!("\n{line}\n");
+        }
+    }
     let md_path = args.out.join("real.md");
     iternet_core::atomic::write_bytes_atomic(&md_path, md.as_bytes())
         .with_context(|| format!("writing {}", md_path.display()))?;
     let json: Vec<_> = models
         .iter()
         .zip(&scores)
-        .map(|((_, d), s)| serde_json::json!({ "model": d, "frames": s }))
+        .zip(&summaries)
+        .map(|(((_, d), s), (_, summary))| {
+            serde_json::json!({ "model": d, "frames": s, "targets": summary })
+        })
         .collect();
     write_json(&args.out.join("real.json"), &json)?;
     tracing::info!("wrote {}", args.out.display());
