@@ -75,6 +75,9 @@ pub struct ReconstructConfig {
     pub iterations: usize,
     /// Test-time mirror averaging of every network pass ([`InferenceOptions::mirror_average`]).
     pub mirror_average: bool,
+    /// How the semantic branch refines the depth ([`InferenceOptions::refinement`]; default:
+    /// the network as trained).
+    pub refinement: iternet_net::SemanticRefinement,
     /// Registration method (the paper's joint 7D global + local method by default).
     pub method: MethodSpec,
     /// Also start each view from the FPFH + RANSAC global estimate (needed for sparse,
@@ -100,6 +103,7 @@ impl Default for ReconstructConfig {
             model: ModelChoice::Bundled,
             iterations: 3,
             mirror_average: true,
+            refinement: iternet_net::SemanticRefinement::default(),
             method: MethodSpec::Iternet,
             global_init: true,
             cloud_width: 256,
@@ -431,6 +435,7 @@ impl Reconstructor {
         let options = InferenceOptions {
             iterations: self.config.iterations,
             mirror_average: self.config.mirror_average,
+            refinement: self.config.refinement,
             ..Default::default()
         };
         for (i, v) in views.iter().enumerate() {

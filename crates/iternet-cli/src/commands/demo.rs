@@ -52,6 +52,8 @@ pub struct DemoArgs {
     #[command(flatten)]
     mirror: super::netio::MirrorArgs,
     #[command(flatten)]
+    refinement: super::netio::RefinementArgs,
+    #[command(flatten)]
     stereo: super::reconstruct::StereoArgs,
 }
 
@@ -135,6 +137,7 @@ fn run_in(args: &DemoArgs, data: &Path, t_all: Instant) -> Result<()> {
             .map_or(ModelChoice::Bundled, ModelChoice::File),
         iterations: args.iterations,
         mirror_average: args.mirror.enabled(),
+        refinement: args.refinement.refinement(),
         stereo: args.stereo.enabled(),
         ..ReconstructConfig::default()
     })?;

@@ -69,6 +69,8 @@ pub struct ReconstructArgs {
     #[command(flatten)]
     mirror: super::netio::MirrorArgs,
     #[command(flatten)]
+    refinement: super::netio::RefinementArgs,
+    #[command(flatten)]
     stereo: StereoArgs,
     /// Horizontal field of view of every photo, degrees (between 10 and 170).
     #[arg(long, conflicts_with = "intrinsics")]
@@ -131,6 +133,7 @@ pub fn run(args: ReconstructArgs) -> Result<()> {
             .map_or(ModelChoice::Bundled, ModelChoice::File),
         iterations: args.iterations,
         mirror_average: args.mirror.enabled(),
+        refinement: args.refinement.refinement(),
         stereo: args.stereo.enabled(),
         method,
         global_init: !args.no_global_init,
