@@ -26,9 +26,9 @@ impl MirrorArgs {
     }
 }
 
-/// `--semantic-strength`, `--no-label-crf` and `--confidence-gate`: how DepthNet's semantic branch refines the
-/// depth at inference (`iternet_net::SemanticRefinement`), flattened into the commands that
-/// evaluate the networks. The defaults are the network as trained.
+/// `--semantic-strength`, `--no-label-crf` and `--confidence-gate`: how DepthNet's semantic
+/// branch refines the depth at inference (`iternet_net::SemanticRefinement`), flattened into
+/// the commands that run the networks. The defaults are the network as trained.
 #[derive(clap::Args, Debug, Clone, Copy)]
 pub struct RefinementArgs {
     /// Scale of the semantic branch's depth correction (1: as trained; 0: none).
