@@ -293,6 +293,24 @@ fn matrix_bilinear_resize_equals_burns_interpolate() {
     }
 }
 
+/// A 64×48 test photo: red and green ramps across and down, `blue(i)` for pixel `i`; and the
+/// intrinsics of a 60° horizontal field of view.
+fn ramp_photo(blue: impl Fn(usize) -> u8) -> (iternet_core::RgbImage, iternet_core::Intrinsics) {
+    let (w, h) = (64usize, 48usize);
+    let rgb = iternet_core::RgbImage::from_vec(
+        w,
+        h,
+        (0..w * h)
+            .map(|i| [(i % w * 4) as u8, (i / w * 5) as u8, blue(i)])
+            .collect(),
+    )
+    .unwrap();
+    (
+        rgb,
+        iternet_core::Intrinsics::from_horizontal_fov(w, h, 60f64.to_radians()),
+    )
+}
+
 /// The canonical camera (`iternet_net::camera`): the same pixels declared with a 1.5× longer
 /// focal length come out 1.5× deeper (iteration 0, before labels and HHA enter), and a resized
 /// photo with its scaled intrinsics gives the same depth.
@@ -300,15 +318,7 @@ fn matrix_bilinear_resize_equals_burns_interpolate() {
 fn inference_scales_depth_by_the_focal_ratio() {
     let dev = device();
     let model = IterNet::new_seeded(&Preset::Tiny.config(), &dev, 3);
-    let rgb = iternet_core::RgbImage::from_vec(
-        64,
-        48,
-        (0..64 * 48)
-            .map(|i| [(i % 64 * 4) as u8, (i / 64 * 5) as u8, 90])
-            .collect(),
-    )
-    .unwrap();
-    let k = iternet_core::Intrinsics::from_horizontal_fov(64, 48, 60f64.to_radians());
+    let (rgb, k) = ramp_photo(|_| 90);
     let long = iternet_core::Intrinsics {
         fx: k.fx * 1.5,
         fy: k.fy * 1.5,
@@ -332,17 +342,8 @@ fn inference_scales_depth_by_the_focal_ratio() {
 fn mirror_averaging_makes_inference_mirror_symmetric() {
     let dev = device();
     let model = IterNet::new_seeded(&Preset::Tiny.config(), &dev, 5);
-    let (w, h) = (64usize, 48usize);
-    let rgb = iternet_core::RgbImage::from_vec(
-        w,
-        h,
-        (0..w * h)
-            .map(|i| [(i % w * 4) as u8, (i / w * 5) as u8, ((i * 7) % 251) as u8])
-            .collect(),
-    )
-    .unwrap();
+    let (rgb, k) = ramp_photo(|i| ((i * 7) % 251) as u8);
     let mirror = rgb.flipped_horizontal();
-    let k = iternet_core::Intrinsics::from_horizontal_fov(w, h, 60f64.to_radians());
     // Zero HHA (F-D) keeps SegNet's input an exact mirror, so its labels must mirror too.
     let run = |photo: &iternet_core::RgbImage, mirror_average: bool| {
         let options = iternet_net::InferenceOptions {
@@ -397,16 +398,7 @@ fn mirror_averaging_makes_inference_mirror_symmetric() {
 fn the_confidence_gate_scales_the_refinement_by_label_probability() {
     let dev = device();
     let model = IterNet::new_seeded(&Preset::Tiny.config(), &dev, 7);
-    let (w, h) = (64usize, 48usize);
-    let rgb = iternet_core::RgbImage::from_vec(
-        w,
-        h,
-        (0..w * h)
-            .map(|i| [(i % w * 4) as u8, (i / w * 5) as u8, ((i * 3) % 199) as u8])
-            .collect(),
-    )
-    .unwrap();
-    let k = iternet_core::Intrinsics::from_horizontal_fov(w, h, 60f64.to_radians());
+    let (rgb, k) = ramp_photo(|i| ((i * 3) % 199) as u8);
     let run = |power: f32| {
         let options = iternet_net::InferenceOptions {
             iterations: 1,

@@ -44,17 +44,18 @@ pub struct RefinementArgs {
 }
 
 fn parse_gate(s: &str) -> Result<f32, String> {
-    let v: f32 = s.parse().map_err(|_| format!("`{s}` is not a number"))?;
-    if !(0.0..=8.0).contains(&v) {
-        return Err(format!("{v} is outside 0–8"));
-    }
-    Ok(v)
+    parse_within(s, 0.0, 8.0)
 }
 
 fn parse_strength(s: &str) -> Result<f32, String> {
+    parse_within(s, 0.0, 2.0)
+}
+
+/// A number within `lo..=hi`, or a message saying why `s` is not one.
+fn parse_within(s: &str, lo: f32, hi: f32) -> Result<f32, String> {
     let v: f32 = s.parse().map_err(|_| format!("`{s}` is not a number"))?;
-    if !(0.0..=2.0).contains(&v) {
-        return Err(format!("{v} is outside 0–2"));
+    if !(lo..=hi).contains(&v) {
+        return Err(format!("{v} is outside {lo}–{hi}"));
     }
     Ok(v)
 }
