@@ -26,35 +26,11 @@ import numpy as np
 from PIL import Image
 from scipy.spatial import cKDTree
 
+from plyio import read_ply
+
 TAU = 0.1
 VISIBILITY = 0.05  # a view sees a point when its fused depth there is within 5 %
-
-
-def read_ply(path):
-    """Vertices of a binary little-endian or ASCII PLY as a numpy structured array."""
-    types = {"float": "f4", "float32": "f4", "double": "f8", "uchar": "u1", "uint8": "u1",
-             "ushort": "u2", "int": "i4"}
-    with open(path, "rb") as f:
-        props, n, fmt = [], 0, None
-        while True:
-            line = f.readline().decode().strip()
-            if line.startswith("format"):
-                fmt = line.split()[1]
-            elif line.startswith("element vertex"):
-                n = int(line.split()[2])
-            elif line.startswith("property"):
-                _, kind, name = line.split()
-                props.append((name, "<" + types[kind]))
-            elif line == "end_header":
-                break
-        dtype = np.dtype(props)
-        if fmt == "ascii":
-            rows = np.loadtxt(f, max_rows=n, ndmin=2)
-            out = np.zeros(n, dtype)
-            for i, (name, _) in enumerate(props):
-                out[name] = rows[:, i]
-            return out
-        return np.frombuffer(f.read(n * dtype.itemsize), dtype, count=n)
+LABELS = 41  # NYU-40 ids and 0 = void (DESIGN §1)
 
 
 def xyz(v):
@@ -113,7 +89,7 @@ def main(out):
     n, acc, miou, classes = label_scores(labels, gt_labels, dist, nearest)
     print(f"labels as fused: {n} points within {TAU} m of the truth, accuracy {acc:.2f} %, "
           f"mIoU {miou:.2f} % over {classes} classes")
-    votes = np.zeros((len(points), 256))
+    votes = np.zeros((len(points), LABELS))
     votes[np.arange(len(points)), labels] = 0.5  # a tie keeps the point's own label
     poses = json.load(open(os.path.join(out, "poses.json")))
     k = first["intrinsics"]

@@ -16,15 +16,8 @@ import json, sys, numpy as np
 from PIL import Image
 out=sys.argv[1]; frames=sys.argv[2].split(',')
 import os
+from plyio import read_ply
 D=os.path.join(os.environ.get('ITERNET_SHARED_DATA', os.path.join(os.path.dirname(__file__), '..', '..', 'shared', 'data')), 'rgbd-frames', 'redwood')
-def read_ply(p):
-    f=open(p,'rb'); hdr=b''
-    while not hdr.endswith(b'end_header\n'): hdr+=f.readline()
-    props=[l.split()[1:] for l in hdr.decode().splitlines() if l.startswith('property')]
-    n=int([l for l in hdr.decode().splitlines() if l.startswith('element vertex')][0].split()[2])
-    tm={'float':'<f4','uchar':'u1','double':'<f8'}
-    dt=np.dtype([(p[1],tm[p[0]]) for p in props])
-    return np.frombuffer(f.read(n*dt.itemsize),dtype=dt,count=n)
 pts=read_ply(f'{out}/scene.ply')
 poses=[np.array(p['T_first_from_view']) for p in json.load(open(f'{out}/poses.json'))]
 K=np.array([[525,0,319.5],[0,525,239.5],[0,0,1.0]])

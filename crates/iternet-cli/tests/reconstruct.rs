@@ -458,8 +458,9 @@ fn demo_reconstructs_a_generated_room_from_its_photos_and_refuses_to_overwrite()
     assert_eq!(per_it.len(), 4, "iterations 0..=3");
     // The bundled model (round 12) on this room (seed 11, 128×96, 3 views) measured depth rel
     // 0.0898 and mIoU 37.7 % at K = 3 (`iternet demo --width 128 --height 96 --spp 8 --views
-    // 3`; round 11: 0.0905 and 33.5 %; round 9: 0.0869 and 40.2 %; round 5: 0.1040 and 24.4 %, without mirror averaging 0.1123 and 23.9 %; round 3:
-    // 0.1573 and 21.9 %; round 2: 0.1846 and 16.5 %): a band around them, so that
+    // 3`; round 11: 0.0905 and 33.5 %; round 9: 0.0869 and 40.2 %; round 5: 0.1040 and
+    // 24.4 %, without mirror averaging 0.1123 and 23.9 %; round 3: 0.1573 and 21.9 %; round 2:
+    // 0.1846 and 16.5 %): a band around them, so that
     // a regression of the model or of inference fails here (the golden inference test in
     // iternet-recon pins the outputs exactly).
     let rel = per_it[3]["depth"]["rel"].as_f64().unwrap();
