@@ -13,7 +13,7 @@
 //!   [`RegistrationReport::skipped`].
 
 use iternet_core::dataset::{Dataset, FrameRef};
-use iternet_eval::registration::{RegistrationStats, RegistrationSummary};
+use iternet_eval::registration::{PoseError, RegistrationStats, RegistrationSummary};
 use iternet_register::MethodSpec;
 use iternet_register::fusion::{PipelineConfig, register_views};
 use iternet_register::global::GlobalConfig;
@@ -21,8 +21,9 @@ use serde::{Deserialize, Serialize};
 
 use crate::ExperimentError;
 use crate::scene::{DepthSource, LabelSource, SceneViews, gt_points_in_frame, load_frames};
+use iternet_core::Pose;
 use iternet_register::RegisterError;
-use iternet_register::fusion::PipelineResult;
+use iternet_register::fusion::{PipelineResult, ViewResult};
 use iternet_views::scene::{CloudConfig, SceneConfig, place_and_fuse};
 
 /// The full `iternet` pipeline on a loaded scene: feature placement on the photos with the
@@ -87,6 +88,92 @@ pub struct SceneFailure {
     pub error: String,
 }
 
+/// One view's outcome under one method: what a researcher looks at to see *which* views fail.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ViewOutcome {
+    pub scene: String,
+    /// Index of the view in its scene (1.. : the first view defines the frame).
+    pub view: usize,
+    /// Whether the method gave the view a pose.
+    pub registered: bool,
+    /// Rotation error (degrees; 180 for an unregistered view).
+    pub rotation_deg: f64,
+    /// Translation error (m; `null` for an unregistered view).
+    pub translation_m: Option<f64>,
+    /// Within 5° and 0.1 m.
+    pub success: bool,
+    /// |estimated translation| / |true translation|: below or above 1 where the error is the
+    /// scene's scale (monocular depth sets it), `null` when unregistered or not moved.
+    pub translation_ratio: Option<f64>,
+    /// Angle (degrees) between the estimated and the true translation directions.
+    pub translation_direction_deg: Option<f64>,
+    /// The true motion of the view from the first (the error of not moving it at all).
+    pub motion_rotation_deg: f64,
+    pub motion_translation_m: f64,
+    /// Registered, and both its errors exceed the true motion: not moving the view would
+    /// have been better (a bug or a wrong match, never acceptable).
+    pub worse_than_not_moving: bool,
+    /// Why the view (or its whole scene) was not registered.
+    pub failure: Option<String>,
+    /// For an unregistered view whose depth-only registration a guard refused: that
+    /// registration's rotation and translation error (how much the refusal cost, or saved).
+    pub refused_rotation_deg: Option<f64>,
+    pub refused_translation_m: Option<f64>,
+}
+
+impl ViewOutcome {
+    fn new(scene: &str, view: usize, result: &ViewResult, truth: &Pose) -> Self {
+        let error = result
+            .pose
+            .as_ref()
+            .map_or(PoseError::FAILED, |p| PoseError::of(p, truth));
+        let true_t = truth.translation.vector;
+        let (ratio, direction) = match &result.pose {
+            Some(p) if true_t.norm() > 1e-6 => {
+                let t = p.translation.vector;
+                let cos = t.dot(&true_t) / (t.norm() * true_t.norm()).max(1e-12);
+                (
+                    Some(t.norm() / true_t.norm()),
+                    (t.norm() > 1e-9).then(|| cos.clamp(-1.0, 1.0).acos().to_degrees()),
+                )
+            }
+            _ => (None, None),
+        };
+        let refused = result
+            .pose
+            .is_none()
+            .then(|| {
+                result
+                    .global
+                    .as_ref()
+                    .map(|r| PoseError::of(&r.transformation, truth))
+            })
+            .flatten();
+        let motion = PoseError::of(&Pose::identity(), truth);
+        ViewOutcome {
+            worse_than_not_moving: result.pose.is_some()
+                && error.rotation_deg > motion.rotation_deg
+                && error.translation_m > motion.translation_m,
+            motion_rotation_deg: motion.rotation_deg,
+            motion_translation_m: motion.translation_m,
+            scene: scene.into(),
+            view,
+            registered: result.pose.is_some(),
+            rotation_deg: error.rotation_deg,
+            translation_m: error
+                .translation_m
+                .is_finite()
+                .then_some(error.translation_m),
+            success: error.success(),
+            translation_ratio: ratio,
+            translation_direction_deg: direction,
+            failure: result.failure.clone(),
+            refused_rotation_deg: refused.map(|e| e.rotation_deg),
+            refused_translation_m: refused.map(|e| e.translation_m),
+        }
+    }
+}
+
 /// Per-method results over the dataset.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct MethodSummary {
@@ -106,6 +193,8 @@ pub struct MethodSummary {
     pub fscore: Option<f64>,
     /// Registration time over all scenes (s).
     pub seconds: f64,
+    /// Every counted view, in scene order.
+    pub per_view: Vec<ViewOutcome>,
 }
 
 /// The whole comparison.
@@ -149,6 +238,7 @@ pub fn evaluate(
     let mut stats: Vec<RegistrationStats> = vec![RegistrationStats::default(); n_methods];
     let mut failed: Vec<Vec<SceneFailure>> = vec![Vec::new(); n_methods];
     let mut seconds = vec![0.0; n_methods];
+    let mut per_view: Vec<Vec<ViewOutcome>> = vec![Vec::new(); n_methods];
     // recon[scene][method]: accuracy, completeness, F-score.
     let mut recon: Vec<(String, Vec<Option<[f64; 3]>>)> = Vec::new();
     let mut evaluated = Vec::new();
@@ -198,6 +288,15 @@ pub fn evaluate(
                 Ok(r) => r,
                 Err(e) => {
                     stats[mi].add_failed_views(clouds.len() - 1);
+                    per_view[mi].extend((1..clouds.len()).map(|view| {
+                        let unregistered = ViewResult {
+                            pose: None,
+                            global: None,
+                            local_labels: Vec::new(),
+                            failure: Some(format!("scene failed: {e}")),
+                        };
+                        ViewOutcome::new(scene, view, &unregistered, &truth[view])
+                    }));
                     failed[mi].push(SceneFailure {
                         scene: scene.clone(),
                         error: e.to_string(),
@@ -208,6 +307,7 @@ pub fn evaluate(
             };
             for (vi, v) in result.views.iter().enumerate().skip(1) {
                 stats[mi].add(v.pose.as_ref(), &truth[vi]);
+                per_view[mi].push(ViewOutcome::new(scene, vi, v, &truth[vi]));
             }
             scene_recon.push(
                 iternet_eval::recon::evaluate(&result.fused.points, &gt.points, RECON_THRESHOLD_M)
@@ -248,6 +348,7 @@ pub fn evaluate(
                 completeness: mean(1),
                 fscore: mean(2),
                 seconds: seconds[mi],
+                per_view: per_view[mi].clone(),
             }
         })
         .collect();
@@ -257,4 +358,69 @@ pub fn evaluate(
         recon_scenes,
         methods,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use iternet_register::icp::RegistrationResult;
+    use nalgebra::{Translation3, UnitQuaternion};
+
+    fn pose(x: f64, y: f64, yaw_deg: f64) -> Pose {
+        Pose::from_parts(
+            Translation3::new(x, y, 0.0),
+            UnitQuaternion::from_euler_angles(0.0, yaw_deg.to_radians(), 0.0),
+        )
+    }
+
+    fn view(pose: Option<Pose>, refused: Option<Pose>) -> ViewResult {
+        ViewResult {
+            failure: pose.is_none().then(|| "no evidence".to_string()),
+            pose,
+            global: refused.map(|transformation| RegistrationResult {
+                transformation,
+                fitness: 0.3,
+                inlier_rmse: 0.05,
+                correspondences: 10,
+                iterations: 5,
+                converged: true,
+            }),
+            local_labels: Vec::new(),
+        }
+    }
+
+    #[test]
+    fn a_view_at_the_wrong_scale_reports_its_length_ratio_and_direction() {
+        // True motion 1 m along x and 10° of yaw; the estimate has the right direction and
+        // rotation but 80 % of the length: a 20 cm error that is the scene's scale.
+        let truth = pose(1.0, 0.0, 10.0);
+        let o = ViewOutcome::new("s", 1, &view(Some(pose(0.8, 0.0, 10.0)), None), &truth);
+        assert!(o.registered && !o.success && !o.worse_than_not_moving);
+        assert!((o.translation_m.unwrap() - 0.2).abs() < 1e-9);
+        assert!((o.translation_ratio.unwrap() - 0.8).abs() < 1e-9);
+        assert!(o.translation_direction_deg.unwrap() < 1e-6);
+        assert!((o.motion_rotation_deg - 10.0).abs() < 1e-9);
+        assert!((o.motion_translation_m - 1.0).abs() < 1e-9);
+        // The right length in a direction 90° off.
+        let o = ViewOutcome::new("s", 1, &view(Some(pose(0.0, 1.0, 10.0)), None), &truth);
+        assert!((o.translation_ratio.unwrap() - 1.0).abs() < 1e-9);
+        assert!((o.translation_direction_deg.unwrap() - 90.0).abs() < 1e-6);
+    }
+
+    #[test]
+    fn a_placement_farther_off_than_the_true_motion_is_flagged_worse_than_not_moving() {
+        let truth = pose(0.1, 0.0, 3.0);
+        let o = ViewOutcome::new("s", 2, &view(Some(pose(-0.3, 0.2, -8.0)), None), &truth);
+        assert!(o.worse_than_not_moving, "{o:?}");
+        // Worse in translation only: not flagged (the rotation gained).
+        let o = ViewOutcome::new("s", 2, &view(Some(pose(-0.3, 0.2, 3.0)), None), &truth);
+        assert!(!o.worse_than_not_moving, "{o:?}");
+        // Not registered: never flagged, the refused registration's error is reported.
+        let o = ViewOutcome::new("s", 2, &view(None, Some(pose(0.1, 0.5, 3.0))), &truth);
+        assert!(!o.registered && !o.worse_than_not_moving && o.translation_m.is_none());
+        assert_eq!(o.rotation_deg, PoseError::FAILED.rotation_deg);
+        assert!((o.refused_translation_m.unwrap() - 0.5).abs() < 1e-9);
+        assert!(o.refused_rotation_deg.unwrap() < 1e-6);
+        assert!(o.translation_ratio.is_none() && o.failure.is_some());
+    }
 }

@@ -108,9 +108,78 @@ pub struct RegistrationArgs {
     /// refinement's later passes (an ablation of the `iternet` method).
     #[arg(long)]
     no_dense: bool,
+    /// Also print every view's outcome per method: its pose error, the true motion (the error
+    /// of not moving it), the estimated / true translation length and direction (where a
+    /// translation error is the scene's scale or a wrong direction), and for a view left
+    /// unregistered why, and how far off the refused depth-only registration was. The JSON
+    /// has the same under `methods[].per_view`.
+    #[arg(long)]
+    per_view: bool,
     /// Write the results as JSON.
     #[arg(long)]
     json: Option<PathBuf>,
+}
+
+/// The per-view table of `eval registration --per-view`.
+fn print_per_view(report: &iternet_experiments::registration::RegistrationReport) {
+    let cm = |t: Option<f64>| t.map_or("—".to_string(), |t| format!("{:.1}", 100.0 * t));
+    for m in &report.methods {
+        let rows: Vec<Vec<String>> = m
+            .per_view
+            .iter()
+            .map(|v| {
+                let outcome = if v.success {
+                    "ok".to_string()
+                } else if v.worse_than_not_moving {
+                    "WORSE than not moving".to_string()
+                } else if v.registered {
+                    "off".to_string()
+                } else {
+                    format!("unregistered: {}", v.failure.as_deref().unwrap_or("—"))
+                };
+                vec![
+                    v.scene.clone(),
+                    v.view.to_string(),
+                    if v.registered {
+                        format!("{:.2}", v.rotation_deg)
+                    } else {
+                        "—".into()
+                    },
+                    cm(v.translation_m),
+                    format!(
+                        "{:.1} / {:.1}",
+                        v.motion_rotation_deg,
+                        100.0 * v.motion_translation_m
+                    ),
+                    iternet_eval::registration::fmt_opt(v.translation_ratio, 2),
+                    iternet_eval::registration::fmt_opt(v.translation_direction_deg, 1),
+                    match (v.refused_rotation_deg, v.refused_translation_m) {
+                        (Some(r), Some(t)) => format!("{r:.1} / {:.1}", 100.0 * t),
+                        _ => "—".into(),
+                    },
+                    outcome,
+                ]
+            })
+            .collect();
+        println!(
+            "{}, per view:\n{}",
+            m.method,
+            iternet_eval::table::render(
+                &[
+                    "scene",
+                    "view",
+                    "rot (°)",
+                    "trans (cm)",
+                    "true motion (° / cm)",
+                    "|t| ratio",
+                    "t direction (°)",
+                    "refused (° / cm)",
+                    "outcome"
+                ],
+                &rows
+            )
+        );
+    }
 }
 
 #[derive(Args, Debug)]
@@ -377,6 +446,18 @@ fn registration(args: RegistrationArgs) -> Result<()> {
         report.scenes.len()
     );
     for m in &report.methods {
+        let worse = m
+            .per_view
+            .iter()
+            .filter(|v| v.worse_than_not_moving)
+            .count();
+        if worse > 0 {
+            println!(
+                "{}: {worse} of {} registered views placed worse than not moving them (both \
+                 errors above the true motion)",
+                m.method, m.registration.registered
+            );
+        }
         for f in &m.failed_scenes {
             println!("{}: scene {} failed: {}", m.method, f.scene, f.error);
         }
@@ -387,6 +468,9 @@ fn registration(args: RegistrationArgs) -> Result<()> {
                 m.unfused_scenes.join(", ")
             );
         }
+    }
+    if args.per_view {
+        print_per_view(&report);
     }
     for s in &report.skipped {
         println!(
