@@ -445,7 +445,12 @@ const VIEWER_JS: &str = r#"
     gl.readPixels(0, 0, W, H, gl.RGBA, gl.UNSIGNED_BYTE, px);
     var lit = 0;
     for (var j = 0; j < px.length; j += 4) if (Math.abs(px[j] - 0x20) + Math.abs(px[j + 1] - 0x23) + Math.abs(px[j + 2] - 0x2a) > 30) lit++;
-    if (errors.length === 0) status.textContent = 'ok points=' + n + ' lit_pixels=' + lit + ' of ' + (W * H);
+    // The status stays in the DOM for the headless-browser test; a person sees it only when
+    // something went wrong.
+    if (errors.length === 0) {
+      status.textContent = 'ok points=' + n + ' lit_pixels=' + lit + ' of ' + (W * H);
+      status.parentNode.style.display = 'none';
+    }
   } catch (e) { report(e && e.stack ? e.stack : e); }
 })();
 "#;
@@ -460,7 +465,8 @@ fn render_html(r: &Reconstruction, summary: &Summary, opts: &WriteOptions) -> St
         "<!doctype html><html><head><meta charset=\"utf-8\"><title>{t}</title><style>\
          body{{font-family:system-ui,sans-serif;margin:2em;color:#222;max-width:1400px}}img{{border:1px solid #ccc}}\
          table{{border-collapse:collapse;margin:1em 0}}td,th{{border:1px solid #ccc;padding:4px 8px;text-align:right}}\
-         .row{{display:flex;gap:8px;align-items:flex-start;margin-bottom:8px;flex-wrap:wrap}}.row figure{{margin:0}}figcaption{{font-size:80%;color:#555}}\
+         .row{{display:flex;gap:8px;align-items:flex-start;margin-bottom:8px;flex-wrap:wrap}}.row figure{{margin:0}}\
+         .views{{display:grid;grid-template-columns:repeat(4,minmax(0,1fr));gap:8px;margin-bottom:12px}}.views figure{{margin:0}}.views img{{width:100%;height:auto}}figcaption{{font-size:80%;color:#555}}\
          .legend span{{display:inline-block;margin:2px 6px;padding:2px 6px;border-radius:3px}}\
          .note{{background:#fff7e0;padding:8px;border-left:4px solid #e0a000}}#viewer{{width:100%;height:540px;background:#20232a}}\
          #class-toggles label{{display:inline-block;margin:2px 8px 2px 0;font-size:90%}}#viewer-status{{font-size:80%;color:#555}}</style></head><body><h1>{t}</h1>",
@@ -489,7 +495,7 @@ fn render_html(r: &Reconstruction, summary: &Summary, opts: &WriteOptions) -> St
             esc(&c.name)
         ));
     }
-    h.push_str("</div><div id=\"viewer\"></div><pre id=\"viewer-status\">viewer not started (JavaScript disabled?)</pre>");
+    h.push_str("</div><div id=\"viewer\"></div><div><pre id=\"viewer-status\">viewer not started (JavaScript disabled?)</pre></div>");
     h.push_str(&format!(
         "<script type=\"application/json\" id=\"cloud-data\">{}</script>",
         viewer_data(r.fused())
@@ -507,7 +513,7 @@ fn render_html(r: &Reconstruction, summary: &Summary, opts: &WriteOptions) -> St
         let last = v.iterations.last().expect("at least one iteration");
         let range = depth_range(&last.depth);
         h.push_str(&format!(
-            "<div class=\"row\"><figure><img src=\"{}\"><figcaption>{} ({}×{}; intrinsics: {})</figcaption></figure>\
+            "<div class=\"views\"><figure><img src=\"{}\"><figcaption>{} ({}×{}; intrinsics: {})</figcaption></figure>\
              <figure><img src=\"{}\"><figcaption>depth {:.2}–{:.2} m</figcaption></figure>",
             data_uri(&thumb(&v.input.rgb, 320)),
             esc(&v.input.name),
