@@ -441,6 +441,7 @@ fn register_views_from_directories() {
         "gt",
         "--methods",
         "global-only,ransac",
+        "--per-view",
         "--json",
         s(&json),
     ]);
@@ -448,7 +449,21 @@ fn register_views_from_directories() {
     let r: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
     for m in r["methods"].as_array().unwrap() {
         assert_eq!(m["successes"], 2, "{m}");
+        // Every counted view has its row: views 1 and 2 of the scene, placed within 5° / 10 cm,
+        // with the true motion they were placed across.
+        let rows = m["per_view"].as_array().unwrap();
+        assert_eq!(rows.len(), 2, "{m}");
+        for (i, v) in rows.iter().enumerate() {
+            assert_eq!(v["view"], i + 1);
+            assert_eq!(v["success"], true, "{v}");
+            assert_eq!(v["worse_than_not_moving"], false, "{v}");
+            assert!(v["translation_m"].as_f64().unwrap() < 0.1, "{v}");
+            assert!(v["motion_translation_m"].as_f64().unwrap() > 0.0, "{v}");
+        }
     }
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(stdout.contains("global-only, per view:"), "{stdout}");
+    assert!(stdout.contains("| true motion (° / cm) |"), "{stdout}");
     std::fs::remove_file(pred.join("02.png")).unwrap();
     let o = iternet(&[
         "eval",

@@ -43,7 +43,7 @@ fn place_scene(
     sensor_depth: bool,
     stereo: bool,
     dense: bool,
-) -> Result<PipelineResult, RegisterError> {
+) -> Result<(PipelineResult, Vec<String>), RegisterError> {
     let images = loaded.images();
     let width = images.iter().map(|v| v.rgb.width).max().unwrap_or(0);
     let mut place = if sensor_depth {
@@ -66,7 +66,10 @@ fn place_scene(
         ..SceneConfig::default()
     };
     place_and_fuse(&images, &cfg)
-        .map(|s| s.registration)
+        .map(|s| {
+            let placed_by = s.views.iter().map(placed_by_name).collect();
+            (s.registration, placed_by)
+        })
         .map_err(|e| RegisterError::Degenerate(e.to_string()))
 }
 
@@ -119,6 +122,24 @@ pub struct ViewOutcome {
     /// registration's rotation and translation error (how much the refusal cost, or saved).
     pub refused_rotation_deg: Option<f64>,
     pub refused_translation_m: Option<f64>,
+    /// What placed the view (`iternet` method: `features`, `structure`, `depth-registration`,
+    /// `unplaced`, with `+polish` where the guarded ICP polish moved it); `None` for the
+    /// depth-only methods.
+    pub placed_by: Option<String>,
+}
+
+/// The name of what placed a view, as [`ViewOutcome::placed_by`] gives it.
+fn placed_by_name(view: &iternet_views::scene::ViewPlacement) -> String {
+    use iternet_views::scene::PlacedBy;
+    let path = match view.placed_by {
+        PlacedBy::Reference => "reference",
+        PlacedBy::Features { .. } => "features",
+        PlacedBy::Structure { .. } => "structure",
+        PlacedBy::DepthRegistration { .. } => "depth-registration",
+        PlacedBy::Unplaced { .. } => "unplaced",
+    };
+    let polished = view.polish.as_ref().is_some_and(|p| p.accepted);
+    format!("{path}{}", if polished { "+polish" } else { "" })
 }
 
 impl ViewOutcome {
@@ -170,6 +191,7 @@ impl ViewOutcome {
             failure: result.failure.clone(),
             refused_rotation_deg: refused.map(|e| e.rotation_deg),
             refused_translation_m: refused.map(|e| e.translation_m),
+            placed_by: None,
         }
     }
 }
@@ -281,10 +303,10 @@ pub fn evaluate(
                     exp.dense,
                 )
             } else {
-                register_views(&clouds, &cfg)
+                register_views(&clouds, &cfg).map(|r| (r, Vec::new()))
             };
             seconds[mi] += t.elapsed().as_secs_f64();
-            let result = match result {
+            let (result, placed_by) = match result {
                 Ok(r) => r,
                 Err(e) => {
                     stats[mi].add_failed_views(clouds.len() - 1);
@@ -307,7 +329,10 @@ pub fn evaluate(
             };
             for (vi, v) in result.views.iter().enumerate().skip(1) {
                 stats[mi].add(v.pose.as_ref(), &truth[vi]);
-                per_view[mi].push(ViewOutcome::new(scene, vi, v, &truth[vi]));
+                per_view[mi].push(ViewOutcome {
+                    placed_by: placed_by.get(vi).cloned(),
+                    ..ViewOutcome::new(scene, vi, v, &truth[vi])
+                });
             }
             scene_recon.push(
                 iternet_eval::recon::evaluate(&result.fused.points, &gt.points, RECON_THRESHOLD_M)

@@ -157,6 +157,7 @@ fn print_per_view(report: &iternet_experiments::registration::RegistrationReport
                         (Some(r), Some(t)) => format!("{r:.1} / {:.1}", 100.0 * t),
                         _ => "—".into(),
                     },
+                    v.placed_by.clone().unwrap_or_else(|| "—".into()),
                     outcome,
                 ]
             })
@@ -174,6 +175,7 @@ fn print_per_view(report: &iternet_experiments::registration::RegistrationReport
                     "|t| ratio",
                     "t direction (°)",
                     "refused (° / cm)",
+                    "placed by",
                     "outcome"
                 ],
                 &rows
