@@ -12,6 +12,7 @@
 //! - scenes with fewer than two views cannot be registered and are listed in
 //!   [`RegistrationReport::skipped`].
 
+use iternet_core::Pose;
 use iternet_core::dataset::{Dataset, FrameRef};
 use iternet_eval::registration::{PoseError, RegistrationStats, RegistrationSummary};
 use iternet_register::MethodSpec;
@@ -21,7 +22,6 @@ use serde::{Deserialize, Serialize};
 
 use crate::ExperimentError;
 use crate::scene::{DepthSource, LabelSource, SceneViews, gt_points_in_frame, load_frames};
-use iternet_core::Pose;
 use iternet_register::RegisterError;
 use iternet_register::fusion::{PipelineResult, ViewResult};
 use iternet_views::scene::{CloudConfig, SceneConfig, place_and_fuse};

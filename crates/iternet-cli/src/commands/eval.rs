@@ -9,6 +9,7 @@ use iternet_core::labels::ClassSet;
 use iternet_core::ply::read_ply;
 use iternet_eval::depth::{Crop, DepthEvaluator};
 use iternet_eval::recon;
+use iternet_eval::registration::fmt_opt;
 use iternet_eval::seg::SegEvaluator;
 use std::path::{Path, PathBuf};
 
@@ -122,7 +123,6 @@ pub struct RegistrationArgs {
 
 /// The per-view table of `eval registration --per-view`.
 fn print_per_view(report: &iternet_experiments::registration::RegistrationReport) {
-    let cm = |t: Option<f64>| t.map_or("—".to_string(), |t| format!("{:.1}", 100.0 * t));
     for m in &report.methods {
         let rows: Vec<Vec<String>> = m
             .per_view
@@ -145,14 +145,14 @@ fn print_per_view(report: &iternet_experiments::registration::RegistrationReport
                     } else {
                         "—".into()
                     },
-                    cm(v.translation_m),
+                    fmt_opt(v.translation_m.map(|t| 100.0 * t), 1),
                     format!(
                         "{:.1} / {:.1}",
                         v.motion_rotation_deg,
                         100.0 * v.motion_translation_m
                     ),
-                    iternet_eval::registration::fmt_opt(v.translation_ratio, 2),
-                    iternet_eval::registration::fmt_opt(v.translation_direction_deg, 1),
+                    fmt_opt(v.translation_ratio, 2),
+                    fmt_opt(v.translation_direction_deg, 1),
                     match (v.refused_rotation_deg, v.refused_translation_m) {
                         (Some(r), Some(t)) => format!("{r:.1} / {:.1}", 100.0 * t),
                         _ => "—".into(),
@@ -365,7 +365,6 @@ fn recon_cmd(args: ReconArgs) -> Result<()> {
 }
 
 fn registration(args: RegistrationArgs) -> Result<()> {
-    use iternet_eval::registration::fmt_opt;
     use iternet_experiments::registration::{RegistrationExperiment, evaluate};
     use iternet_experiments::{DepthSource, LabelSource};
     use iternet_register::MethodSpec;
