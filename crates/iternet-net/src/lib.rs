@@ -27,6 +27,7 @@ pub mod preset;
 pub mod seg;
 pub mod tensors;
 pub mod train;
+pub mod widen;
 
 use std::path::PathBuf;
 

@@ -15,17 +15,23 @@ pub enum Preset {
     Tiny,
     /// The CPU preset of the bundled model (≤ 2 h of training on 2 cores).
     Small,
+    /// `small` with a DepthNet twice as wide (every encoder and decoder stage), SegNet as in
+    /// `small`: measured on `small`, DepthNet underfits (depth rel on its own training rooms
+    /// as on held-out ones); a `small` model initialises it by function-preserving widening
+    /// ([`crate::widen`]).
+    Medium,
     /// Full VGG-16 widths at the paper's resolutions, for a GPU.
     Paper,
 }
 
 impl Preset {
-    pub const ALL: [Preset; 3] = [Preset::Tiny, Preset::Small, Preset::Paper];
+    pub const ALL: [Preset; 4] = [Preset::Tiny, Preset::Small, Preset::Medium, Preset::Paper];
 
     pub fn name(self) -> &'static str {
         match self {
             Preset::Tiny => "tiny",
             Preset::Small => "small",
+            Preset::Medium => "medium",
             Preset::Paper => "paper",
         }
     }
@@ -35,7 +41,9 @@ impl Preset {
             .into_iter()
             .find(|p| p.name() == text)
             .ok_or_else(|| {
-                NetError::Config(format!("unknown preset `{text}` (tiny, small, paper)"))
+                NetError::Config(format!(
+                    "unknown preset `{text}` (tiny, small, medium, paper)"
+                ))
             })
     }
 
@@ -79,6 +87,11 @@ impl Preset {
                 crf_theta_alpha: 8.0,
                 crf_theta_beta: 10.0,
                 crf_theta_gamma: 1.0,
+            },
+            Preset::Medium => NetConfig {
+                preset: self,
+                depth_widths: [32, 64, 96, 128, 128],
+                ..Preset::Small.config()
             },
             Preset::Paper => NetConfig {
                 preset: self,

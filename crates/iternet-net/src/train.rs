@@ -126,7 +126,7 @@ impl Stage {
     pub fn default_epochs(self, preset: Preset) -> usize {
         match preset {
             Preset::Tiny => 2,
-            Preset::Small => match self {
+            Preset::Small | Preset::Medium => match self {
                 Stage::DepthRgb => 14,
                 Stage::DepthSem => 3,
                 Stage::DepthFt => 4,
@@ -737,7 +737,7 @@ pub fn train(
     let mut model = match &state.checkpoint {
         Some(name) => IterNet::load(&run.join(name), &device)?,
         None => match &options.init {
-            Some(path) => IterNet::load_expecting(path, options.preset, &device)?,
+            Some(path) => IterNet::load_initial(path, &config, options.seed, &device)?,
             None => IterNet::new_seeded(&config, &device, options.seed),
         },
     };

@@ -34,7 +34,7 @@ pub struct TrainArgs {
     /// Run directory (checkpoints, metrics.json, model.bpk).
     #[arg(long)]
     out: PathBuf,
-    /// Architecture size: tiny, small or paper.
+    /// Architecture size: tiny, small, medium (small with a DepthNet twice as wide) or paper.
     #[arg(long, default_value = "small")]
     preset: String,
     /// Stage(s) to run: one name, a comma-separated list, or `all`.
@@ -55,8 +55,10 @@ pub struct TrainArgs {
     /// Seed of initialisation, shuffling and augmentation.
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// Start from the weights of this model file (same preset) instead of a random
-    /// initialisation, e.g. to run later stages on a model trained earlier.
+    /// Start from the weights of this model file instead of a random initialisation, e.g. to
+    /// run later stages on a model trained earlier. The file is of the same preset, or of one
+    /// that the run's preset widens (a `small` model starts a `medium` run: its DepthNet is
+    /// widened so that it computes the same depth, Net2Net).
     #[arg(long)]
     init: Option<PathBuf>,
     /// Depth loss: `paper` (L1 on every output), `sharp` (L1 + 4 × scale-invariant log +
