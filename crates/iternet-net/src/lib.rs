@@ -20,6 +20,7 @@ pub mod data;
 pub mod depth;
 pub mod fastconv;
 pub mod fused;
+pub mod interpolate;
 pub mod loss;
 pub mod model;
 pub mod photo;

@@ -23,8 +23,10 @@ use burn::tensor::{Device, Tensor, TensorData};
 use crate::NetError;
 use crate::blocks::{ConvBnRelu, ConvStage};
 use crate::depth::DepthNet;
+use crate::interpolate::blend_into;
 use crate::model::IterNet;
 use crate::preset::NetConfig;
+use crate::seg::SegNet;
 
 /// How the channels of a widened space map onto the narrower one's.
 #[derive(Debug, Clone, PartialEq)]
@@ -269,9 +271,12 @@ impl IterNet {
             )));
         }
         let device = self.depth.side_heads[0].weight.val().device();
+        // A copy of SegNet that shares no batch-norm statistics with `self` (a clone would).
+        let seg = blend_into(SegNet::new(config, &device), &self.seg, &self.seg, 0.0)
+            .expect("one architecture");
         Ok(IterNet {
             depth: widen_depth(&self.depth, old, new, seed, &device),
-            seg: self.seg.clone(),
+            seg,
             config: config.clone(),
             canonical: self.canonical,
         })
