@@ -89,6 +89,12 @@ pub(crate) fn blend_into<M: Module>(fresh: M, a: &M, b: &M, alpha: f32) -> Resul
     }
 }
 
+/// A copy of `of` written into `fresh` (a newly built module of the same architecture) that,
+/// unlike `of.clone()`, shares no batch-norm running statistics with it.
+pub(crate) fn detached_copy<M: Module>(fresh: M, of: &M) -> M {
+    blend_into(fresh, of, of, 0.0).expect("a module and a fresh one of its architecture")
+}
+
 impl IterNet {
     /// `(1 − alpha)·self + alpha·other`, parameter by parameter (see the module doc); `other`
     /// must be of the same configuration and `alpha` within [0, 1].

@@ -23,7 +23,7 @@ use burn::tensor::{Device, Tensor, TensorData};
 use crate::NetError;
 use crate::blocks::{ConvBnRelu, ConvStage};
 use crate::depth::DepthNet;
-use crate::interpolate::blend_into;
+use crate::interpolate::detached_copy;
 use crate::model::IterNet;
 use crate::preset::NetConfig;
 use crate::seg::SegNet;
@@ -271,9 +271,9 @@ impl IterNet {
             )));
         }
         let device = self.depth.side_heads[0].weight.val().device();
-        // A copy of SegNet that shares no batch-norm statistics with `self` (a clone would).
-        let seg = blend_into(SegNet::new(config, &device), &self.seg, &self.seg, 0.0)
-            .expect("one architecture");
+        // A copy of SegNet that shares no batch-norm statistics with `self` (a clone would);
+        // the DepthNet parts copied by clone below (CRF blocks, semantic branch) have none.
+        let seg = detached_copy(SegNet::new(config, &device), &self.seg);
         Ok(IterNet {
             depth: widen_depth(&self.depth, old, new, seed, &device),
             seg,
