@@ -342,6 +342,66 @@ fn init_starts_from_given_weights_and_refuses_another_preset() {
     );
 }
 
+/// A `small` model seeds a `medium` run by widening it (`IterNet::load_initial`): at a zero
+/// learning rate the two runs see the same batches with the same function, so the `medium`
+/// run's training loss and validation equal those of the `small` run from the same file — they
+/// would not if the run started from a random `medium` model.
+#[test]
+fn a_small_model_seeds_a_medium_run_with_the_same_function() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("data");
+    tiny_dataset(&data);
+    let small = tmp.path().join("small.bpk");
+    IterNet::new_seeded(&Preset::Small.config(), &iternet_net::cpu_device(), 3)
+        .save(&small)
+        .unwrap();
+    let never = AtomicBool::new(false);
+    let run = |preset: Preset, name: &str, init: bool| {
+        let mut o = TrainOptions::new(preset);
+        o.stages = vec![Stage::DepthRgb];
+        o.epochs = Some(1);
+        o.batch = 2;
+        o.seed = 9;
+        o.lr = 0.0;
+        o.init = init.then(|| small.clone());
+        let state = train(
+            &tmp.path().join(name),
+            Some(o),
+            TrainData::one(&data),
+            false,
+            &never,
+            &mut |_| {},
+        )
+        .unwrap();
+        state.history[0].clone()
+    };
+    let narrow = run(Preset::Small, "small", true);
+    let wide = run(Preset::Medium, "medium", true);
+    let random = run(Preset::Medium, "random", false);
+    let close = |a: f64, b: f64| (a - b).abs() <= 1e-4 * a.abs().max(1.0);
+    assert!(
+        close(narrow.train_loss, wide.train_loss),
+        "{} vs {}",
+        narrow.train_loss,
+        wide.train_loss
+    );
+    assert!(!close(narrow.train_loss, random.train_loss));
+    for key in ["depth_rel", "depth_rms"] {
+        assert!(
+            close(narrow.val[key], wide.val[key]),
+            "{key}: {:?} vs {:?}",
+            narrow.val,
+            wide.val
+        );
+    }
+    let model = IterNet::load(
+        &tmp.path().join("medium").join("model.bpk"),
+        &iternet_net::cpu_device(),
+    )
+    .unwrap();
+    assert_eq!(model.config.preset, Preset::Medium);
+}
+
 /// `predicted_hha_iterations` makes seg-ft's predicted HHA come from the depth after that many
 /// rounds of the alternating inference instead of DepthNet's first depth: another input,
 /// another loss, reproducibly.
