@@ -373,7 +373,7 @@ pub fn evaluate(
                 completeness: mean(1),
                 fscore: mean(2),
                 seconds: seconds[mi],
-                per_view: per_view[mi].clone(),
+                per_view: std::mem::take(&mut per_view[mi]),
             }
         })
         .collect();

@@ -5,80 +5,82 @@
 //! what it lost (here: real photos) more gently than stopping the fine-tuning early does.
 
 use burn::module::{Module, ModuleMapper, ModuleVisitor, Param};
-use burn::tensor::{Tensor, TensorData};
+use burn::tensor::Tensor;
 
 use crate::NetError;
 use crate::model::IterNet;
+use crate::tensors::{from_floats, to_floats};
 
-/// Every float parameter and running statistic of a module, flattened, in visiting order.
-struct Collect(Vec<(Vec<usize>, Vec<f32>)>);
+/// Every float parameter and running statistic of a module (shape, values), in visiting order.
+type Floats = Vec<(Vec<usize>, Vec<f32>)>;
+type FloatsIter = std::vec::IntoIter<(Vec<usize>, Vec<f32>)>;
 
-impl ModuleVisitor for Collect {
-    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
-        let t = param.val();
-        let dims = t.dims().to_vec();
-        let v = t
-            .into_data()
-            .convert::<f32>()
-            .try_into_vec()
-            .expect("f32 tensor");
-        self.0.push((dims, v));
+fn floats_of<M: Module>(module: &M) -> Floats {
+    struct Collect(Floats);
+    impl ModuleVisitor for Collect {
+        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+            let (v, dims) = to_floats(param.val());
+            self.0.push((dims.to_vec(), v));
+        }
     }
-}
-
-fn floats_of<M: Module>(module: &M) -> Vec<(Vec<usize>, Vec<f32>)> {
     let mut collect = Collect(Vec::new());
     module.visit(&mut collect);
     collect.0
 }
 
-/// Writes `(1 − alpha)·a + alpha·b` of the collected floats into a module's floats, in order.
+/// Writes the collected floats of `a` — blended `(1 − alpha)·a + alpha·b` where `b` is given —
+/// into a module's floats, in order.
 struct Blend {
-    a: std::vec::IntoIter<(Vec<usize>, Vec<f32>)>,
-    b: std::vec::IntoIter<(Vec<usize>, Vec<f32>)>,
-    alpha: f32,
+    a: FloatsIter,
+    /// `b`'s floats and `alpha`.
+    b: Option<(FloatsIter, f32)>,
     mismatch: Option<String>,
+}
+
+impl Blend {
+    /// The next values for a tensor of `dims`, or why there are none.
+    fn next(&mut self, dims: &[usize]) -> Result<Vec<f32>, String> {
+        let (da, a) = self.a.next().ok_or("a model has fewer tensors")?;
+        if da != dims {
+            return Err(format!("tensors of shape {da:?} and {dims:?}"));
+        }
+        let Some((b, w)) = self.b.as_mut() else {
+            return Ok(a);
+        };
+        let (db, b) = b.next().ok_or("a model has fewer tensors")?;
+        if db != dims {
+            return Err(format!("tensors of shape {db:?} and {dims:?}"));
+        }
+        let w = *w;
+        Ok(a.iter()
+            .zip(&b)
+            .map(|(x, y)| (1.0 - w) * x + w * y)
+            .collect())
+    }
 }
 
 impl ModuleMapper for Blend {
     fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
         let (id, t, _) = param.consume();
         let dims = t.dims();
-        let (Some((da, a)), Some((db, b))) = (self.a.next(), self.b.next()) else {
-            self.mismatch
-                .get_or_insert_with(|| "a model has fewer tensors".into());
-            return Param::initialized(id, t);
-        };
-        if da != dims.to_vec() || db != dims.to_vec() {
-            self.mismatch
-                .get_or_insert_with(|| format!("tensors of shape {da:?} and {db:?}"));
-            return Param::initialized(id, t);
+        match self.next(&dims) {
+            Ok(v) => Param::initialized(id, from_floats(v, dims, &t.device())),
+            Err(m) => {
+                self.mismatch.get_or_insert(m);
+                Param::initialized(id, t)
+            }
         }
-        let w = self.alpha;
-        let blended: Vec<f32> = if w == 0.0 {
-            a
-        } else {
-            a.iter()
-                .zip(&b)
-                .map(|(x, y)| (1.0 - w) * x + w * y)
-                .collect()
-        };
-        let device = t.device();
-        Param::initialized(
-            id,
-            Tensor::from_data(TensorData::new(blended, dims), &device),
-        )
     }
 }
 
-/// `(1 − alpha)·a + alpha·b` written into `fresh`, a newly built module of the same
-/// architecture — so the result shares no state with `a` or `b` (a clone of a burn module
-/// shares its batch-norm running statistics with the original).
-pub(crate) fn blend_into<M: Module>(fresh: M, a: &M, b: &M, alpha: f32) -> Result<M, String> {
+/// `a`'s floats, blended with `b`'s as `(1 − alpha)·a + alpha·b` where `b` is given, written
+/// into `fresh`, a newly built module of the same architecture — so the result shares no
+/// state with `a` or `b` (a clone of a burn module shares its batch-norm running statistics
+/// with the original).
+fn blend_into<M: Module>(fresh: M, a: &M, b: Option<(&M, f32)>) -> Result<M, String> {
     let mut blend = Blend {
         a: floats_of(a).into_iter(),
-        b: floats_of(b).into_iter(),
-        alpha,
+        b: b.map(|(b, alpha)| (floats_of(b).into_iter(), alpha)),
         mismatch: None,
     };
     let out = fresh.map(&mut blend);
@@ -92,7 +94,7 @@ pub(crate) fn blend_into<M: Module>(fresh: M, a: &M, b: &M, alpha: f32) -> Resul
 /// A copy of `of` written into `fresh` (a newly built module of the same architecture) that,
 /// unlike `of.clone()`, shares no batch-norm running statistics with it.
 pub(crate) fn detached_copy<M: Module>(fresh: M, of: &M) -> M {
-    blend_into(fresh, of, of, 0.0).expect("a module and a fresh one of its architecture")
+    blend_into(fresh, of, None).expect("a module and a fresh one of its architecture")
 }
 
 impl IterNet {
@@ -112,8 +114,12 @@ impl IterNet {
             )));
         }
         let device = self.depth.side_heads[0].weight.val().device();
-        let mut out = blend_into(IterNet::new(&self.config, &device), self, other, alpha)
-            .map_err(|m| NetError::Config(format!("models do not match: {m}")))?;
+        let mut out = blend_into(
+            IterNet::new(&self.config, &device),
+            self,
+            Some((other, alpha)),
+        )
+        .map_err(|m| NetError::Config(format!("models do not match: {m}")))?;
         out.canonical = self.canonical;
         Ok(out)
     }

@@ -74,6 +74,22 @@ pub fn one_hot(labels: Tensor<3, Int>) -> Tensor<4> {
     labels.one_hot_fill::<4>(NUM_LABELS, 1.0, 0.0, 1).float()
 }
 
+/// A tensor's values (row-major) and shape.
+pub fn to_floats<const D: usize>(t: Tensor<D>) -> (Vec<f32>, [usize; D]) {
+    let dims = t.dims();
+    let v = t
+        .into_data()
+        .convert::<f32>()
+        .try_into_vec()
+        .expect("f32 tensor");
+    (v, dims)
+}
+
+/// A tensor of `dims` from row-major values.
+pub fn from_floats<const D: usize>(v: Vec<f32>, dims: [usize; D], device: &Device) -> Tensor<D> {
+    Tensor::from_data(TensorData::new(v, dims), device)
+}
+
 /// Depth maps from a `[B, 1, H, W]` tensor (values clamped to ≥ 1 mm).
 pub fn to_depth_maps(t: Tensor<4>) -> Vec<DepthMap> {
     let [b, _, h, w] = t.dims();

@@ -18,7 +18,7 @@ use std::path::Path;
 use burn::module::{Param, RunningState};
 use burn::nn::BatchNorm;
 use burn::nn::conv::Conv2d;
-use burn::tensor::{Device, Tensor, TensorData};
+use burn::tensor::{Device, Tensor};
 
 use crate::NetError;
 use crate::blocks::{ConvBnRelu, ConvStage};
@@ -27,6 +27,7 @@ use crate::interpolate::detached_copy;
 use crate::model::IterNet;
 use crate::preset::NetConfig;
 use crate::seg::SegNet;
+use crate::tensors::{from_floats, to_floats};
 
 /// How the channels of a widened space map onto the narrower one's.
 #[derive(Debug, Clone, PartialEq)]
@@ -71,30 +72,20 @@ impl Mapping {
     }
 }
 
-fn floats<const D: usize>(t: Tensor<D>) -> (Vec<f32>, [usize; D]) {
-    let dims = t.dims();
-    let v = t
-        .into_data()
-        .convert::<f32>()
-        .try_into_vec()
-        .expect("f32 tensor");
-    (v, dims)
+/// The rows (along dimension 0, `row` values each) of `v` that `source` names, in its order.
+fn gather(v: &[f32], row: usize, source: &[usize]) -> Vec<f32> {
+    source
+        .iter()
+        .flat_map(|&s| v[s * row..(s + 1) * row].iter().copied())
+        .collect()
 }
 
-fn tensor<const D: usize>(v: Vec<f32>, dims: [usize; D], device: &Device) -> Tensor<D> {
-    Tensor::from_data(TensorData::new(v, dims), device)
-}
-
-/// `t` (`[C, ...]` along dimension 0) with its rows taken by `source`.
+/// `t` (`[C, ...]`) with its rows taken by `source`.
 fn gather_rows<const D: usize>(t: Tensor<D>, source: &[usize], device: &Device) -> Tensor<D> {
-    let (v, mut dims) = floats(t);
+    let (v, mut dims) = to_floats(t);
     let row = v.len() / dims[0];
-    let mut out = Vec::with_capacity(source.len() * row);
-    for &s in source {
-        out.extend_from_slice(&v[s * row..(s + 1) * row]);
-    }
     dims[0] = source.len();
-    tensor(out, dims, device)
+    from_floats(gather(&v, row, source), dims, device)
 }
 
 /// A conv with its input channels widened by `input` and its output channels by `output`.
@@ -105,7 +96,7 @@ fn widen_conv(
     device: &Device,
 ) -> Conv2d {
     let mut out = conv.clone();
-    let (mut w, mut dims) = floats(conv.weight.val());
+    let (mut w, mut dims) = to_floats(conv.weight.val());
     if let Some(m) = input {
         let [o, i, kh, kw] = dims;
         let k = kh * kw;
@@ -119,13 +110,13 @@ fn widen_conv(
         w = widened;
         dims[1] = m.source.len();
     }
-    let mut weight = tensor(w, dims, device);
     let mut bias = conv.bias.as_ref().map(|b| b.val());
     if let Some(m) = output {
-        weight = gather_rows(weight, &m.source, device);
+        w = gather(&w, dims[1] * dims[2] * dims[3], &m.source);
+        dims[0] = m.source.len();
         bias = bias.map(|b| gather_rows(b, &m.source, device));
     }
-    out.weight = Param::from_tensor(weight);
+    out.weight = Param::from_tensor(from_floats(w, dims, device));
     out.bias = bias.map(Param::from_tensor);
     out
 }
