@@ -47,15 +47,17 @@ fn random_inputs(
     [h, w]: [usize; 2],
     device: &burn::tensor::Device,
 ) -> (Tensor<4>, Tensor<4>, Tensor<3, Int>) {
-    (
-        Tensor::random([batch, 3, h, w], Distribution::Normal(0.0, 1.0), device),
-        Tensor::random([batch, 3, h, w], Distribution::Uniform(0.0, 255.0), device),
-        Tensor::random(
-            [batch, h, w],
-            Distribution::Uniform(0.0, NUM_LABELS as f64),
-            device,
-        ),
-    )
+    crate::with_generator(|| {
+        (
+            Tensor::random([batch, 3, h, w], Distribution::Normal(0.0, 1.0), device),
+            Tensor::random([batch, 3, h, w], Distribution::Uniform(0.0, 255.0), device),
+            Tensor::random(
+                [batch, h, w],
+                Distribution::Uniform(0.0, NUM_LABELS as f64),
+                device,
+            ),
+        )
+    })
 }
 
 /// Runs `iters` timed steps (after one warm-up) of each measurement.
@@ -66,7 +68,9 @@ pub fn bench_preset(preset: Preset, batch: usize, iters: usize) -> NetBench {
     let parameters = model.parameter_count();
     let [h, w] = config.depth_size;
     let (rgb, colour, labels) = random_inputs(batch, [h, w], &device);
-    let depth = Tensor::<4>::random([batch, 1, h, w], Distribution::Uniform(0.5, 6.0), &device);
+    let depth = crate::with_generator(|| {
+        Tensor::<4>::random([batch, 1, h, w], Distribution::Uniform(0.5, 6.0), &device)
+    });
     let mask = Tensor::<4>::ones([batch, 1, h, w], &device);
     let mut optim = burn::optim::SgdConfig::new().init();
     let mut time_steps = |model: &mut IterNet, depth_net: bool| {
@@ -219,12 +223,14 @@ pub fn profile_seg(batch: usize, iters: usize) -> SegProfile {
     let layers = SEG_LAYER_SHAPES
         .iter()
         .map(|&(c_in, c_out, lh, lw, dilation)| {
-            let layer = ConvBnRelu::new(c_in, c_out, 3, dilation, &device);
-            let x = Tensor::<4>::random(
-                [batch, c_in, lh, lw],
-                Distribution::Normal(0.0, 1.0),
-                &device,
-            );
+            let layer = crate::model::drawn(|| ConvBnRelu::new(c_in, c_out, 3, dilation, &device));
+            let x = crate::with_generator(|| {
+                Tensor::<4>::random(
+                    [batch, c_in, lh, lw],
+                    Distribution::Normal(0.0, 1.0),
+                    &device,
+                )
+            });
             let x = if c_in == 3 { x } else { x.require_grad() };
             let (mut total, mut fwd) = (vec![], vec![]);
             for i in 0..=iters {

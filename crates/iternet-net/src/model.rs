@@ -70,8 +70,43 @@ impl Default for InferenceOptions {
     }
 }
 
+/// Runs `draw` holding the lock under which this crate draws from burn's random generator.
+///
+/// burn draws random tensors — and initialises a parameter lazily, at its first use — from
+/// the device's one process-wide generator. A draw on another thread between a seeded build's
+/// `seed` and its last draw interleaves with it, and that build is then no longer a function
+/// of its seed. Every model this crate builds draws all its parameters at once under this
+/// lock ([`drawn`]); code that draws random tensors while models may be built on other
+/// threads (parallel tests, several runs in one process) draws under it too.
+pub fn with_generator<T>(draw: impl FnOnce() -> T) -> T {
+    static GENERATOR: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    let _guard = GENERATOR.lock().unwrap_or_else(|e| e.into_inner());
+    draw()
+}
+
+/// Builds a module and draws every parameter it has, under [`with_generator`]'s lock.
+pub(crate) fn drawn<M: Module>(build: impl FnOnce() -> M) -> M {
+    struct Draw;
+    impl burn::module::ModuleVisitor for Draw {
+        fn visit_float<const D: usize>(&mut self, param: &burn::module::Param<Tensor<D>>) {
+            let _ = param.val();
+        }
+    }
+    with_generator(|| {
+        let module = build();
+        module.visit(&mut Draw);
+        module
+    })
+}
+
 impl IterNet {
+    /// A model with freshly drawn parameters (see [`drawn`]; [`IterNet::new_seeded`] for a
+    /// reproducible one).
     pub fn new(config: &NetConfig, device: &Device) -> Self {
+        drawn(|| IterNet::assemble(config, device))
+    }
+
+    fn assemble(config: &NetConfig, device: &Device) -> Self {
         IterNet {
             depth: DepthNet::new(config, device),
             seg: SegNet::new(config, device),
@@ -80,23 +115,13 @@ impl IterNet {
         }
     }
 
-    /// A model initialised from `seed` alone. burn initialises parameters lazily from the
-    /// device's process-wide generator at their first use; this seeds it and draws every
-    /// parameter at once under a lock, so that concurrent initialisations (parallel tests,
-    /// several runs in one process) cannot interleave their draws.
+    /// A model initialised from `seed` alone, whatever else runs in the process (see
+    /// [`drawn`]).
     pub fn new_seeded(config: &NetConfig, device: &Device, seed: u64) -> Self {
-        static INIT: std::sync::Mutex<()> = std::sync::Mutex::new(());
-        let _guard = INIT.lock().unwrap_or_else(|e| e.into_inner());
-        device.seed(seed);
-        let model = IterNet::new(config, device);
-        struct Draw;
-        impl burn::module::ModuleVisitor for Draw {
-            fn visit_float<const D: usize>(&mut self, param: &burn::module::Param<Tensor<D>>) {
-                let _ = param.val();
-            }
-        }
-        model.visit(&mut Draw);
-        model
+        drawn(|| {
+            device.seed(seed);
+            IterNet::assemble(config, device)
+        })
     }
 
     /// `f / f_c` for a photo with `intrinsics` (any size): DepthNet's canonical depth times

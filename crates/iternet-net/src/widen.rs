@@ -264,7 +264,10 @@ impl IterNet {
         let device = self.depth.side_heads[0].weight.val().device();
         // A copy of SegNet that shares no batch-norm statistics with `self` (a clone would);
         // the DepthNet parts copied by clone below (CRF blocks, semantic branch) have none.
-        let seg = detached_copy(SegNet::new(config, &device), &self.seg);
+        let seg = detached_copy(
+            crate::model::drawn(|| SegNet::new(config, &device)),
+            &self.seg,
+        );
         Ok(IterNet {
             depth: widen_depth(&self.depth, old, new, seed, &device),
             seg,
@@ -308,12 +311,14 @@ mod tests {
         let mut model = IterNet::new_seeded(&narrow_cfg, &device, 4);
         let randomise = |bn: &mut BatchNorm, seed: u64| {
             let c = bn.gamma.val().dims()[0];
-            device.seed(seed);
             let r = |lo, hi| Tensor::<1>::random([c], Distribution::Uniform(lo, hi), &device);
-            bn.gamma = Param::from_tensor(r(0.5, 1.5));
-            bn.beta = Param::from_tensor(r(-0.3, 0.3));
-            bn.running_mean = RunningState::new(r(-0.5, 0.5));
-            bn.running_var = RunningState::new(r(0.5, 2.0));
+            crate::with_generator(|| {
+                device.seed(seed);
+                bn.gamma = Param::from_tensor(r(0.5, 1.5));
+                bn.beta = Param::from_tensor(r(-0.3, 0.3));
+                bn.running_mean = RunningState::new(r(-0.5, 0.5));
+                bn.running_var = RunningState::new(r(0.5, 2.0));
+            });
         };
         let mut seed = 10;
         for stage in model

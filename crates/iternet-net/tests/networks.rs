@@ -8,7 +8,7 @@ use iternet_net::blocks::{pool_with_indices, unpool};
 use iternet_net::crf::{CrfBlock, CrfGuidance, CrfWindow, GuidanceKind};
 use iternet_net::preset::NUM_LABELS;
 use iternet_net::train::{masked_l1, seg_loss};
-use iternet_net::{IterNet, Preset};
+use iternet_net::{IterNet, Preset, with_generator};
 
 fn device() -> Device {
     iternet_net::cpu_device()
@@ -24,9 +24,14 @@ fn every_block_has_the_documented_shapes() {
     let config = Preset::Tiny.config();
     let model = IterNet::new(&config, &dev);
     let [h, w] = config.depth_size;
-    let rgb = Tensor::<4>::random([2, 3, h, w], Distribution::Normal(0.0, 1.0), &dev);
-    let colour = Tensor::<4>::random([2, 3, h, w], Distribution::Uniform(0.0, 255.0), &dev);
-    let labels = Tensor::<3, Int>::random([2, h, w], Distribution::Uniform(0.0, 41.0), &dev);
+    let rgb =
+        with_generator(|| Tensor::<4>::random([2, 3, h, w], Distribution::Normal(0.0, 1.0), &dev));
+    let colour = with_generator(|| {
+        Tensor::<4>::random([2, 3, h, w], Distribution::Uniform(0.0, 255.0), &dev)
+    });
+    let labels = with_generator(|| {
+        Tensor::<3, Int>::random([2, h, w], Distribution::Uniform(0.0, 41.0), &dev)
+    });
     let out = model.depth.forward(rgb.clone(), colour.clone(), None);
     assert_eq!(out.sides.len(), 5);
     for s in &out.sides {
@@ -85,8 +90,10 @@ fn flat_guidance(h: usize, w: usize, dev: &Device) -> CrfGuidance {
 fn crf_with_zero_weights_returns_the_observation() {
     let dev = device();
     let (h, w) = (16, 20);
-    let init = Tensor::<4>::random([1, 1, h, w], Distribution::Uniform(1.0, 3.0), &dev);
-    let obs = Tensor::<4>::random([1, 1, h, w], Distribution::Uniform(1.0, 3.0), &dev);
+    let init =
+        with_generator(|| Tensor::<4>::random([1, 1, h, w], Distribution::Uniform(1.0, 3.0), &dev));
+    let obs =
+        with_generator(|| Tensor::<4>::random([1, 1, h, w], Distribution::Uniform(1.0, 3.0), &dev));
     let crf = CrfBlock::with_weights(6, 0.0, 0.0, &dev);
     let out = crf.forward(init, obs.clone(), &flat_guidance(h, w, &dev));
     assert_eq!(values(out), values(obs));
@@ -190,11 +197,18 @@ fn gradients_reach_every_parameter() {
     let config = Preset::Tiny.config();
     let model = IterNet::new_seeded(&config, &dev, 5);
     let [h, w] = config.depth_size;
-    let rgb = Tensor::<4>::random([2, 3, h, w], Distribution::Normal(0.0, 1.0), &dev);
-    let colour = Tensor::<4>::random([2, 3, h, w], Distribution::Uniform(0.0, 255.0), &dev);
-    let hha = Tensor::<4>::random([2, 3, h, w], Distribution::Normal(0.0, 1.0), &dev);
-    let labels = Tensor::<3, Int>::random([2, h, w], Distribution::Uniform(1.0, 41.0), &dev);
-    let gt = Tensor::<4>::random([2, 1, h, w], Distribution::Uniform(1.0, 5.0), &dev);
+    let rgb =
+        with_generator(|| Tensor::<4>::random([2, 3, h, w], Distribution::Normal(0.0, 1.0), &dev));
+    let colour = with_generator(|| {
+        Tensor::<4>::random([2, 3, h, w], Distribution::Uniform(0.0, 255.0), &dev)
+    });
+    let hha =
+        with_generator(|| Tensor::<4>::random([2, 3, h, w], Distribution::Normal(0.0, 1.0), &dev));
+    let labels = with_generator(|| {
+        Tensor::<3, Int>::random([2, h, w], Distribution::Uniform(1.0, 41.0), &dev)
+    });
+    let gt =
+        with_generator(|| Tensor::<4>::random([2, 1, h, w], Distribution::Uniform(1.0, 5.0), &dev));
     let mask = Tensor::<4>::ones([2, 1, h, w], &dev);
     let out = model
         .depth
@@ -277,11 +291,13 @@ fn matrix_bilinear_resize_equals_burns_interpolate() {
         ([7, 5], [7, 9]),
         ([20, 30], [10, 13]),
     ] {
-        let x = Tensor::<4>::random(
-            [2, 3, from[0], from[1]],
-            Distribution::Normal(0.0, 1.0),
-            &dev,
-        );
+        let x = with_generator(|| {
+            Tensor::<4>::random(
+                [2, 3, from[0], from[1]],
+                Distribution::Normal(0.0, 1.0),
+                &dev,
+            )
+        });
         let a = values(iternet_net::blocks::resize_bilinear(x.clone(), to));
         let b = values(iternet_net::blocks::resize_bilinear_reference(x, to));
         let worst = a
@@ -449,4 +465,47 @@ fn the_confidence_gate_scales_the_refinement_by_label_probability() {
         none.iter().zip(cascade).all(|(d, c)| *d <= 1e-4 * c),
         "γ = 8 left a pixel away from the cascade's depth"
     );
+}
+
+/// Every parameter of `model`, flattened in visiting order.
+fn all_floats(model: &IterNet) -> Vec<f32> {
+    struct Collect(Vec<f32>);
+    impl ModuleVisitor for Collect {
+        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+            self.0
+                .extend(iternet_net::tensors::to_floats(param.val()).0);
+        }
+    }
+    let mut collect = Collect(Vec::new());
+    model.visit(&mut collect);
+    collect.0
+}
+
+/// A seeded model is a function of its seed alone while other threads build, blend and widen
+/// models (burn draws lazy parameters from one process-wide generator; an unlocked draw on
+/// another thread used to interleave with the seeded one — the CI failure of a resumed
+/// training run that started from other weights than the uninterrupted one).
+#[test]
+fn a_seeded_model_is_the_same_while_other_threads_build_models() {
+    let dev = device();
+    let tiny = Preset::Tiny.config();
+    let reference = all_floats(&IterNet::new_seeded(&tiny, &dev, 7));
+    let stop = std::sync::atomic::AtomicBool::new(false);
+    std::thread::scope(|scope| {
+        scope.spawn(|| {
+            let base = IterNet::new(&tiny, &dev);
+            while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                let other = IterNet::new(&tiny, &dev);
+                let _ = base.interpolated(&other, 0.5).unwrap();
+            }
+        });
+        for round in 0..40 {
+            let again = all_floats(&IterNet::new_seeded(&tiny, &dev, 7));
+            if again != reference {
+                stop.store(true, std::sync::atomic::Ordering::Relaxed);
+                panic!("round {round}: the seeded model differs from the one built alone");
+            }
+        }
+        stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    });
 }
