@@ -11,6 +11,11 @@
 //!   2ᵏ-th pixel, k = 0..3), summed — a depth edge in the wrong place or blurred across
 //!   several pixels costs, a uniform scale error does not.
 //!
+//! * the mean absolute log error `mean |log p − log t|` — for errors of a few per cent the
+//!   relative error `|p − t| / t` that the paper's tables report (Table I–III, "rel"), where L1
+//!   in metres weighs a far pixel's error as much as a near pixel's of the same size in metres
+//!   and so favours far surfaces over near ones.
+//!
 //! Every loss is a mean over the valid pixels of the batch (`mask` 1 = valid), so a batch of
 //! empty masks gives 0 rather than NaN.
 
@@ -29,6 +34,12 @@ const MIN_LOG_DEPTH: f32 = 1e-3;
 pub fn masked_l1(pred: Tensor<4>, gt: Tensor<4>, mask: Tensor<4>) -> Tensor<1> {
     let n = mask.clone().sum().clamp_min(1.0);
     ((pred - gt).abs() * mask).sum() / n
+}
+
+/// Mean absolute log error `mean |log p − log t|` over valid pixels (≈ the relative error).
+pub fn log_l1(pred: Tensor<4>, gt: Tensor<4>, mask: Tensor<4>) -> Tensor<1> {
+    let n = mask.clone().sum().clamp_min(1.0);
+    log_residual(pred, gt, mask).abs().sum() / n
 }
 
 /// `log p − log t` on valid pixels, 0 elsewhere.
@@ -95,6 +106,9 @@ pub struct DepthLoss {
     pub silog: f64,
     /// Weight of [`gradient_matching`].
     pub gradient: f64,
+    /// Weight of [`log_l1`] (absent from run files written before it existed: 0).
+    #[serde(default)]
+    pub log: f64,
 }
 
 impl Default for DepthLoss {
@@ -104,6 +118,7 @@ impl Default for DepthLoss {
             l1: 1.0,
             silog: 0.0,
             gradient: 0.0,
+            log: 0.0,
         }
     }
 }
@@ -117,10 +132,12 @@ impl DepthLoss {
             l1: 1.0,
             silog: 4.0,
             gradient: 2.0,
+            log: 0.0,
         }
     }
 
-    /// Parses `l1=1,silog=2,gradient=1` (any subset; missing terms are 0), `paper` or `sharp`.
+    /// Parses `l1=1,silog=2,gradient=1,log=1` (any subset; missing terms are 0), `paper` or
+    /// `sharp`.
     pub fn parse(text: &str) -> Result<Self, String> {
         match text {
             "paper" => return Ok(DepthLoss::default()),
@@ -131,11 +148,12 @@ impl DepthLoss {
             l1: 0.0,
             silog: 0.0,
             gradient: 0.0,
+            log: 0.0,
         };
         for part in text.split(',') {
-            let (name, value) = part
-                .split_once('=')
-                .ok_or_else(|| format!("`{part}`: expected NAME=WEIGHT (l1, silog, gradient)"))?;
+            let (name, value) = part.split_once('=').ok_or_else(|| {
+                format!("`{part}`: expected NAME=WEIGHT (l1, silog, gradient, log)")
+            })?;
             let w: f64 = value
                 .trim()
                 .parse()
@@ -147,14 +165,15 @@ impl DepthLoss {
                 "l1" => out.l1 = w,
                 "silog" => out.silog = w,
                 "gradient" => out.gradient = w,
+                "log" => out.log = w,
                 other => {
                     return Err(format!(
-                        "unknown depth loss term `{other}` (l1, silog, gradient)"
+                        "unknown depth loss term `{other}` (l1, silog, gradient, log)"
                     ));
                 }
             }
         }
-        if out.l1 + out.silog + out.gradient == 0.0 {
+        if out.l1 + out.silog + out.gradient + out.log == 0.0 {
             return Err("every depth loss weight is 0".into());
         }
         Ok(out)
@@ -163,6 +182,9 @@ impl DepthLoss {
     /// The weighted loss of one depth output.
     pub fn of(&self, pred: Tensor<4>, gt: Tensor<4>, mask: Tensor<4>) -> Tensor<1> {
         let mut loss = masked_l1(pred.clone(), gt.clone(), mask.clone()).mul_scalar(self.l1);
+        if self.log > 0.0 {
+            loss = loss + log_l1(pred.clone(), gt.clone(), mask.clone()).mul_scalar(self.log);
+        }
         if self.silog > 0.0 {
             loss = loss + silog(pred.clone(), gt.clone(), mask.clone()).mul_scalar(self.silog);
         }
@@ -209,6 +231,31 @@ mod tests {
         let mean = (l2 + 0.0 + 1.0) / 3.0;
         let expected = mean_sq - SILOG_LAMBDA * mean * mean;
         assert!((value(silog(pred, gt, mask)) - expected).abs() < 1e-5);
+    }
+
+    #[test]
+    fn log_l1_matches_the_hand_computation_and_weighs_near_errors_more() {
+        // |log 2|, |log 1|, |log 0.5| on three valid pixels; the fourth is invalid.
+        let pred = t(&[2.0, 1.0, 0.5, 5.0], 2, 2);
+        let gt = t(&[1.0, 1.0, 1.0, 0.0], 2, 2);
+        let mask = t(&[1.0, 1.0, 1.0, 0.0], 2, 2);
+        let expected = 2.0 * 2f32.ln() / 3.0;
+        let got = value(log_l1(pred, gt, mask.clone()));
+        assert!((got - expected).abs() < 1e-5, "{got} vs {expected}");
+        // The same 0.5 m error costs four times as much at 1 m as at 4 m (L1: the same).
+        let one = t(&[1.0], 1, 1);
+        let near = value(log_l1(t(&[1.5], 1, 1), one.clone(), one.clone()));
+        let far = value(log_l1(t(&[4.5], 1, 1), t(&[4.0], 1, 1), one.clone()));
+        assert!((near / far - 1.5f32.ln() / 1.125f32.ln()).abs() < 1e-3);
+        // Combined with the other terms by its weight.
+        let loss = DepthLoss {
+            l1: 0.0,
+            silog: 0.0,
+            gradient: 0.0,
+            log: 2.0,
+        };
+        let combined = value(loss.of(t(&[1.5], 1, 1), one.clone(), one));
+        assert!((combined - 2.0 * near).abs() < 1e-6);
     }
 
     #[test]
@@ -262,7 +309,10 @@ mod tests {
     fn depth_loss_parses_and_refuses_nonsense() {
         assert_eq!(DepthLoss::parse("paper").unwrap(), DepthLoss::default());
         let d = DepthLoss::parse("l1=1, silog=0.5").unwrap();
-        assert_eq!((d.l1, d.silog, d.gradient), (1.0, 0.5, 0.0));
+        assert_eq!((d.l1, d.silog, d.gradient, d.log), (1.0, 0.5, 0.0, 0.0));
+        let d = DepthLoss::parse("log=1").unwrap();
+        assert_eq!((d.l1, d.silog, d.gradient, d.log), (0.0, 0.0, 0.0, 1.0));
+        assert!(DepthLoss::parse("log=0").is_err());
         assert!(DepthLoss::parse("l2=1").is_err());
         assert!(DepthLoss::parse("l1=-1").is_err());
         assert!(DepthLoss::parse("l1=0").is_err());

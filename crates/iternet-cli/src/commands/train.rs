@@ -63,7 +63,8 @@ pub struct TrainArgs {
     init: Option<PathBuf>,
     /// Depth loss: `paper` (L1 on every output), `sharp` (L1 + 4 × scale-invariant log +
     /// 2 × multi-scale gradient matching, the edge-aware losses of modern monocular depth), or
-    /// weights such as `l1=1,silog=2,gradient=1`.
+    /// weights such as `l1=1,silog=2,gradient=1,log=1` (`log`: mean absolute log error, which
+    /// is about the relative error the depth tables report).
     #[arg(long, default_value = "paper")]
     depth_loss: String,
     /// Train on the clean renders only (no exposure, white balance, vignetting, blur, sensor
