@@ -20,6 +20,7 @@ use burn::module::Module;
 use burn::nn::conv::Conv2d;
 use burn::tensor::activation::relu;
 use burn::tensor::{Device, Int, Tensor};
+use serde::{Deserialize, Serialize};
 
 use crate::blocks::{ConvStage, conv_same, conv1x1, pool_with_indices, resize_bilinear, unpool};
 use crate::crf::{CrfBlock, CrfGuidance, CrfWindow, GuidanceKind};
@@ -34,6 +35,49 @@ pub const DEPTH_OFFSET: f32 = 2.5;
 /// one-hot or embedded labels; the embedding makes the 7×7 conv 5× cheaper than on 41 one-hot
 /// channels).
 pub const SEMANTIC_EMBEDDING: usize = 8;
+
+/// How the semantic branch's output combines with the cascade's depth `d` to form CRF5's
+/// observation (a property of the trained model, stored in its file).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SemanticCorrection {
+    /// `d + c`, c in metres of the canonical camera (Yang et al. §III-A; model files written
+    /// before the choice existed).
+    #[default]
+    Additive,
+    /// `d · exp(c)`: c is a change of log depth, so the same label says "3 % further" in a
+    /// small room and a large one. The cascade's errors are multiplicative per class (furniture
+    /// about 10 % too far, walls and floor 4 % too near on the renders: README, "Round 14"),
+    /// which an additive offset in metres cannot express across room sizes.
+    Multiplicative,
+}
+
+impl SemanticCorrection {
+    pub fn name(self) -> &'static str {
+        match self {
+            SemanticCorrection::Additive => "additive",
+            SemanticCorrection::Multiplicative => "multiplicative",
+        }
+    }
+
+    pub fn parse(text: &str) -> Result<Self, String> {
+        match text {
+            "additive" => Ok(SemanticCorrection::Additive),
+            "multiplicative" => Ok(SemanticCorrection::Multiplicative),
+            other => Err(format!(
+                "unknown semantic correction `{other}` (additive, multiplicative)"
+            )),
+        }
+    }
+
+    /// CRF5's observation from the cascade's depth and the branch's (scaled) output.
+    pub fn apply(self, cascade: Tensor<4>, correction: Tensor<4>) -> Tensor<4> {
+        match self {
+            SemanticCorrection::Additive => cascade + correction,
+            SemanticCorrection::Multiplicative => cascade * correction.exp(),
+        }
+    }
+}
 
 /// How the semantic branch refines the cascade's depth at inference: `strength` scales its
 /// correction (1: as trained), `label_crf` runs CRF5, the label-guided CRF, on the corrected
@@ -89,6 +133,9 @@ pub struct DepthNet {
     pub semantic_crf: CrfBlock,
     #[module(skip)]
     pub window: CrfWindowConfig,
+    /// How the semantic branch's output meets the cascade's depth.
+    #[module(skip)]
+    pub correction: SemanticCorrection,
 }
 
 /// The CRF settings a [`DepthNet`] carries (plain data, not parameters).
@@ -136,7 +183,24 @@ impl DepthNet {
                 theta_beta: config.crf_theta_beta,
                 theta_gamma: config.crf_theta_gamma,
             },
+            correction: SemanticCorrection::default(),
         }
+    }
+
+    /// Switches how the semantic branch's output meets the cascade's depth. A change zeroes
+    /// the branch's last layer, so that the branch starts from no correction (the old mode's
+    /// weights mean something else in the new one); the same mode leaves it as it is.
+    pub fn set_correction(&mut self, correction: SemanticCorrection) {
+        if self.correction == correction {
+            return;
+        }
+        self.correction = correction;
+        let head = &mut self.semantic_head;
+        head.weight = burn::module::Param::from_tensor(head.weight.val().zeros_like());
+        head.bias = head
+            .bias
+            .take()
+            .map(|b| burn::module::Param::from_tensor(b.val().zeros_like()));
     }
 
     fn crf_window(&self) -> CrfWindow {
@@ -172,8 +236,9 @@ impl DepthNet {
     }
 
     /// The semantic branch alone: one-hot labels `[B, 41, H, W]` → a learned 8-d label
-    /// embedding (1×1 conv) → 7×7 conv + ReLU → 1×1 conv → a depth correction (metres) that is
-    /// added to the cascade's estimate to form CRF5's observation.
+    /// embedding (1×1 conv) → 7×7 conv + ReLU → 1×1 conv → a depth correction that
+    /// [`DepthNet::correction`] combines with the cascade's estimate into CRF5's observation
+    /// (metres added, or log depth).
     pub fn semantic_correction(&self, onehot: Tensor<4>) -> Tensor<4> {
         let embedded = conv_module(&self.semantic_embed, onehot);
         let hidden = relu(conv_module(&self.semantic_conv, embedded));
@@ -206,7 +271,7 @@ impl DepthNet {
         } else {
             correction.mul_scalar(refinement.strength)
         };
-        let semantic = cascade.clone() + correction;
+        let semantic = self.correction.apply(cascade.clone(), correction);
         if !refinement.label_crf {
             return (semantic.clone(), semantic);
         }
@@ -261,12 +326,85 @@ impl DepthNet {
 mod tests {
     use burn::tensor::{Device, Distribution, Int, Tensor};
 
-    use super::SemanticRefinement;
+    use super::{SemanticCorrection, SemanticRefinement};
     use crate::model::IterNet;
     use crate::preset::{NUM_LABELS, Preset};
 
     fn max_abs_diff(a: Tensor<4>, b: Tensor<4>) -> f32 {
         (a - b).abs().max().into_scalar()
+    }
+
+    /// The multiplicative correction: switching zeroes the branch's output (the observation is
+    /// the cascade), a trained branch scales depth by exp(c) — so a cascade twice as far gives
+    /// an observation exactly twice as far, where the additive one adds the same metres.
+    #[test]
+    fn the_multiplicative_correction_starts_at_identity_and_scales_with_the_depth() {
+        let device = Device::flex();
+        let mut model = IterNet::new_seeded(&Preset::Tiny.config(), &device, 5);
+        let [h, w] = Preset::Tiny.config().depth_size;
+        let (cascade, labels) = crate::with_generator(|| {
+            (
+                Tensor::<4>::random([1, 1, h, w], Distribution::Uniform(1.0, 4.0), &device),
+                Tensor::<3, Int>::random(
+                    [1, h, w],
+                    Distribution::Uniform(0.0, NUM_LABELS as f64),
+                    &device,
+                ),
+            )
+        });
+        let no_crf = SemanticRefinement {
+            label_crf: false,
+            ..SemanticRefinement::default()
+        };
+        let additive = model.depth.clone();
+        let (near, _) = additive.refine_with_labels_as(cascade.clone(), labels.clone(), no_crf);
+        let (far, _) =
+            additive.refine_with_labels_as(cascade.clone().mul_scalar(2.0), labels.clone(), no_crf);
+        let offset = near.clone() - cascade.clone();
+        assert!(
+            max_abs_diff(far - cascade.clone().mul_scalar(2.0), offset.clone()) < 1e-5,
+            "additive: the same metres at twice the depth"
+        );
+
+        model
+            .depth
+            .set_correction(SemanticCorrection::Multiplicative);
+        let (obs, _) = model
+            .depth
+            .refine_with_labels_as(cascade.clone(), labels.clone(), no_crf);
+        assert_eq!(
+            max_abs_diff(obs, cascade.clone()),
+            0.0,
+            "a fresh switch is identity"
+        );
+        // The branch as trained (the additive model's weights back in the head) under the new
+        // mode: exp(c) times the depth, at any depth.
+        model.depth.semantic_head = additive.semantic_head.clone();
+        let (obs, _) = model
+            .depth
+            .refine_with_labels_as(cascade.clone(), labels.clone(), no_crf);
+        let expected = cascade.clone() * offset.exp();
+        assert!(max_abs_diff(obs.clone(), expected) < 1e-5);
+        let (obs_far, _) = model.depth.refine_with_labels_as(
+            cascade.clone().mul_scalar(2.0),
+            labels.clone(),
+            no_crf,
+        );
+        assert!(max_abs_diff(obs_far, obs.mul_scalar(2.0)) < 1e-5);
+        // Switching to the mode it has changes nothing.
+        let before = model.depth.semantic_head.weight.val();
+        model
+            .depth
+            .set_correction(SemanticCorrection::Multiplicative);
+        assert_eq!(
+            max_abs_diff(before, model.depth.semantic_head.weight.val()),
+            0.0
+        );
+        assert_eq!(
+            SemanticCorrection::parse("multiplicative"),
+            Ok(SemanticCorrection::Multiplicative)
+        );
+        assert!(SemanticCorrection::parse("times").is_err());
     }
 
     /// The default refinement is the trained network's; without CRF5 the output is the

@@ -108,6 +108,13 @@ impl IterNet {
                 other.config.preset.name()
             )));
         }
+        if self.depth.correction != other.depth.correction {
+            return Err(NetError::Config(format!(
+                "cannot interpolate a model with the {} semantic correction with one with the {}",
+                self.depth.correction.name(),
+                other.depth.correction.name()
+            )));
+        }
         if !(0.0..=1.0).contains(&alpha) {
             return Err(NetError::Config(format!(
                 "interpolation weight {alpha} is not in [0, 1]"
@@ -121,6 +128,7 @@ impl IterNet {
         )
         .map_err(|m| NetError::Config(format!("models do not match: {m}")))?;
         out.canonical = self.canonical;
+        out.depth.correction = self.depth.correction;
         Ok(out)
     }
 }

@@ -32,7 +32,7 @@ pub mod widen;
 
 use std::path::PathBuf;
 
-pub use depth::SemanticRefinement;
+pub use depth::{SemanticCorrection, SemanticRefinement};
 pub use model::{InferenceOptions, IterNet, Iteration, with_generator};
 pub use preset::{NetConfig, Preset};
 

@@ -13,7 +13,7 @@ use iternet_geometry::hha::{self, HhaConfig};
 use crate::NetError;
 use crate::blocks::resize_bilinear;
 use crate::camera::CanonicalCamera;
-use crate::depth::{DepthNet, SemanticRefinement};
+use crate::depth::{DepthNet, SemanticCorrection, SemanticRefinement};
 use crate::preset::{NetConfig, Preset};
 use crate::seg::SegNet;
 use crate::tensors;
@@ -150,7 +150,8 @@ impl IterNet {
             .metadata(
                 "iternet.canonical_hfov_deg",
                 self.canonical.hfov_deg.to_string(),
-            );
+            )
+            .metadata("iternet.semantic_correction", self.depth.correction.name());
         self.save_into(&mut store).map_err(|e| NetError::Model {
             path: path.to_path_buf(),
             cause: e.to_string(),
@@ -218,8 +219,14 @@ impl IterNet {
                 CanonicalCamera::default()
             }
         };
+        let correction = match meta.get("iternet.semantic_correction") {
+            Some(text) => SemanticCorrection::parse(text).map_err(err)?,
+            // Files written before the choice existed: the paper's additive correction.
+            None => SemanticCorrection::Additive,
+        };
         let mut model = IterNet::new(&config, device);
         model.canonical = canonical;
+        model.depth.correction = correction;
         let mut store = BurnpackStore::from_bytes(Some(bytes));
         let result = model
             .load_from(&mut store)

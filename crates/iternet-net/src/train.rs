@@ -188,6 +188,12 @@ pub struct TrainOptions {
     /// existed used 1.
     #[serde(default = "one")]
     pub crf_lr_mult: f64,
+    /// How the semantic branch's output meets the cascade's depth in the trained model; a
+    /// starting model of the other mode has its branch's last layer zeroed
+    /// ([`crate::depth::DepthNet::set_correction`]). None: the starting model's (runs written
+    /// before it existed).
+    #[serde(default)]
+    pub semantic_correction: Option<crate::depth::SemanticCorrection>,
 }
 
 fn one() -> f64 {
@@ -213,6 +219,7 @@ impl TrainOptions {
             predicted_labels: 0.0,
             predicted_hha_iterations: 0,
             crf_lr_mult: 1.0,
+            semantic_correction: None,
         }
     }
 
@@ -664,6 +671,21 @@ fn add_predicted_labels(model: &IterNet, samples: &mut [Sample]) -> Result<(), N
             s.labels_predicted = Some(labels.resize_nearest(w, h));
         }
     }
+    let (mut agree, mut labelled) = (0usize, 0usize);
+    for s in samples.iter() {
+        let predicted = s.labels_predicted.as_ref().expect("filled above");
+        for (p, t) in predicted.data.iter().zip(&s.labels.data) {
+            if *t != 0 {
+                labelled += 1;
+                agree += usize::from(p == t);
+            }
+        }
+    }
+    tracing::info!(
+        "labels of the first iteration predicted for {} training frames: pixel accuracy {:.2} %",
+        samples.len(),
+        100.0 * agree as f64 / labelled.max(1) as f64
+    );
     Ok(())
 }
 
@@ -741,6 +763,16 @@ pub fn train(
             None => IterNet::new_seeded(&config, &device, options.seed),
         },
     };
+    if let Some(correction) = options.semantic_correction
+        && model.depth.correction != correction
+    {
+        tracing::info!(
+            "semantic correction {} → {}: the branch's last layer starts from zero",
+            model.depth.correction.name(),
+            correction.name()
+        );
+        model.depth.set_correction(correction);
+    }
 
     let mut loaded: Option<(Network, Vec<Sample>, Vec<Sample>)> = None;
     while let Some((stage, done)) = state.next() {

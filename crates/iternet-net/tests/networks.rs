@@ -509,3 +509,37 @@ fn a_seeded_model_is_the_same_while_other_threads_build_models() {
         stop.store(true, std::sync::atomic::Ordering::Relaxed);
     });
 }
+
+/// A model file keeps the semantic correction it was trained with (the file of a model
+/// switched to the multiplicative one loads as multiplicative and infers the same depth); a
+/// file of the paper's kind loads as additive.
+#[test]
+fn the_semantic_correction_round_trips_through_the_model_file() {
+    use iternet_net::SemanticCorrection;
+    let dev = device();
+    let dir = tempfile::tempdir().unwrap();
+    let tiny = Preset::Tiny.config();
+    let additive = IterNet::new_seeded(&tiny, &dev, 11);
+    let mut multiplicative = IterNet::new_seeded(&tiny, &dev, 11);
+    multiplicative
+        .depth
+        .set_correction(SemanticCorrection::Multiplicative);
+    // A non-zero head, so that the two kinds infer different depth.
+    multiplicative.depth.semantic_head = additive.depth.semantic_head.clone();
+    let (a_path, m_path) = (dir.path().join("a.bpk"), dir.path().join("m.bpk"));
+    additive.save(&a_path).unwrap();
+    multiplicative.save(&m_path).unwrap();
+    let a = IterNet::load(&a_path, &dev).unwrap();
+    let m = IterNet::load(&m_path, &dev).unwrap();
+    assert_eq!(a.depth.correction, SemanticCorrection::Additive);
+    assert_eq!(m.depth.correction, SemanticCorrection::Multiplicative);
+    let (photo, k) = ramp_photo(|i| (i % 97) as u8);
+    let depth = |model: &IterNet| {
+        let it = model
+            .infer(&photo, &k, iternet_net::InferenceOptions::default())
+            .unwrap();
+        it.last().unwrap().depth.data.clone()
+    };
+    assert_eq!(depth(&m), depth(&multiplicative));
+    assert_ne!(depth(&m), depth(&a));
+}

@@ -90,6 +90,12 @@ pub struct TrainArgs {
     /// Continue the run in --out from its last checkpoint (options come from its state.json).
     #[arg(long)]
     resume: bool,
+    /// How the semantic branch's output meets the cascade's depth: `additive` (the paper's
+    /// d + c, c in metres) or `multiplicative` (d · exp(c): the same label means the same
+    /// relative change in any room). A starting model of the other kind has the branch's last
+    /// layer zeroed, so train depth-sem after switching. Default: the starting model's.
+    #[arg(long)]
+    semantic_correction: Option<String>,
     /// Worker threads (default: all cores).
     #[arg(long)]
     threads: Option<usize>,
@@ -109,6 +115,12 @@ pub fn run(args: TrainArgs) -> Result<()> {
     options.seed = args.seed;
     options.init = args.init.clone();
     options.camera_effects = !args.no_camera_effects;
+    options.semantic_correction = args
+        .semantic_correction
+        .as_deref()
+        .map(iternet_net::SemanticCorrection::parse)
+        .transpose()
+        .map_err(anyhow::Error::msg)?;
     anyhow::ensure!(
         (0.0..=1.0).contains(&args.predicted_labels),
         "--predicted-labels {} is not a fraction between 0 and 1",
