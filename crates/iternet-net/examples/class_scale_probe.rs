@@ -5,15 +5,22 @@
 //! cascade times the fitted per-class factor, of one fitted global factor, and of per-class
 //! factors fitted on the test frames themselves (an oracle bound).
 //!
-//! `cargo run --release -p iternet-net --example class_scale_probe -- MODEL FIT_DATA TEST_DATA
-//! [FRAMES] [augment]` — FIT_DATA's `train` split (its first FRAMES frames, default 300; with
-//! `augment`, each one augmented as training does), TEST_DATA's `all` split.
+//! With `binned`, a factor per class *and* band of the cascade's own depth (< 1.5, 1.5–2.5,
+//! 2.5–3.5, ≥ 3.5 m): what a branch that also sees the depth it corrects could learn.
+//!
+//! `cargo run --release -p iternet-net --example class_scale_probe -- MODEL FIT_DATA[,FIT_DATA…]
+//! TEST_DATA[,TEST_DATA…] [FRAMES] [augment] [binned]` — each FIT_DATA's `train` split (its
+//! first FRAMES frames, default 300; with `augment`, each one augmented as training does), each
+//! TEST_DATA's `all` split, scored one by one.
 
 use std::path::Path;
 
 use iternet_net::{InferenceOptions, IterNet};
 
 const CLASSES: usize = iternet_net::preset::NUM_LABELS;
+/// Upper edges of the cascade-depth bands of `binned` (m).
+const BANDS: [f64; 3] = [1.5, 2.5, 3.5];
+const BINS: usize = CLASSES * (BANDS.len() + 1);
 /// A class needs this many pixels to get a factor of its own (else 1).
 const MIN_PIXELS: usize = 500;
 
@@ -55,6 +62,15 @@ fn frames(model: &IterNet, root: &str, split: &str, limit: usize, augment: bool)
         .collect()
 }
 
+/// The factor a pixel of `class` at cascade depth `d` gets.
+fn key(d: f64, class: usize, binned: bool) -> usize {
+    if binned {
+        class * (BANDS.len() + 1) + BANDS.iter().filter(|&&e| d >= e).count()
+    } else {
+        class
+    }
+}
+
 /// Valid pixels of every frame as (cascade, class, truth).
 fn pixels(frames: &[Frame]) -> impl Iterator<Item = (f64, usize, f64)> + '_ {
     frames.iter().flat_map(|f| {
@@ -72,29 +88,31 @@ fn median(mut v: Vec<f64>) -> f64 {
     v[v.len() / 2]
 }
 
-/// Per-class log factors (`global`: one for every class).
-fn fit(frames: &[Frame], global: bool) -> [f64; CLASSES] {
-    let mut per: Vec<Vec<f64>> = vec![Vec::new(); CLASSES];
+/// Log factors per key (`global`: one for every pixel).
+fn fit(frames: &[Frame], global: bool, binned: bool) -> Vec<f64> {
+    let mut per: Vec<Vec<f64>> = vec![Vec::new(); BINS];
     for (d, l, t) in pixels(frames) {
-        per[if global { 0 } else { l }].push(t.ln() - d.ln());
+        per[if global { 0 } else { key(d, l, binned) }].push(t.ln() - d.ln());
     }
     if global {
-        return [median(per.swap_remove(0)); CLASSES];
+        return vec![median(per.swap_remove(0)); BINS];
     }
-    let mut out = [0.0; CLASSES];
-    for (c, v) in per.into_iter().enumerate() {
-        if v.len() >= MIN_PIXELS {
-            out[c] = median(v);
-        }
-    }
-    out
+    per.into_iter()
+        .map(|v| {
+            if v.len() >= MIN_PIXELS {
+                median(v)
+            } else {
+                0.0
+            }
+        })
+        .collect()
 }
 
-/// (rel, mean |log|) of the cascade times each class's factor.
-fn score(frames: &[Frame], log_factor: &[f64; CLASSES]) -> (f64, f64) {
+/// (rel, mean |log|) of the cascade times each pixel's factor.
+fn score(frames: &[Frame], log_factor: &[f64], binned: bool) -> (f64, f64) {
     let (mut rel, mut log, mut n) = (0.0, 0.0, 0usize);
     for (d, l, t) in pixels(frames) {
-        let p = d * log_factor[l].exp();
+        let p = d * log_factor[key(d, l, binned)].exp();
         rel += (p - t).abs() / t;
         log += (p.ln() - t.ln()).abs();
         n += 1;
@@ -110,36 +128,52 @@ fn main() {
     };
     let limit = args.get(3).and_then(|n| n.parse().ok()).unwrap_or(300);
     let augment = args.iter().any(|a| a == "augment");
+    let binned = args.iter().any(|a| a == "binned");
     let device = iternet_net::cpu_device();
     let model = IterNet::load(Path::new(model), &device).expect("model");
-    let train = frames(&model, fit_data, "train", limit, augment);
-    let test = frames(&model, test_data, "all", usize::MAX, false);
-    let per_class = fit(&train, false);
-    let shown: Vec<_> = per_class
-        .iter()
-        .enumerate()
-        .filter(|(_, x)| **x != 0.0)
-        .map(|(c, x)| format!("{}:{:+.3}", iternet_core::labels::name(c as u8), x))
+    let train: Vec<Frame> = fit_data
+        .split(',')
+        .flat_map(|d| frames(&model, d, "train", limit, augment))
         .collect();
-    println!(
-        "log factors fitted on {fit_data} (augmented: {augment}): {}",
-        shown.join(" ")
-    );
+    let fitted = fit(&train, false, binned);
+    if !binned {
+        let shown: Vec<_> = fitted[..CLASSES]
+            .iter()
+            .enumerate()
+            .filter(|(_, x)| **x != 0.0)
+            .map(|(c, x)| format!("{}:{:+.3}", iternet_core::labels::name(c as u8), x))
+            .collect();
+        println!(
+            "log factors fitted on {fit_data} (augmented: {augment}): {}",
+            shown.join(" ")
+        );
+    }
+    let global = fit(&train, true, false);
     let fmt = |(rel, log): (f64, f64)| format!("rel {rel:.4}, mean |log| {log:.4}");
-    println!(
-        "{test_data}, cascade:                  {}",
-        fmt(score(&test, &[0.0; CLASSES]))
-    );
-    println!(
-        "{test_data}, fitted global factor:     {}",
-        fmt(score(&test, &fit(&train, true)))
-    );
-    println!(
-        "{test_data}, fitted per-class factors: {}",
-        fmt(score(&test, &per_class))
-    );
-    println!(
-        "{test_data}, oracle per-class factors: {}",
-        fmt(score(&test, &fit(&test, false)))
-    );
+    let per = if binned {
+        "per-class-and-depth"
+    } else {
+        "per-class"
+    };
+    for test_data in test_data.split(',') {
+        let test = frames(&model, test_data, "all", usize::MAX, false);
+        let none = vec![0.0; BINS];
+        println!(
+            "{test_data}, cascade:                  {}",
+            fmt(score(&test, &none, false))
+        );
+        println!(
+            "{test_data}, fitted global factor:     {}",
+            fmt(score(&test, &global, false))
+        );
+        println!(
+            "{test_data}, fitted {per} factors: {}",
+            fmt(score(&test, &fitted, binned))
+        );
+        let oracle = fit(&test, false, binned);
+        println!(
+            "{test_data}, oracle {per} factors: {}",
+            fmt(score(&test, &oracle, binned))
+        );
+    }
 }
