@@ -671,20 +671,19 @@ fn add_predicted_labels(model: &IterNet, samples: &mut [Sample]) -> Result<(), N
             s.labels_predicted = Some(labels.resize_nearest(w, h));
         }
     }
-    let (mut agree, mut labelled) = (0usize, 0usize);
+    let mut eval = SegEvaluator::new(ClassSet::Nyu40);
     for s in samples.iter() {
         let predicted = s.labels_predicted.as_ref().expect("filled above");
-        for (p, t) in predicted.data.iter().zip(&s.labels.data) {
-            if *t != 0 {
-                labelled += 1;
-                agree += usize::from(p == t);
-            }
-        }
+        eval.add(predicted, &s.labels)
+            .map_err(|e| NetError::Input(e.to_string()))?;
     }
+    let m = eval.finish().map_err(|e| NetError::Input(e.to_string()))?;
     tracing::info!(
-        "labels of the first iteration predicted for {} training frames: pixel accuracy {:.2} %",
+        "labels of the first iteration predicted for {} training frames: pixel accuracy {:.2} %, \
+         mIoU {:.2} %",
         samples.len(),
-        100.0 * agree as f64 / labelled.max(1) as f64
+        m.pixel_acc,
+        m.miou
     );
     Ok(())
 }
