@@ -334,6 +334,21 @@ mod tests {
         (a - b).abs().max().into_scalar()
     }
 
+    /// A random cascade depth (1–4 m) and random label ids at the tiny preset's depth size.
+    fn random_cascade_and_labels(device: &Device) -> (Tensor<4>, Tensor<3, Int>) {
+        let [h, w] = Preset::Tiny.config().depth_size;
+        crate::with_generator(|| {
+            (
+                Tensor::<4>::random([1, 1, h, w], Distribution::Uniform(1.0, 4.0), device),
+                Tensor::<3, Int>::random(
+                    [1, h, w],
+                    Distribution::Uniform(0.0, NUM_LABELS as f64),
+                    device,
+                ),
+            )
+        })
+    }
+
     /// The multiplicative correction: switching zeroes the branch's output (the observation is
     /// the cascade), a trained branch scales depth by exp(c) — so a cascade twice as far gives
     /// an observation exactly twice as far, where the additive one adds the same metres.
@@ -341,17 +356,7 @@ mod tests {
     fn the_multiplicative_correction_starts_at_identity_and_scales_with_the_depth() {
         let device = Device::flex();
         let mut model = IterNet::new_seeded(&Preset::Tiny.config(), &device, 5);
-        let [h, w] = Preset::Tiny.config().depth_size;
-        let (cascade, labels) = crate::with_generator(|| {
-            (
-                Tensor::<4>::random([1, 1, h, w], Distribution::Uniform(1.0, 4.0), &device),
-                Tensor::<3, Int>::random(
-                    [1, h, w],
-                    Distribution::Uniform(0.0, NUM_LABELS as f64),
-                    &device,
-                ),
-            )
-        });
+        let (cascade, labels) = random_cascade_and_labels(&device);
         let no_crf = SemanticRefinement {
             label_crf: false,
             ..SemanticRefinement::default()
@@ -413,13 +418,7 @@ mod tests {
     fn semantic_refinement_scales_the_correction_and_skips_crf5() {
         let device = Device::flex();
         let model = IterNet::new_seeded(&Preset::Tiny.config(), &device, 3);
-        let [h, w] = Preset::Tiny.config().depth_size;
-        let cascade = Tensor::<4>::random([1, 1, h, w], Distribution::Uniform(1.0, 4.0), &device);
-        let labels = Tensor::<3, Int>::random(
-            [1, h, w],
-            Distribution::Uniform(0.0, NUM_LABELS as f64),
-            &device,
-        );
+        let (cascade, labels) = random_cascade_and_labels(&device);
         let net = &model.depth;
         let trained = net.refine_with_labels(cascade.clone(), labels.clone());
         let default = net.refine_with_labels_as(

@@ -157,11 +157,13 @@ mod tests {
         let rm = |m: &IterNet| m.depth.encoder[1].layers[0].bn.running_mean.value_sync();
         let mut c = b.clone();
         c.depth.encoder[1].layers[0].bn.running_mean =
-            burn::module::RunningState::new(Tensor::<1>::random(
-                [cfg.depth_widths[1]],
-                Distribution::Uniform(1.0, 2.0),
-                &device,
-            ));
+            burn::module::RunningState::new(crate::with_generator(|| {
+                Tensor::<1>::random(
+                    [cfg.depth_widths[1]],
+                    Distribution::Uniform(1.0, 2.0),
+                    &device,
+                )
+            }));
         let before = rm(&a);
         let half = a.interpolated(&c, 0.5).unwrap();
         let want = (rm(&a) + rm(&c)).mul_scalar(0.5);

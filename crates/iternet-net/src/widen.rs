@@ -337,8 +337,12 @@ mod tests {
         let wide = model.widened_to(&wide_cfg, 3).unwrap();
         assert!(wide.parameter_count() > model.parameter_count());
         let [h, w] = narrow_cfg.depth_size;
-        let rgb = Tensor::<4>::random([2, 3, h, w], Distribution::Normal(0.0, 1.0), &device);
-        let colour = Tensor::<4>::random([2, 3, h, w], Distribution::Uniform(0.0, 255.0), &device);
+        let (rgb, colour) = crate::with_generator(|| {
+            (
+                Tensor::<4>::random([2, 3, h, w], Distribution::Normal(0.0, 1.0), &device),
+                Tensor::<4>::random([2, 3, h, w], Distribution::Uniform(0.0, 255.0), &device),
+            )
+        });
         let a = model.depth.forward(rgb.clone(), colour.clone(), None);
         let b = wide.depth.forward(rgb, colour, None);
         for (s, (x, y)) in a.sides.iter().zip(&b.sides).enumerate() {

@@ -31,6 +31,23 @@ fn options() -> TrainOptions {
     o
 }
 
+/// A new run of `options` on `data` in `dir`, trained to the end (nothing cancels it, nothing
+/// observes it).
+fn train_run(
+    dir: &Path,
+    options: TrainOptions,
+    data: &Path,
+) -> Result<RunState, iternet_net::NetError> {
+    train(
+        dir,
+        Some(options),
+        TrainData::one(data),
+        false,
+        &AtomicBool::new(false),
+        &mut |_| {},
+    )
+}
+
 /// The first epoch's training loss of a one-epoch run of `stage` in `dir/name`, with `configure`
 /// applied to the options.
 fn first_epoch_loss(
@@ -44,16 +61,7 @@ fn first_epoch_loss(
     o.stages = vec![stage];
     o.epochs = Some(1);
     configure(&mut o);
-    let never = AtomicBool::new(false);
-    let state = train(
-        &dir.join(name),
-        Some(o),
-        TrainData::one(data),
-        false,
-        &never,
-        &mut |_| {},
-    )
-    .unwrap();
+    let state = train_run(&dir.join(name), o, data).unwrap();
     state.history[0].train_loss
 }
 
@@ -172,15 +180,7 @@ fn a_killed_run_resumes_from_its_last_checkpoint_with_the_same_history() {
     let never = AtomicBool::new(false);
 
     let full = tmp.path().join("full");
-    let reference = train(
-        &full,
-        Some(options()),
-        TrainData::one(&data),
-        false,
-        &never,
-        &mut |_| {},
-    )
-    .unwrap();
+    let reference = train_run(&full, options(), &data).unwrap();
     assert_eq!(reference.history.len(), 4);
 
     // "Kill" the second run in the middle of its third epoch (the first of seg-ft, which also
@@ -219,15 +219,7 @@ fn a_killed_run_resumes_from_its_last_checkpoint_with_the_same_history() {
     }
 
     // Starting again without --resume refuses to overwrite the run.
-    let err = train(
-        &run,
-        Some(options()),
-        TrainData::one(&data),
-        false,
-        &never,
-        &mut |_| {},
-    )
-    .unwrap_err();
+    let err = train_run(&run, options(), &data).unwrap_err();
     assert!(err.to_string().contains("--resume"), "{err}");
 
     let resumed = train(&run, None, TrainData::one(&data), true, &never, &mut |_| {}).unwrap();
@@ -274,17 +266,9 @@ fn an_empty_split_is_an_error_naming_the_dataset() {
     tiny_dataset(&data);
     let mut o = options();
     o.val_split = "nosuchsplit".into();
-    let never = AtomicBool::new(false);
-    let err = train(
-        &tmp.path().join("run"),
-        Some(o),
-        TrainData::one(&data),
-        false,
-        &never,
-        &mut |_| {},
-    )
-    .unwrap_err()
-    .to_string();
+    let err = train_run(&tmp.path().join("run"), o, &data)
+        .unwrap_err()
+        .to_string();
     assert!(err.contains("data"), "{err}");
 }
 
@@ -293,31 +277,14 @@ fn init_starts_from_given_weights_and_refuses_another_preset() {
     let tmp = tempfile::tempdir().unwrap();
     let data = tmp.path().join("data");
     tiny_dataset(&data);
-    let never = AtomicBool::new(false);
     let mut o = options();
     o.stages = vec![Stage::DepthRgb];
     o.epochs = Some(1);
-    let first = train(
-        &tmp.path().join("a"),
-        Some(o.clone()),
-        TrainData::one(&data),
-        false,
-        &never,
-        &mut |_| {},
-    )
-    .unwrap();
+    let first = train_run(&tmp.path().join("a"), o.clone(), &data).unwrap();
     // Continuing from run a's weights is not the same as starting from the seed again.
     let mut from_a = o.clone();
     from_a.init = Some(tmp.path().join("a").join("model.bpk"));
-    let second = train(
-        &tmp.path().join("b"),
-        Some(from_a),
-        TrainData::one(&data),
-        false,
-        &never,
-        &mut |_| {},
-    )
-    .unwrap();
+    let second = train_run(&tmp.path().join("b"), from_a, &data).unwrap();
     assert_ne!(first.history[0].train_loss, second.history[0].train_loss);
     // A `small` model cannot seed a `tiny` run.
     let small = tmp.path().join("small.bpk");
@@ -326,16 +293,9 @@ fn init_starts_from_given_weights_and_refuses_another_preset() {
         .unwrap();
     let mut wrong = o;
     wrong.init = Some(small);
-    let err = train(
-        &tmp.path().join("c"),
-        Some(wrong),
-        TrainData::one(&data),
-        false,
-        &never,
-        &mut |_| {},
-    )
-    .unwrap_err()
-    .to_string();
+    let err = train_run(&tmp.path().join("c"), wrong, &data)
+        .unwrap_err()
+        .to_string();
     assert!(
         err.contains("small.bpk") && err.contains("expected `tiny`"),
         "{err}"
@@ -355,7 +315,6 @@ fn a_small_model_seeds_a_medium_run_with_the_same_function() {
     IterNet::new_seeded(&Preset::Small.config(), &iternet_net::cpu_device(), 3)
         .save(&small)
         .unwrap();
-    let never = AtomicBool::new(false);
     let run = |preset: Preset, name: &str, init: bool| {
         let mut o = TrainOptions::new(preset);
         o.stages = vec![Stage::DepthRgb];
@@ -364,15 +323,7 @@ fn a_small_model_seeds_a_medium_run_with_the_same_function() {
         o.seed = 9;
         o.lr = 0.0;
         o.init = init.then(|| small.clone());
-        let state = train(
-            &tmp.path().join(name),
-            Some(o),
-            TrainData::one(&data),
-            false,
-            &never,
-            &mut |_| {},
-        )
-        .unwrap();
+        let state = train_run(&tmp.path().join(name), o, &data).unwrap();
         state.history[0].clone()
     };
     let narrow = run(Preset::Small, "small", true);
