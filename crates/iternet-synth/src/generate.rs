@@ -46,6 +46,12 @@ pub struct SynthConfig {
     /// Camera placement style: `room` (the paper's) or `handheld` (see [`CameraStyle`]).
     #[serde(default = "room_style", skip_serializing_if = "is_room_style")]
     pub cameras: String,
+    /// Room types the scenes draw from: `standard` (the seven of [`RoomType::STANDARD`]),
+    /// `all` (with corridors and open-plan rooms) or a comma-separated list of
+    /// [`RoomType::name`]s. Omitted from `dataset.json` when `standard`, so datasets made
+    /// before it keep their settings (and their seeds their rooms).
+    #[serde(default = "standard_rooms", skip_serializing_if = "is_standard_rooms")]
+    pub rooms: String,
     /// Grid spacing of `gt_points.ply` (m).
     pub gt_spacing: f32,
     pub export_obj: bool,
@@ -66,6 +72,7 @@ impl Default for SynthConfig {
             hfov_deg: 60.0,
             hfov_max_deg: None,
             cameras: room_style(),
+            rooms: standard_rooms(),
             gt_spacing: 0.012,
             export_obj: false,
         }
@@ -78,6 +85,14 @@ fn room_style() -> String {
 
 fn is_room_style(s: &str) -> bool {
     s == CameraStyle::Room.name()
+}
+
+fn standard_rooms() -> String {
+    "standard".into()
+}
+
+fn is_standard_rooms(s: &str) -> bool {
+    s == "standard"
 }
 
 impl SynthConfig {
@@ -120,6 +135,7 @@ impl SynthConfig {
             ));
         }
         self.camera_style()?;
+        self.room_types()?;
         if !(0.002..=0.05).contains(&self.gt_spacing) {
             return bad(format!(
                 "ground-truth spacing must be 0.002–0.05 m, got {}",
@@ -147,6 +163,33 @@ impl SynthConfig {
                 self.cameras
             ))
         })
+    }
+
+    /// The room types of `rooms`, in a fixed order.
+    pub fn room_types(&self) -> Result<Vec<RoomType>, SynthError> {
+        match self.rooms.as_str() {
+            "standard" => return Ok(RoomType::STANDARD.to_vec()),
+            "all" => return Ok(RoomType::ALL.to_vec()),
+            _ => {}
+        }
+        let mut types = Vec::new();
+        for name in self.rooms.split(',').map(str::trim) {
+            let room = RoomType::parse(name).ok_or_else(|| {
+                SynthError::Settings(format!(
+                    "--rooms: unknown room type '{name}' (standard, all, or a list of {})",
+                    RoomType::ALL.map(RoomType::name).join(", ")
+                ))
+            })?;
+            if !types.contains(&room) {
+                types.push(room);
+            }
+        }
+        Ok(types)
+    }
+
+    /// Seed and room type of scene `k` ([`scene_seed`] over [`SynthConfig::room_types`]).
+    pub fn scene(&self, k: usize) -> Result<(u64, RoomType), SynthError> {
+        Ok(scene_seed_among(self.seed, k, &self.room_types()?))
     }
 
     /// The intrinsics at `hfov_deg` (the fixed field of view, or the lower end of the range).
@@ -187,14 +230,16 @@ pub fn scene_id(k: usize) -> String {
     format!("{k:06}")
 }
 
-/// Deterministic seed and room type of scene `k`.
+/// Deterministic seed and room type of scene `k` among the standard room types.
 pub fn scene_seed(seed: u64, k: usize) -> (u64, RoomType) {
+    scene_seed_among(seed, k, &RoomType::STANDARD)
+}
+
+/// Deterministic seed and room type of scene `k`, the type drawn from `types` (not empty).
+pub fn scene_seed_among(seed: u64, k: usize, types: &[RoomType]) -> (u64, RoomType) {
     let mut rng = SplitMix64::new(seed ^ (k as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
     let s = rng.next_u64();
-    (
-        s,
-        RoomType::ALL[(rng.next_u64() % RoomType::ALL.len() as u64) as usize],
-    )
+    (s, types[(rng.next_u64() % types.len() as u64) as usize])
 }
 
 /// Train / val / test scene ids: the last ~10 % of scenes are test, the ~10 % before them
@@ -286,7 +331,7 @@ pub fn generate_scene(
     // A killed run leaves `.NAME.<pid>.tmp` files behind; those of dead processes go (a live
     // shard's are kept).
     remove_stale_temporaries(&dir, None)?;
-    let (seed, room) = scene_seed(config.seed, k);
+    let (seed, room) = config.scene(k)?;
     let layout = generate_layout(seed, room);
     let scene = RenderScene::new(&layout.geometry);
     let kmat = config.scene_intrinsics(seed);

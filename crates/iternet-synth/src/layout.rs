@@ -1,4 +1,5 @@
-//! Procedural room layouts (DESIGN §3): room types, rectangular and L-shaped footprints,
+//! Procedural room layouts (DESIGN §3): room types (the seven of [`RoomType::STANDARD`] and,
+//! on request, long corridors and large open-plan rooms), rectangular and L-shaped footprints,
 //! 2.4–3.2 m ceilings, a door and windows cut in the walls, furniture chosen per room type
 //! and placed by rules (against walls, in corners, in the middle with clearances; every
 //! footprint is subtracted from a free-floor grid so nothing intersects), small objects on
@@ -74,10 +75,19 @@ pub enum RoomType {
     Office,
     Bathroom,
     Study,
+    /// A hallway 1.5–2.6 m wide and 6–12 m long: doors along both walls, cabinets,
+    /// shelves and pictures against them, a row of ceiling lights (views down its length
+    /// see 5–12 m, like office and hotel corridors).
+    Corridor,
+    /// A large living + dining (or kitchen) space, 6.5–10 × 5–8 m, sometimes with a study
+    /// corner: the far walls of open-plan homes and halls.
+    OpenPlan,
 }
 
 impl RoomType {
-    pub const ALL: [RoomType; 7] = [
+    /// The seven room types of the paper's kind of data; datasets generated without a room
+    /// list draw from these (so every recorded seed renders the same rooms as before).
+    pub const STANDARD: [RoomType; 7] = [
         RoomType::Bedroom,
         RoomType::LivingRoom,
         RoomType::DiningRoom,
@@ -86,6 +96,22 @@ impl RoomType {
         RoomType::Bathroom,
         RoomType::Study,
     ];
+    /// Every room type: [`RoomType::STANDARD`], corridors and open-plan rooms.
+    pub const ALL: [RoomType; 9] = [
+        RoomType::Bedroom,
+        RoomType::LivingRoom,
+        RoomType::DiningRoom,
+        RoomType::Kitchen,
+        RoomType::Office,
+        RoomType::Bathroom,
+        RoomType::Study,
+        RoomType::Corridor,
+        RoomType::OpenPlan,
+    ];
+    /// The room type named `name` (as [`RoomType::name`] writes it).
+    pub fn parse(name: &str) -> Option<RoomType> {
+        RoomType::ALL.into_iter().find(|r| r.name() == name)
+    }
     pub fn name(self) -> &'static str {
         match self {
             RoomType::Bedroom => "bedroom",
@@ -95,6 +121,8 @@ impl RoomType {
             RoomType::Office => "office",
             RoomType::Bathroom => "bathroom",
             RoomType::Study => "study",
+            RoomType::Corridor => "corridor",
+            RoomType::OpenPlan => "open_plan",
         }
     }
 }
@@ -560,9 +588,11 @@ pub fn generate(seed: u64, room_type: RoomType) -> Layout {
         RoomType::Kitchen | RoomType::Study | RoomType::Office => {
             (3.0 + 2.0 * ur(), 3.0 + 1.8 * ur())
         }
+        RoomType::Corridor => (1.5 + 1.1 * ur(), 6.0 + 6.0 * ur()),
+        RoomType::OpenPlan => (6.5 + 3.5 * ur(), 5.0 + 3.0 * ur()),
         _ => (3.6 + 2.4 * ur(), 3.4 + 2.2 * ur()),
     };
-    let l_shape = room_type != RoomType::Bathroom && ur() < 0.3;
+    let l_shape = !matches!(room_type, RoomType::Bathroom | RoomType::Corridor) && ur() < 0.3;
     let height = 2.4 + 0.8 * ur();
     let (na, nb) = (w * (0.3 + 0.15 * ur()), d * (0.3 + 0.15 * ur()));
     let polygon: Vec<[f32; 2]> = if l_shape {
@@ -873,38 +903,21 @@ fn build_shell(b: &mut Builder, polygon: &[[f32; 2]], room: RoomType) {
     let door_wall = b.rng.below(n_walls);
     let dw = b.range(0.8, 0.95);
     let dh = b.range(2.0, 2.15).min(h - 0.15);
-    if b.walls[door_wall].length > dw + 0.4 {
-        let len = b.walls[door_wall].length;
-        let s0 = b.range(0.15, len - dw - 0.15);
-        b.walls[door_wall].blocked.push([s0 - 0.1, s0 + dw + 0.1]);
-        b.walls[door_wall]
-            .mounted
-            .push([s0 - 0.1, s0 + dw + 0.1, 0.0, dh + 0.1]);
-        let door_mat = if b.chance(0.5) {
-            b.palette.wood
-        } else {
-            b.palette.glass_frame
-        };
-        let metal = b.palette.metal;
-        let parts = vec![
-            part(0.0, 0.0, dh / 2.0, dw / 2.0, 0.02, dh / 2.0, door_mat),
-            part(dw * 0.38, -0.04, 1.0, 0.05, 0.02, 0.012, metal),
-        ];
-        let wall = b.walls[door_wall].clone();
-        let sm = s0 + dw / 2.0;
-        let x = wall.a[0] + wall.dir[0] * sm + wall.inward[0] * 0.022;
-        let y = wall.a[1] + wall.dir[1] * sm + wall.inward[1] * 0.022;
-        let yaw = wall.inward[1].atan2(wall.inward[0]) - FRAC_PI_2;
-        // Local −y is the room side for parts: flip so the handle faces the room.
-        b.add_object(class!("door"), &parts, x, y, 0.0, yaw + PI);
-        // Keep the swing area clear.
-        let fx = wall.a[0] + wall.dir[0] * sm + wall.inward[0] * 0.5;
-        let fy = wall.a[1] + wall.dir[1] * sm + wall.inward[1] * 0.5;
-        let fp = footprint(fx, fy, dw + 0.2, 1.0, yaw);
-        b.mark(fp, 1, 0.0);
+    place_door(b, door_wall, dw, dh);
+    if room == RoomType::Corridor {
+        // More doors along the long walls, one every few metres.
+        let long: Vec<usize> = (0..n_walls).filter(|&i| b.walls[i].length > 3.0).collect();
+        let extra = 2 + b.rng.below(4);
+        for _ in 0..extra {
+            let wi = long[b.rng.below(long.len())];
+            let (dw, dh) = (b.range(0.8, 0.95), b.range(2.0, 2.15).min(h - 0.15));
+            place_door(b, wi, dw, dh);
+        }
     }
     let n_windows = match room {
         RoomType::Bathroom => 1,
+        RoomType::Corridor => b.rng.below(2),
+        RoomType::OpenPlan => 2 + b.rng.below(2),
         _ => 1 + b.rng.below(2),
     };
     let mut window_walls: Vec<usize> = (0..n_walls).filter(|&i| i != door_wall).collect();
@@ -1118,15 +1131,31 @@ fn build_shell(b: &mut Builder, polygon: &[[f32; 2]], room: RoomType) {
             }
         }
     }
-    // Ceiling light panels.
-    let n_panels = if w * d > 16.0 { 2 } else { 1 };
-    for k in 0..n_panels {
-        let (px, py) = if n_panels == 1 {
+    // Ceiling light panels: one or two; a row down a corridor, a grid over an open plan.
+    let (nx, ny) = match room {
+        RoomType::Corridor => (1, (d / 2.5).ceil() as usize),
+        RoomType::OpenPlan => (2 + (w > 8.0) as usize, 2),
+        _ => (if w * d > 16.0 { 2 } else { 1 }, 1),
+    };
+    for k in 0..nx * ny {
+        let (px, py) = if nx * ny == 1 {
             (w * 0.5 * b.range(0.8, 1.2), d * 0.5 * b.range(0.8, 1.2))
-        } else {
+        } else if ny == 1 {
             (w * (0.3 + 0.4 * k as f32), d * 0.5)
+        } else {
+            let (i, j) = (k % nx, k / nx);
+            (
+                w * (i as f32 + 0.5) / nx as f32,
+                d * (j as f32 + 0.5) / ny as f32,
+            )
         };
-        let (px, py) = if polygon.len() == 6 {
+        let (px, py) = if polygon.len() == 6 && ny > 1 {
+            // A grid cell in the notch of an L has no ceiling: no panel.
+            if px > polygon[3][0] - 0.3 && py > polygon[3][1] - 0.3 {
+                continue;
+            }
+            (px, py)
+        } else if polygon.len() == 6 {
             (px.min(polygon[3][0] - 0.5), py.min(polygon[3][1] - 0.5))
         } else {
             (px, py)
@@ -1139,6 +1168,49 @@ fn build_shell(b: &mut Builder, polygon: &[[f32; 2]], room: RoomType) {
         b.lights
             .push(serde_json::json!({"type": "ceiling_panel", "instance": id, "size": [lw, ld]}));
     }
+}
+
+/// A closed door `dw × dh` on wall `wi` at a random free span (none if the wall is too short
+/// or the span is taken by an earlier door), with its swing area kept clear.
+fn place_door(b: &mut Builder, wi: usize, dw: f32, dh: f32) {
+    if b.walls[wi].length <= dw + 0.4 {
+        return;
+    }
+    let len = b.walls[wi].length;
+    let s0 = b.range(0.15, len - dw - 0.15);
+    if b.walls[wi]
+        .blocked
+        .iter()
+        .any(|r| s0 - 0.1 < r[1] && s0 + dw + 0.1 > r[0])
+    {
+        return;
+    }
+    b.walls[wi].blocked.push([s0 - 0.1, s0 + dw + 0.1]);
+    b.walls[wi]
+        .mounted
+        .push([s0 - 0.1, s0 + dw + 0.1, 0.0, dh + 0.1]);
+    let door_mat = if b.chance(0.5) {
+        b.palette.wood
+    } else {
+        b.palette.glass_frame
+    };
+    let metal = b.palette.metal;
+    let parts = vec![
+        part(0.0, 0.0, dh / 2.0, dw / 2.0, 0.02, dh / 2.0, door_mat),
+        part(dw * 0.38, -0.04, 1.0, 0.05, 0.02, 0.012, metal),
+    ];
+    let wall = b.walls[wi].clone();
+    let sm = s0 + dw / 2.0;
+    let x = wall.a[0] + wall.dir[0] * sm + wall.inward[0] * 0.022;
+    let y = wall.a[1] + wall.dir[1] * sm + wall.inward[1] * 0.022;
+    let yaw = wall.inward[1].atan2(wall.inward[0]) - FRAC_PI_2;
+    // Local −y is the room side for parts: flip so the handle faces the room.
+    b.add_object(class!("door"), &parts, x, y, 0.0, yaw + PI);
+    // Keep the swing area clear.
+    let fx = wall.a[0] + wall.dir[0] * sm + wall.inward[0] * 0.5;
+    let fy = wall.a[1] + wall.dir[1] * sm + wall.inward[1] * 0.5;
+    let fp = footprint(fx, fy, dw + 0.2, 1.0, yaw);
+    b.mark(fp, 1, 0.0);
 }
 
 fn add_books(b: &mut Builder, surface: usize, n: usize) {
@@ -1609,6 +1681,67 @@ fn furnish(b: &mut Builder, room: RoomType) {
                 ],
             );
         }
+        RoomType::Corridor => {
+            for _ in 0..1 + b.rng.below(3) {
+                place_cabinet(
+                    b,
+                    class!("cabinet"),
+                    (0.4, 0.9),
+                    0.45,
+                    (0.7, 1.4),
+                    paint,
+                    &mut supports,
+                );
+            }
+            if b.chance(0.5) {
+                place_bookshelf(b, &mut supports);
+            }
+            if b.chance(0.4)
+                && let Some((wi, s)) = b.spot_on_wall(1.2, 0.9, 1.0)
+            {
+                let parts = vec![part(0.0, 0.0, 0.45, 0.6, 0.01, 0.45, white)];
+                b.mount(class!("whiteboard"), wi, s, 1.0, 1.2, 0.9, 0.02, parts);
+            }
+            // Office corridors: cubicle partitions standing out from a wall.
+            if b.chance(0.4) {
+                for _ in 0..2 + b.rng.below(3) {
+                    let (depth, h) = (b.range(0.5, 0.9), b.range(1.2, 1.7));
+                    if let Some((x, y, yaw)) = b.spot_against_wall(0.06, depth, h, 0.3, false) {
+                        let parts =
+                            vec![part(0.0, 0.0, h / 2.0, 0.03, depth / 2.0, h / 2.0, fabric)];
+                        b.add_object(class!("otherstructure"), &parts, x, y, 0.0, yaw);
+                    }
+                }
+            }
+            place_extras(
+                b,
+                &[
+                    Extra::Picture,
+                    Extra::Picture,
+                    Extra::Picture,
+                    Extra::OtherPropFloor,
+                    Extra::OtherPropFloor,
+                    Extra::Box,
+                    Extra::OtherFurniture,
+                    Extra::Chair,
+                    Extra::FloorMat,
+                ],
+            );
+        }
+        RoomType::OpenPlan => {
+            // A living area and a dining area (or a kitchen) in one space, at times a study
+            // corner: each furnishes itself from the free floor the ones before left.
+            furnish(b, RoomType::LivingRoom);
+            let second = if b.chance(0.5) {
+                RoomType::Kitchen
+            } else {
+                RoomType::DiningRoom
+            };
+            furnish(b, second);
+            if b.chance(0.4) {
+                furnish(b, RoomType::Study);
+            }
+        }
         RoomType::Bathroom => {
             if let Some((x, y, yaw)) = b.spot_against_wall(0.42, 0.68, 0.8, 0.5, false) {
                 let parts = vec![
@@ -1949,7 +2082,7 @@ mod tests {
     fn layouts_use_many_classes_and_objects_do_not_intersect() {
         let mut classes = std::collections::BTreeSet::new();
         for seed in 0..40u64 {
-            let room = RoomType::ALL[seed as usize % 7];
+            let room = RoomType::ALL[seed as usize % RoomType::ALL.len()];
             let layout = generate(seed, room);
             for o in &layout.objects {
                 classes.insert(o.class);

@@ -335,3 +335,128 @@ fn handheld_cameras_and_per_room_fields_of_view_stay_in_their_ranges() {
         assert!(bad.validate().is_err());
     }
 }
+
+/// Corridors and open-plan rooms (issue #11's data variety: the long and large spaces photos
+/// show, which the seven standard room types never have): opt-in through `rooms`, so every
+/// recorded seed keeps drawing the rooms it drew; a corridor is long and narrow with doors
+/// along it and a row of lights, an open plan is large; a corridor dataset renders and its
+/// views see further than the same seeds' standard rooms.
+#[test]
+fn corridors_and_open_plans_are_opt_in_long_and_large() {
+    use iternet_synth::generate::{scene_seed, scene_seed_among};
+    use iternet_synth::layout::{RoomType, generate};
+    // The default draws exactly what scene_seed always drew, and dataset.json omits it.
+    let standard = config();
+    for k in 0..50 {
+        assert_eq!(standard.scene(k).unwrap(), scene_seed(standard.seed, k));
+    }
+    assert!(
+        serde_json::to_value(&standard)
+            .unwrap()
+            .get("rooms")
+            .is_none()
+    );
+    let all = SynthConfig {
+        rooms: "all".into(),
+        ..config()
+    };
+    assert_eq!(all.room_types().unwrap().len(), 9);
+    let chosen: std::collections::BTreeSet<&str> =
+        (0..60).map(|k| all.scene(k).unwrap().1.name()).collect();
+    assert_eq!(chosen.len(), 9, "{chosen:?}");
+    for bad in ["hall", "corridor,,kitchen", ""] {
+        let cfg = SynthConfig {
+            rooms: bad.into(),
+            ..config()
+        };
+        let err = cfg.validate().unwrap_err().to_string();
+        assert!(err.contains("unknown room type"), "{bad}: {err}");
+    }
+    // Corridors: 1.5–2.6 m by 6–12 m, several doors, a light every 2.5 m or so.
+    for k in 0..8 {
+        let (seed, room) = scene_seed_among(3, k, &[RoomType::Corridor]);
+        assert_eq!(room, RoomType::Corridor);
+        let layout = generate(seed, room);
+        let xs = layout.polygon.iter().map(|p| p[0]).fold(0.0, f64::max);
+        let ys = layout.polygon.iter().map(|p| p[1]).fold(0.0, f64::max);
+        let (short, long) = (xs.min(ys), xs.max(ys));
+        assert!(
+            (1.5..=2.6).contains(&short) && (6.0..=12.0).contains(&long),
+            "{xs} × {ys}"
+        );
+        let doors = layout
+            .objects
+            .iter()
+            .filter(|o| o.class_name == "door")
+            .count();
+        assert!(doors >= 2, "scene {k}: {doors} doors");
+        assert!(
+            layout.lights.len() >= 3,
+            "scene {k}: {} lights",
+            layout.lights.len()
+        );
+        assert!(layout.free.iter().any(|&f| f), "scene {k}: no free floor");
+        let (seed, room) = scene_seed_among(3, k, &[RoomType::OpenPlan]);
+        let layout = generate(seed, room);
+        let xs = layout.polygon.iter().map(|p| p[0]).fold(0.0, f64::max);
+        let ys = layout.polygon.iter().map(|p| p[1]).fold(0.0, f64::max);
+        assert!(xs >= 6.5 && ys >= 5.0, "open plan {xs} × {ys}");
+        let sofas = layout
+            .objects
+            .iter()
+            .filter(|o| o.class_name == "sofa")
+            .count();
+        let tables = layout
+            .objects
+            .iter()
+            .filter(|o| o.class_name == "table")
+            .count();
+        assert!(
+            sofas + tables >= 2,
+            "open plan {k}: {sofas} sofas, {tables} tables"
+        );
+    }
+    // Rendered: the first views down the corridors see further than standard rooms'.
+    let tiny = |rooms: &str| SynthConfig {
+        scenes: 4,
+        views: 2,
+        width: 64,
+        height: 48,
+        spp: 2,
+        seed: 11,
+        rooms: rooms.into(),
+        ..SynthConfig::default()
+    };
+    let far = |rooms: &str| -> f64 {
+        let dir = tempfile::tempdir().unwrap();
+        generate_dataset(dir.path(), &tiny(rooms), Shard::ALL, &|_| {}).unwrap();
+        let ds = Dataset::open(dir.path()).unwrap();
+        let json: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(dir.path().join("dataset.json")).unwrap(),
+        )
+        .unwrap();
+        assert_eq!(
+            json["generator"].get("rooms").and_then(|r| r.as_str()),
+            (rooms != "standard").then_some(rooms)
+        );
+        let mut p90 = Vec::new();
+        for frame in ds.frames(None).unwrap().iter().filter(|f| f.view == "00") {
+            let view = ds.load(frame).unwrap();
+            let mut d: Vec<f32> = view
+                .depth
+                .data
+                .iter()
+                .copied()
+                .filter(|&d| d > 0.0)
+                .collect();
+            d.sort_by(f32::total_cmp);
+            p90.push(d[d.len() * 9 / 10] as f64);
+        }
+        p90.iter().sum::<f64>() / p90.len() as f64
+    };
+    let (corridor, standard) = (far("corridor"), far("standard"));
+    assert!(
+        corridor > 5.0 && corridor > standard + 1.0,
+        "90th-percentile depth: corridors {corridor:.2} m, standard rooms {standard:.2} m"
+    );
+}

@@ -52,6 +52,12 @@ pub struct SynthArgs {
     /// handheld (0.8–1.8 m, 10° up to 35° down, close-ups of furniture in a third of the rooms).
     #[arg(long, default_value = "room", value_parser = ["room", "handheld"])]
     cameras: String,
+    /// Room types to draw from: standard (bedroom, living_room, dining_room, kitchen, office,
+    /// bathroom, study — what every dataset before this flag used), all (also corridor: long
+    /// hallways with doors along both walls; open_plan: 6.5–10 m living + dining spaces), or a
+    /// comma-separated list of those names, e.g. corridor,open_plan.
+    #[arg(long, default_value = "standard")]
+    rooms: String,
     /// Keep the raw path-traced image (no à-trous denoising).
     #[arg(long)]
     no_denoise: bool,
@@ -148,6 +154,7 @@ pub fn run(args: SynthArgs) -> Result<()> {
         hfov_deg: fov_min,
         hfov_max_deg: fov_max,
         cameras: args.cameras.clone(),
+        rooms: args.rooms.clone(),
         gt_spacing: 0.012,
         export_obj: args.export_obj,
     };
