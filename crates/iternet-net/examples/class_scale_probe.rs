@@ -46,7 +46,12 @@ fn frames(model: &IterNet, root: &str, split: &str, limit: usize, augment: bool)
         .enumerate()
         .map(|(i, s)| {
             let s = if augment {
-                iternet_net::data::augment(s, 77 + i as u64 * 7919, true)
+                iternet_net::data::augment(
+                    s,
+                    77 + i as u64 * 7919,
+                    true,
+                    iternet_net::data::DEFAULT_MAX_ZOOM as f32,
+                )
             } else {
                 s.clone()
             };

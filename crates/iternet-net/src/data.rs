@@ -92,16 +92,21 @@ pub fn load_split(
         .collect()
 }
 
+/// The largest zoom of the training crops unless a run sets its own (every run before the
+/// option used it).
+pub const DEFAULT_MAX_ZOOM: f64 = 1.25;
+
 /// Random augmentation of one training sample, reproducible from `seed`:
-/// horizontal flip (p = ½), a crop of scale s ∈ [1, 1.25] resized back to the input size
+/// horizontal flip (p = ½), a crop of scale s ∈ [1, `max_zoom`] (1.25 unless a run asks for
+/// more: [`DEFAULT_MAX_ZOOM`]) resized back to the input size
 /// (the depth stays metric and the intrinsics follow the crop: the focal length grows by s,
 /// so the canonical-camera target of [`crate::camera`] shrinks by s, as Eigen et al. divide
 /// depth by s), brightness / contrast / saturation jitter of ±20 %, and with
 /// `camera_effects` the effects of real photos ([`crate::photo::camera_effects`]).
-pub fn augment(sample: &Sample, seed: u64, camera_effects: bool) -> Sample {
+pub fn augment(sample: &Sample, seed: u64, camera_effects: bool, max_zoom: f32) -> Sample {
     let mut rng = SplitMix64::new(seed);
     let (w, h) = sample.rgb.size();
-    let s = 1.0 + 0.25 * rng.unit() as f32;
+    let s = 1.0 + (max_zoom - 1.0) * rng.unit() as f32;
     let (cw, ch) = (w as f32 / s, h as f32 / s);
     let x0 = rng.unit() as f32 * (w as f32 - cw);
     let y0 = rng.unit() as f32 * (h as f32 - ch);
@@ -183,4 +188,52 @@ pub fn shuffled(n: usize, seed: u64) -> Vec<usize> {
         v.swap(i, rng.below(i + 1));
     }
     v
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sample() -> Sample {
+        let (w, h) = (64, 48);
+        Sample {
+            id: FrameRef {
+                scene: "000000".into(),
+                view: "00".into(),
+            },
+            rgb: RgbImage::filled(w, h, [120, 110, 100]),
+            depth: DepthMap::filled(w, h, 2.0),
+            labels: LabelMap::filled(w, h, 1),
+            hha: None,
+            hha_predicted: None,
+            labels_predicted: None,
+            intrinsics: Intrinsics::from_horizontal_fov(w, h, 60f64.to_radians()),
+        }
+    }
+
+    /// The crop zoom is drawn from 1..max_zoom and the focal length follows it; a wider range
+    /// reaches zooms the default never does, and at the default the draw is what every run
+    /// before the option drew (the same seed gives the same crop).
+    #[test]
+    fn crops_zoom_within_their_range_and_the_focal_follows() {
+        let s = sample();
+        let zooms = |max: f32| -> Vec<f64> {
+            (0..200)
+                .map(|seed| augment(&s, seed, false, max).intrinsics.fx / s.intrinsics.fx)
+                .collect()
+        };
+        let (default, wide) = (zooms(DEFAULT_MAX_ZOOM as f32), zooms(1.6));
+        let max = |z: &[f64]| z.iter().cloned().fold(f64::MIN, f64::max);
+        let min = |z: &[f64]| z.iter().cloned().fold(f64::MAX, f64::min);
+        assert!(min(&default) >= 1.0 - 1e-9 && max(&default) <= 1.25 + 1e-6);
+        assert!(max(&default) > 1.2, "{}", max(&default));
+        assert!(max(&wide) > 1.5 && max(&wide) <= 1.6 + 1e-6, "{}", max(&wide));
+        // Same seed, same fraction of the range: the default's draw of the formula before it.
+        for (d, w) in default.iter().zip(&wide) {
+            assert!(((d - 1.0) / 0.25 - (w - 1.0) / 0.6).abs() < 1e-4, "{d} vs {w}");
+        }
+        // The metric depth is untouched by the crop (the canonical target shrinks instead).
+        let out = augment(&s, 3, false, 1.6);
+        assert!(out.depth.data.iter().all(|&d| d == 2.0));
+    }
 }

@@ -194,10 +194,20 @@ pub struct TrainOptions {
     /// before it existed).
     #[serde(default)]
     pub semantic_correction: Option<crate::depth::SemanticCorrection>,
+    /// The largest zoom of the augmentation's crops (1–2; the crop's focal length grows with
+    /// it, so the canonical-camera target shrinks by it: the wider the range, the more the
+    /// network must read scale from the image rather than assume it). Runs written before it
+    /// existed used [`crate::data::DEFAULT_MAX_ZOOM`].
+    #[serde(default = "default_max_zoom")]
+    pub max_zoom: f64,
 }
 
 fn one() -> f64 {
     1.0
+}
+
+fn default_max_zoom() -> f64 {
+    crate::data::DEFAULT_MAX_ZOOM
 }
 
 impl TrainOptions {
@@ -220,6 +230,7 @@ impl TrainOptions {
             predicted_hha_iterations: 0,
             crf_lr_mult: 1.0,
             semantic_correction: None,
+            max_zoom: crate::data::DEFAULT_MAX_ZOOM,
         }
     }
 
@@ -862,6 +873,7 @@ pub fn train(
                             &train_set[i],
                             stage_seed.wrapping_add(i as u64 * 7919),
                             options.camera_effects,
+                            options.max_zoom as f32,
                         )
                     })
                     .collect();

@@ -87,6 +87,11 @@ pub struct TrainArgs {
     /// scalar each for the whole image, they barely move at the network's rate (1: as before).
     #[arg(long, default_value_t = 1.0)]
     crf_lr_mult: f64,
+    /// Largest zoom of the training crops (1–2): each sample is cropped to 1/s of its size,
+    /// s drawn from 1..MAX, and resized back, its focal length growing by s (1.25: as every
+    /// run before the flag).
+    #[arg(long, default_value_t = iternet_net::data::DEFAULT_MAX_ZOOM)]
+    max_zoom: f64,
     /// Continue the run in --out from its last checkpoint (options come from its state.json).
     #[arg(long)]
     resume: bool,
@@ -115,6 +120,12 @@ pub fn run(args: TrainArgs) -> Result<()> {
     options.seed = args.seed;
     options.init = args.init.clone();
     options.camera_effects = !args.no_camera_effects;
+    anyhow::ensure!(
+        (1.0..=2.0).contains(&args.max_zoom),
+        "--max-zoom must be within 1–2, got {}",
+        args.max_zoom
+    );
+    options.max_zoom = args.max_zoom;
     options.semantic_correction = args
         .semantic_correction
         .as_deref()
