@@ -227,10 +227,17 @@ mod tests {
         let min = |z: &[f64]| z.iter().cloned().fold(f64::MAX, f64::min);
         assert!(min(&default) >= 1.0 - 1e-9 && max(&default) <= 1.25 + 1e-6);
         assert!(max(&default) > 1.2, "{}", max(&default));
-        assert!(max(&wide) > 1.5 && max(&wide) <= 1.6 + 1e-6, "{}", max(&wide));
+        assert!(
+            max(&wide) > 1.5 && max(&wide) <= 1.6 + 1e-6,
+            "{}",
+            max(&wide)
+        );
         // Same seed, same fraction of the range: the default's draw of the formula before it.
         for (d, w) in default.iter().zip(&wide) {
-            assert!(((d - 1.0) / 0.25 - (w - 1.0) / 0.6).abs() < 1e-4, "{d} vs {w}");
+            assert!(
+                ((d - 1.0) / 0.25 - (w - 1.0) / 0.6).abs() < 1e-4,
+                "{d} vs {w}"
+            );
         }
         // The metric depth is untouched by the crop (the canonical target shrinks instead).
         let out = augment(&s, 3, false, 1.6);
