@@ -96,18 +96,17 @@ impl RoomType {
         RoomType::Bathroom,
         RoomType::Study,
     ];
-    /// Every room type: [`RoomType::STANDARD`], corridors and open-plan rooms.
-    pub const ALL: [RoomType; 9] = [
-        RoomType::Bedroom,
-        RoomType::LivingRoom,
-        RoomType::DiningRoom,
-        RoomType::Kitchen,
-        RoomType::Office,
-        RoomType::Bathroom,
-        RoomType::Study,
-        RoomType::Corridor,
-        RoomType::OpenPlan,
-    ];
+    /// Every room type: [`RoomType::STANDARD`], then corridors and open-plan rooms.
+    pub const ALL: [RoomType; 9] = {
+        let mut all = [RoomType::Corridor; 9];
+        let mut i = 0;
+        while i < RoomType::STANDARD.len() {
+            all[i] = RoomType::STANDARD[i];
+            i += 1;
+        }
+        all[8] = RoomType::OpenPlan;
+        all
+    };
     /// The room type named `name` (as [`RoomType::name`] writes it).
     pub fn parse(name: &str) -> Option<RoomType> {
         RoomType::ALL.into_iter().find(|r| r.name() == name)
