@@ -314,6 +314,16 @@ fn synth_cli_rejects_bad_shards_and_settings() {
         "99999",
     ]);
     assert_fails(&o, "resolution");
+    let o = iternet(&[
+        "synth",
+        "--out",
+        s(&out),
+        "--scenes",
+        "1",
+        "--rooms",
+        "corridor,attic",
+    ]);
+    assert_fails(&o, "unknown room type 'attic'");
     assert!(!out.exists());
     // The Kubernetes index is picked up from the environment.
     let o = Command::new(env!("CARGO_BIN_EXE_iternet"))
@@ -503,6 +513,10 @@ fn out_of_range_flags_are_refused_not_clamped() {
     assert_fails(
         &iternet(&["train", "--data", d, "--out", s(&out), "--batch", "1"]),
         "2..=4096",
+    );
+    assert_fails(
+        &iternet(&["train", "--data", d, "--out", s(&out), "--max-zoom", "0.5"]),
+        "--max-zoom must be within 1–2, got 0.5",
     );
     assert!(!out.exists());
     assert_fails(

@@ -725,6 +725,14 @@ pub fn train(
             o.batch
         )));
     }
+    if let Some(o) = &options
+        && !(1.0..=2.0).contains(&o.max_zoom)
+    {
+        return Err(NetError::Input(format!(
+            "max zoom {}: must be within 1–2 (crops of 1/zoom of the image)",
+            o.max_zoom
+        )));
+    }
     if data.datasets.is_empty() {
         return Err(NetError::Config("no training dataset given".into()));
     }
