@@ -54,9 +54,20 @@ pub struct InferenceOptions {
     /// and class scores of the two are averaged (the mirror's flipped back) before the next
     /// pass — about twice the network time.
     pub mirror_average: bool,
+    /// Test-time zoom averaging: the photo's centre crop of this fraction of its size (same
+    /// focal length, see [`ZOOM_AVERAGE_RANGE`]) is run through the whole inference too, and
+    /// inside the crop every iteration's depth is the geometric mean of the two (labels stay
+    /// the whole photo's) — about twice the network time. The small network reads little
+    /// scale from apparent size, so a crop is put further off than the same pixels in the
+    /// whole photo; the mean of the two views of them is what it measured better on the real
+    /// frames (README, round 15). None: off.
+    pub zoom_average: Option<f32>,
     /// How the semantic branch refines the depth (default: as trained).
     pub refinement: SemanticRefinement,
 }
+
+/// The crop fractions [`InferenceOptions::zoom_average`] accepts.
+pub const ZOOM_AVERAGE_RANGE: std::ops::RangeInclusive<f32> = 0.5..=0.95;
 
 impl Default for InferenceOptions {
     fn default() -> Self {
@@ -65,6 +76,7 @@ impl Default for InferenceOptions {
             semantic_branch: true,
             depth_for_seg: true,
             mirror_average: false,
+            zoom_average: None,
             refinement: SemanticRefinement::default(),
         }
     }
@@ -308,6 +320,9 @@ impl IterNet {
         if rgb.is_empty() {
             return Err(NetError::Input("empty image".into()));
         }
+        if let Some(zoom) = options.zoom_average {
+            return self.infer_zoom_averaged(rgb, intrinsics, options, zoom);
+        }
         let device = self
             .devices()
             .into_iter()
@@ -371,6 +386,57 @@ impl IterNet {
             });
         }
         Ok(out)
+    }
+}
+
+impl IterNet {
+    /// [`IterNet::infer`] with [`InferenceOptions::zoom_average`] `zoom`: the whole photo and
+    /// its centre crop, each iteration's depth merged inside the crop.
+    fn infer_zoom_averaged(
+        &self,
+        rgb: &RgbImage,
+        intrinsics: &Intrinsics,
+        options: InferenceOptions,
+        zoom: f32,
+    ) -> Result<Vec<Iteration>, NetError> {
+        if !ZOOM_AVERAGE_RANGE.contains(&zoom) {
+            return Err(NetError::Input(format!(
+                "zoom averaging needs a crop fraction within {}–{}, got {zoom}",
+                ZOOM_AVERAGE_RANGE.start(),
+                ZOOM_AVERAGE_RANGE.end()
+            )));
+        }
+        let single = InferenceOptions {
+            zoom_average: None,
+            ..options
+        };
+        let mut whole = self.infer(rgb, intrinsics, single)?;
+        let (w, h) = rgb.size();
+        let (cw, ch) = (
+            ((w as f32 * zoom).round() as usize).max(1),
+            ((h as f32 * zoom).round() as usize).max(1),
+        );
+        let (x0, y0) = ((w - cw) / 2, (h - ch) / 2);
+        let crop = rgb.crop_resize([x0 as f32, y0 as f32, cw as f32, ch as f32], cw, ch);
+        let k_crop = Intrinsics {
+            cx: intrinsics.cx - x0 as f64,
+            cy: intrinsics.cy - y0 as f64,
+            width: cw,
+            height: ch,
+            ..*intrinsics
+        };
+        let zoomed = self.infer(&crop, &k_crop, single)?;
+        for (it, z) in whole.iter_mut().zip(&zoomed) {
+            for v in 0..ch {
+                for u in 0..cw {
+                    let (a, b) = (*it.depth.get(u + x0, v + y0), *z.depth.get(u, v));
+                    if a > 0.0 && b > 0.0 {
+                        *it.depth.get_mut(u + x0, v + y0) = (a * b).sqrt();
+                    }
+                }
+            }
+        }
+        Ok(whole)
     }
 }
 

@@ -406,6 +406,74 @@ fn mirror_averaging_makes_inference_mirror_symmetric() {
     }
 }
 
+/// Test-time zoom averaging: outside the centre crop every iteration's depth is the whole
+/// photo's, inside it the geometric mean of the whole photo's and the crop's own inference
+/// (the crop keeps the focal length: its intrinsics are shifted, not scaled); labels stay the
+/// whole photo's; a fraction outside 0.5–0.95 is refused.
+#[test]
+fn zoom_averaging_merges_the_centre_crop_in_log_space() {
+    let dev = device();
+    let model = IterNet::new_seeded(&Preset::Tiny.config(), &dev, 9);
+    let (rgb, k) = ramp_photo(|i| ((i * 11) % 241) as u8);
+    let plain = iternet_net::InferenceOptions {
+        iterations: 1,
+        ..Default::default()
+    };
+    let zoomed = iternet_net::InferenceOptions {
+        zoom_average: Some(0.75),
+        ..plain
+    };
+    let whole = model.infer(&rgb, &k, plain).unwrap();
+    let merged = model.infer(&rgb, &k, zoomed).unwrap();
+    let (w, h) = rgb.size();
+    let (cw, ch) = (
+        (w as f32 * 0.75).round() as usize,
+        (h as f32 * 0.75).round() as usize,
+    );
+    let (x0, y0) = ((w - cw) / 2, (h - ch) / 2);
+    let crop = rgb.crop_resize([x0 as f32, y0 as f32, cw as f32, ch as f32], cw, ch);
+    let k_crop = iternet_core::Intrinsics {
+        cx: k.cx - x0 as f64,
+        cy: k.cy - y0 as f64,
+        width: cw,
+        height: ch,
+        ..k
+    };
+    let cropped = model.infer(&crop, &k_crop, plain).unwrap();
+    let mut inside_differs = false;
+    for it in 0..=1 {
+        for v in 0..h {
+            for u in 0..w {
+                let (a, m) = (*whole[it].depth.get(u, v), *merged[it].depth.get(u, v));
+                let in_crop = (x0..x0 + cw).contains(&u) && (y0..y0 + ch).contains(&v);
+                let expected = if in_crop {
+                    (a * *cropped[it].depth.get(u - x0, v - y0)).sqrt()
+                } else {
+                    a
+                };
+                assert!(
+                    (m - expected).abs() <= 1e-6 * expected.abs().max(1.0),
+                    "iteration {it} ({u}, {v}): {m} vs {expected}"
+                );
+                inside_differs |= in_crop && (m - a).abs() > 1e-4 * a;
+            }
+        }
+    }
+    assert!(inside_differs, "the crop changed nothing: test is void");
+    assert_eq!(
+        merged[1].labels.as_ref().unwrap().data,
+        whole[1].labels.as_ref().unwrap().data
+    );
+    for bad in [0.3, 1.0] {
+        let options = iternet_net::InferenceOptions {
+            zoom_average: Some(bad),
+            ..plain
+        };
+        let err = model.infer(&rgb, &k, options).unwrap_err().to_string();
+        assert!(err.contains("crop fraction"), "{bad}: {err}");
+    }
+}
+
 /// The confidence gate of `SemanticRefinement::confidence_power`: γ = 0 is the trained
 /// refinement; with γ > 0 each pixel moves from the cascade's depth (iteration 0) by pᵞ of the
 /// refinement's change, so a higher γ keeps every pixel closer to the cascade, and an untrained

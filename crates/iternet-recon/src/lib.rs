@@ -75,6 +75,8 @@ pub struct ReconstructConfig {
     pub iterations: usize,
     /// Test-time mirror averaging of every network pass ([`InferenceOptions::mirror_average`]).
     pub mirror_average: bool,
+    /// Test-time zoom averaging ([`InferenceOptions::zoom_average`]; default off).
+    pub zoom_average: Option<f32>,
     /// How the semantic branch refines the depth ([`InferenceOptions::refinement`]; default:
     /// the network as trained).
     pub refinement: iternet_net::SemanticRefinement,
@@ -103,6 +105,7 @@ impl Default for ReconstructConfig {
             model: ModelChoice::Bundled,
             iterations: 3,
             mirror_average: true,
+            zoom_average: None,
             refinement: iternet_net::SemanticRefinement::default(),
             method: MethodSpec::Iternet,
             global_init: true,
@@ -435,6 +438,7 @@ impl Reconstructor {
         let options = InferenceOptions {
             iterations: self.config.iterations,
             mirror_average: self.config.mirror_average,
+            zoom_average: self.config.zoom_average,
             refinement: self.config.refinement,
             ..Default::default()
         };

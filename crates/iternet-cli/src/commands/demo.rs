@@ -137,6 +137,7 @@ fn run_in(args: &DemoArgs, data: &Path, t_all: Instant) -> Result<()> {
             .map_or(ModelChoice::Bundled, ModelChoice::File),
         iterations: args.iterations,
         mirror_average: args.mirror.enabled(),
+        zoom_average: args.mirror.zoom(),
         refinement: args.refinement.refinement(),
         stereo: args.stereo.enabled(),
         ..ReconstructConfig::default()

@@ -538,6 +538,7 @@ fn ablation(a: AblationArgs) -> Result<()> {
         iternet_net::InferenceOptions {
             iterations: a.iterations,
             mirror_average: a.mirror.enabled(),
+            zoom_average: a.mirror.zoom(),
             refinement,
             ..Default::default()
         },
@@ -650,6 +651,7 @@ fn real(args: RealArgs) -> Result<()> {
     let options = iternet_net::InferenceOptions {
         iterations: args.iterations,
         mirror_average: args.mirror.enabled(),
+        zoom_average: args.mirror.zoom(),
         refinement: args.refinement.refinement(),
         ..Default::default()
     };

@@ -1,5 +1,6 @@
 //! What the network commands share: loading a model (a file, a run directory or the bundled
-//! one), choosing intrinsics for a photo and the `--no-mirror-average` switch.
+//! one), choosing intrinsics for a photo and the test-time averaging switches
+//! (`--no-mirror-average`, `--zoom-average`).
 
 use std::path::Path;
 
@@ -17,6 +18,12 @@ pub struct MirrorArgs {
     /// and labels.
     #[arg(long)]
     no_mirror_average: bool,
+    /// Also run the photo's centre crop of this fraction of its size (0.5–0.95, same focal
+    /// length) and average the two depths in log space inside the crop: about twice the
+    /// network time; raised the real frames' shape a little for every model tried (README,
+    /// round 15). Off by default.
+    #[arg(long, value_name = "FRACTION", value_parser = parse_zoom)]
+    zoom_average: Option<f32>,
 }
 
 impl MirrorArgs {
@@ -24,6 +31,16 @@ impl MirrorArgs {
     pub fn enabled(self) -> bool {
         !self.no_mirror_average
     }
+
+    /// `InferenceOptions::zoom_average` / `ReconstructConfig::zoom_average`.
+    pub fn zoom(self) -> Option<f32> {
+        self.zoom_average
+    }
+}
+
+fn parse_zoom(s: &str) -> Result<f32, String> {
+    let r = iternet_net::ZOOM_AVERAGE_RANGE;
+    parse_within(s, *r.start(), *r.end())
 }
 
 /// `--semantic-strength`, `--no-label-crf` and `--confidence-gate`: how DepthNet's semantic

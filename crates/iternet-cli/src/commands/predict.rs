@@ -82,6 +82,7 @@ pub fn run(args: PredictArgs) -> Result<()> {
                 InferenceOptions {
                     iterations: args.iterations,
                     mirror_average: args.mirror.enabled(),
+                    zoom_average: args.mirror.zoom(),
                     refinement: args.refinement.refinement(),
                     ..Default::default()
                 },
@@ -135,6 +136,7 @@ fn predict_dataset(
             InferenceOptions {
                 iterations: args.iterations,
                 mirror_average: args.mirror.enabled(),
+                zoom_average: args.mirror.zoom(),
                 refinement: args.refinement.refinement(),
                 ..Default::default()
             },

@@ -133,6 +133,7 @@ pub fn run(args: ReconstructArgs) -> Result<()> {
             .map_or(ModelChoice::Bundled, ModelChoice::File),
         iterations: args.iterations,
         mirror_average: args.mirror.enabled(),
+        zoom_average: args.mirror.zoom(),
         refinement: args.refinement.refinement(),
         stereo: args.stereo.enabled(),
         method,
