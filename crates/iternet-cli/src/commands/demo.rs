@@ -50,7 +50,7 @@ pub struct DemoArgs {
     #[arg(long, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..=20), default_value_t = 3)]
     iterations: usize,
     #[command(flatten)]
-    mirror: super::netio::MirrorArgs,
+    averaging: super::netio::TestTimeArgs,
     #[command(flatten)]
     refinement: super::netio::RefinementArgs,
     #[command(flatten)]
@@ -136,8 +136,8 @@ fn run_in(args: &DemoArgs, data: &Path, t_all: Instant) -> Result<()> {
             .clone()
             .map_or(ModelChoice::Bundled, ModelChoice::File),
         iterations: args.iterations,
-        mirror_average: args.mirror.enabled(),
-        zoom_average: args.mirror.zoom(),
+        mirror_average: args.averaging.mirror(),
+        zoom_average: args.averaging.zoom(),
         refinement: args.refinement.refinement(),
         stereo: args.stereo.enabled(),
         ..ReconstructConfig::default()

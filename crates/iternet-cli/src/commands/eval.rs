@@ -63,7 +63,7 @@ pub struct RealArgs {
     #[arg(long, default_value_t = 3, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(0..=10))]
     iterations: usize,
     #[command(flatten)]
-    mirror: super::netio::MirrorArgs,
+    averaging: super::netio::TestTimeArgs,
     #[command(flatten)]
     refinement: super::netio::RefinementArgs,
 }
@@ -512,7 +512,7 @@ pub struct AblationArgs {
     #[arg(long, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..=20), default_value_t = 5)]
     iterations: usize,
     #[command(flatten)]
-    mirror: super::netio::MirrorArgs,
+    averaging: super::netio::TestTimeArgs,
     #[command(flatten)]
     refinement: super::netio::RefinementArgs,
     /// Write all metrics as JSON.
@@ -537,8 +537,8 @@ fn ablation(a: AblationArgs) -> Result<()> {
         &a.split,
         iternet_net::InferenceOptions {
             iterations: a.iterations,
-            mirror_average: a.mirror.enabled(),
-            zoom_average: a.mirror.zoom(),
+            mirror_average: a.averaging.mirror(),
+            zoom_average: a.averaging.zoom(),
             refinement,
             ..Default::default()
         },
@@ -650,8 +650,8 @@ fn real(args: RealArgs) -> Result<()> {
         .with_context(|| format!("creating {}", args.out.display()))?;
     let options = iternet_net::InferenceOptions {
         iterations: args.iterations,
-        mirror_average: args.mirror.enabled(),
-        zoom_average: args.mirror.zoom(),
+        mirror_average: args.averaging.mirror(),
+        zoom_average: args.averaging.zoom(),
         refinement: args.refinement.refinement(),
         ..Default::default()
     };

@@ -10,9 +10,10 @@ use iternet_core::io::{self, Photo};
 use iternet_net::IterNet;
 use iternet_recon::ModelChoice;
 
-/// `--no-mirror-average`, flattened into every command that runs the networks.
+/// Test-time averaging (`--no-mirror-average`, `--zoom-average`), flattened into every
+/// command that runs the networks.
 #[derive(clap::Args, Debug, Clone, Copy)]
-pub struct MirrorArgs {
+pub struct TestTimeArgs {
     /// Skip test-time mirror averaging (by default every network pass also runs on the
     /// mirrored photo and the two are averaged): half the network time, slightly worse depth
     /// and labels.
@@ -20,15 +21,15 @@ pub struct MirrorArgs {
     no_mirror_average: bool,
     /// Also run the photo's centre crop of this fraction of its size (0.5–0.95, same focal
     /// length) and average the two depths in log space inside the crop: about twice the
-    /// network time; raised the real frames' shape a little for every model tried (README,
-    /// round 15). Off by default.
+    /// network time; a little better shape on the real frames for every model tried, worse
+    /// depth on some generated rooms (README, round 15). Off by default.
     #[arg(long, value_name = "FRACTION", value_parser = parse_zoom)]
     zoom_average: Option<f32>,
 }
 
-impl MirrorArgs {
+impl TestTimeArgs {
     /// `InferenceOptions::mirror_average` / `ReconstructConfig::mirror_average`.
-    pub fn enabled(self) -> bool {
+    pub fn mirror(self) -> bool {
         !self.no_mirror_average
     }
 

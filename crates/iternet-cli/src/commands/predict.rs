@@ -40,7 +40,7 @@ pub struct PredictArgs {
     #[arg(long, default_value_t = 3)]
     iterations: usize,
     #[command(flatten)]
-    mirror: netio::MirrorArgs,
+    averaging: netio::TestTimeArgs,
     #[command(flatten)]
     refinement: netio::RefinementArgs,
     /// Intrinsics fx,fy,cx,cy in pixels of the photo (default: EXIF, else 60° FOV).
@@ -81,8 +81,8 @@ pub fn run(args: PredictArgs) -> Result<()> {
                 &k,
                 InferenceOptions {
                     iterations: args.iterations,
-                    mirror_average: args.mirror.enabled(),
-                    zoom_average: args.mirror.zoom(),
+                    mirror_average: args.averaging.mirror(),
+                    zoom_average: args.averaging.zoom(),
                     refinement: args.refinement.refinement(),
                     ..Default::default()
                 },
@@ -135,8 +135,8 @@ fn predict_dataset(
             &frame.camera.intrinsics,
             InferenceOptions {
                 iterations: args.iterations,
-                mirror_average: args.mirror.enabled(),
-                zoom_average: args.mirror.zoom(),
+                mirror_average: args.averaging.mirror(),
+                zoom_average: args.averaging.zoom(),
                 refinement: args.refinement.refinement(),
                 ..Default::default()
             },

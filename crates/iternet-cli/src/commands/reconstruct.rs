@@ -67,7 +67,7 @@ pub struct ReconstructArgs {
     #[arg(long, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..=20), default_value_t = 3)]
     iterations: usize,
     #[command(flatten)]
-    mirror: super::netio::MirrorArgs,
+    averaging: super::netio::TestTimeArgs,
     #[command(flatten)]
     refinement: super::netio::RefinementArgs,
     #[command(flatten)]
@@ -132,8 +132,8 @@ pub fn run(args: ReconstructArgs) -> Result<()> {
             .clone()
             .map_or(ModelChoice::Bundled, ModelChoice::File),
         iterations: args.iterations,
-        mirror_average: args.mirror.enabled(),
-        zoom_average: args.mirror.zoom(),
+        mirror_average: args.averaging.mirror(),
+        zoom_average: args.averaging.zoom(),
         refinement: args.refinement.refinement(),
         stereo: args.stereo.enabled(),
         method,
