@@ -302,28 +302,15 @@ fn synth_cli_rejects_bad_shards_and_settings() {
     assert_fails(&o, "shard index 2 must be below the shard count 2");
     let o = iternet(&["synth", "--out", s(&out), "--scenes", "0"]);
     assert_fails(&o, "--scenes must be at least 1");
-    let o = iternet(&["synth", "--out", s(&out), "--scenes", "1", "--spp", "0"]);
-    assert_fails(&o, "--spp must be");
-    let o = iternet(&[
-        "synth",
-        "--out",
-        s(&out),
-        "--scenes",
-        "1",
-        "--width",
-        "99999",
-    ]);
-    assert_fails(&o, "resolution");
-    let o = iternet(&[
-        "synth",
-        "--out",
-        s(&out),
-        "--scenes",
-        "1",
-        "--rooms",
-        "corridor,attic",
-    ]);
-    assert_fails(&o, "unknown room type 'attic'");
+    // One scene with one bad setting: refused with its message.
+    let one_scene = |setting: &[&str], message: &str| {
+        let mut args = vec!["synth", "--out", s(&out), "--scenes", "1"];
+        args.extend_from_slice(setting);
+        assert_fails(&iternet(&args), message);
+    };
+    one_scene(&["--spp", "0"], "--spp must be");
+    one_scene(&["--width", "99999"], "resolution");
+    one_scene(&["--rooms", "corridor,attic"], "unknown room type 'attic'");
     assert!(!out.exists());
     // The Kubernetes index is picked up from the environment.
     let o = Command::new(env!("CARGO_BIN_EXE_iternet"))
