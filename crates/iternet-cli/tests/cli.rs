@@ -543,6 +543,15 @@ fn eval_real_scores_every_frame_and_names_a_missing_file() {
         serde_json::from_str(&std::fs::read_to_string(out.join("real.json")).unwrap()).unwrap();
     let ratio = json[0]["frames"][0]["scale_ratio"].as_f64().unwrap();
     assert!(ratio > 0.1 && ratio < 10.0, "{ratio}");
+    // The crop consistency of every frame: a number, and the bundled small network's is
+    // above 1 (it reads little scale from apparent size: README, round 15).
+    assert!(md.contains("centre crop 0.75 / whole"), "{md}");
+    let crops = json[0]["centre_crop_0_75_over_whole"].as_array().unwrap();
+    assert_eq!(crops.len(), 8);
+    for c in crops {
+        let c = c.as_f64().unwrap();
+        assert!(c > 1.0 && c < 1.5, "{c}");
+    }
 
     let missing = tmp.path().join("nowhere");
     let out2 = tmp.path().join("real2");

@@ -2,13 +2,13 @@
 //! iternet-experiments --example zoom_average_probe -- MODEL.bpk [ZOOM]`: each real frame of
 //! `../shared/data/rgbd-frames` is predicted whole (mirror averaging, K = 3) and as its centre
 //! crop of ZOOM × its size (default 0.75; the crop keeps the focal length, so the canonical
-//! camera sees it closer up); inside the crop the two depths are averaged in log space. Prints
-//! both scores per frame and the target frames' mean median-scaled δ<1.25.
+//! camera sees it closer up); inside the crop the two depths are averaged in log space
+//! (`InferenceOptions::zoom_average`). Prints both scores per frame, the crop's depth over the
+//! whole photo's on the same pixels, and the target frames' mean median-scaled δ<1.25.
 use std::path::Path;
 
-use iternet_core::{DepthMap, Intrinsics};
 use iternet_experiments::real::{TARGET_FRAMES, load_real_frames, score_real};
-use iternet_net::{InferenceOptions, IterNet};
+use iternet_net::{CentreCrop, InferenceOptions, IterNet};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().skip(1).collect();
@@ -23,43 +23,18 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     };
     let (mut whole_sum, mut both_sum) = (0.0, 0.0);
     for frame in load_real_frames(&root)? {
-        let (w, h) = frame.rgb.size();
         let whole = net.infer(&frame.rgb, &frame.intrinsics, options)?;
         let whole = &whole.last().expect("K = 3").depth;
-        let (cw, ch) = ((w as f32 * zoom).round(), (h as f32 * zoom).round());
-        let (x0, y0) = (
-            ((w as f32 - cw) / 2.0).floor(),
-            ((h as f32 - ch) / 2.0).floor(),
-        );
-        let crop = frame
-            .rgb
-            .crop_resize([x0, y0, cw, ch], cw as usize, ch as usize);
-        let k = &frame.intrinsics;
-        let k_crop = Intrinsics {
-            cx: k.cx - x0 as f64,
-            cy: k.cy - y0 as f64,
-            width: cw as usize,
-            height: ch as usize,
-            ..*k
-        };
-        let zoomed = net.infer(&crop, &k_crop, options)?;
+        let crop = CentreCrop::of(&frame.rgb, &frame.intrinsics, zoom);
+        let zoomed = net.infer(&crop.rgb, &crop.intrinsics, options)?;
         let zoomed = &zoomed.last().expect("K = 3").depth;
-        let mut both: DepthMap = whole.clone();
-        let mut ratio = Vec::new();
-        for v in 0..ch as usize {
-            for u in 0..cw as usize {
-                let (a, b) = (
-                    *whole.get(u + x0 as usize, v + y0 as usize),
-                    *zoomed.get(u, v),
-                );
-                if a > 0.0 && b > 0.0 {
-                    *both.get_mut(u + x0 as usize, v + y0 as usize) = (a * b).sqrt();
-                    ratio.push(b / a);
-                }
-            }
-        }
-        ratio.sort_by(f32::total_cmp);
-        let (s_whole, s_both) = (score_real(&frame, whole)?, score_real(&frame, &both)?);
+        let averaged = InferenceOptions {
+            zoom_average: Some(zoom),
+            ..options
+        };
+        let both = net.infer(&frame.rgb, &frame.intrinsics, averaged)?;
+        let both = &both.last().expect("K = 3").depth;
+        let (s_whole, s_both) = (score_real(&frame, whole)?, score_real(&frame, both)?);
         println!(
             "{:14} whole δ {:.3} scale {:.2} | averaged δ {:.3} scale {:.2} | crop / whole depth median {:.3}",
             frame.name,
@@ -67,7 +42,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             s_whole.scale_ratio,
             s_both.median_scaled.delta1,
             s_both.scale_ratio,
-            ratio.get(ratio.len() / 2).copied().unwrap_or(f32::NAN)
+            crop.depth_ratio(whole, zoomed).unwrap_or(f64::NAN)
         );
         if TARGET_FRAMES.contains(&frame.name.as_str()) {
             whole_sum += s_whole.median_scaled.delta1 / 4.0;

@@ -33,7 +33,9 @@ pub mod widen;
 use std::path::PathBuf;
 
 pub use depth::{SemanticCorrection, SemanticRefinement};
-pub use model::{InferenceOptions, IterNet, Iteration, ZOOM_AVERAGE_RANGE, with_generator};
+pub use model::{
+    CentreCrop, InferenceOptions, IterNet, Iteration, ZOOM_AVERAGE_RANGE, with_generator,
+};
 pub use preset::{NetConfig, Preset};
 
 /// Errors of the networks crate. Each names the file it concerns where there is one.

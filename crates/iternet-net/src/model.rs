@@ -66,6 +66,64 @@ pub struct InferenceOptions {
     pub refinement: SemanticRefinement,
 }
 
+/// The centre crop of a photo at the same focal length (its intrinsics shifted, not scaled):
+/// what [`InferenceOptions::zoom_average`] merges, and what `iternet eval real` compares the
+/// whole photo's depth with.
+#[derive(Debug, Clone)]
+pub struct CentreCrop {
+    pub rgb: RgbImage,
+    pub intrinsics: Intrinsics,
+    /// The crop's top-left pixel in the photo.
+    pub x0: usize,
+    pub y0: usize,
+}
+
+impl CentreCrop {
+    /// The centre `fraction` (of width and height) of `rgb`, at least one pixel.
+    pub fn of(rgb: &RgbImage, intrinsics: &Intrinsics, fraction: f32) -> CentreCrop {
+        let (w, h) = rgb.size();
+        let (cw, ch) = (
+            ((w as f32 * fraction).round() as usize).clamp(1, w),
+            ((h as f32 * fraction).round() as usize).clamp(1, h),
+        );
+        let (x0, y0) = ((w - cw) / 2, (h - ch) / 2);
+        CentreCrop {
+            rgb: rgb.crop_resize([x0 as f32, y0 as f32, cw as f32, ch as f32], cw, ch),
+            intrinsics: Intrinsics {
+                cx: intrinsics.cx - x0 as f64,
+                cy: intrinsics.cy - y0 as f64,
+                width: cw,
+                height: ch,
+                ..*intrinsics
+            },
+            x0,
+            y0,
+        }
+    }
+
+    /// The median over the crop of `crop_depth / whole_depth` (pixels valid in both): 1 when
+    /// the network gives the same pixels the same metric depth in the crop as in the photo.
+    pub fn depth_ratio(&self, whole_depth: &DepthMap, crop_depth: &DepthMap) -> Option<f64> {
+        let mut ratios = Vec::new();
+        for v in 0..crop_depth.height {
+            for u in 0..crop_depth.width {
+                let (a, b) = (
+                    *whole_depth.get(u + self.x0, v + self.y0),
+                    *crop_depth.get(u, v),
+                );
+                if a > 0.0 && b > 0.0 {
+                    ratios.push(b as f64 / a as f64);
+                }
+            }
+        }
+        if ratios.is_empty() {
+            return None;
+        }
+        ratios.sort_by(f64::total_cmp);
+        Some(ratios[ratios.len() / 2])
+    }
+}
+
 /// The crop fractions [`InferenceOptions::zoom_average`] accepts.
 pub const ZOOM_AVERAGE_RANGE: std::ops::RangeInclusive<f32> = 0.5..=0.95;
 
@@ -411,21 +469,10 @@ impl IterNet {
             ..options
         };
         let mut whole = self.infer(rgb, intrinsics, single)?;
-        let (w, h) = rgb.size();
-        let (cw, ch) = (
-            ((w as f32 * zoom).round() as usize).max(1),
-            ((h as f32 * zoom).round() as usize).max(1),
-        );
-        let (x0, y0) = ((w - cw) / 2, (h - ch) / 2);
-        let crop = rgb.crop_resize([x0 as f32, y0 as f32, cw as f32, ch as f32], cw, ch);
-        let k_crop = Intrinsics {
-            cx: intrinsics.cx - x0 as f64,
-            cy: intrinsics.cy - y0 as f64,
-            width: cw,
-            height: ch,
-            ..*intrinsics
-        };
-        let zoomed = self.infer(&crop, &k_crop, single)?;
+        let crop = CentreCrop::of(rgb, intrinsics, zoom);
+        let (x0, y0) = (crop.x0, crop.y0);
+        let (cw, ch) = crop.rgb.size();
+        let zoomed = self.infer(&crop.rgb, &crop.intrinsics, single)?;
         for (it, z) in whole.iter_mut().zip(&zoomed) {
             for v in 0..ch {
                 for u in 0..cw {

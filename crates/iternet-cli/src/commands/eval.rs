@@ -37,7 +37,10 @@ pub enum EvalCommand {
     /// Depth of a model on the real RGB-D frames of ../shared/data/rgbd-frames (Redwood
     /// 00000–00004, TUM, SUN RGB-D, NYU Depth v2) against their sensor depth: rel, rms and
     /// δ<1.25 of the metric prediction and after median scaling, and the scale ratio
-    /// median(sensor) / median(prediction) per frame; a picture per frame (photo | sensor depth
+    /// median(sensor) / median(prediction) per frame, and the crop consistency of the
+    /// camera-aware depth (the median ratio of the centre crop's depth at the same focal, 0.75
+    /// of the size, to the whole photo's over the same pixels: 1 is consistent, > 1 puts a
+    /// zoomed view further away); a picture per frame (photo | sensor depth
     /// | predicted depth [of --before and] of --model, one colour scale), real.json and real.md
     /// in --out.
     Real(RealArgs),
@@ -656,8 +659,10 @@ fn real(args: RealArgs) -> Result<()> {
         ..Default::default()
     };
     let pb = progress::bar(frames.len() as u64, "real frames");
-    // scores[model][frame]
+    // scores[model][frame], and the crop consistency of each.
     let mut scores: Vec<Vec<RealScore>> = vec![Vec::new(); models.len()];
+    let mut crop_ratios: Vec<Vec<Option<f64>>> = vec![Vec::new(); models.len()];
+    const CROP_CHECK: f32 = 0.75;
     for frame in &frames {
         // photo | sensor depth | each model's prediction, on the sensor's colour scale.
         let (w, h) = (320, 240);
@@ -671,6 +676,14 @@ fn real(args: RealArgs) -> Result<()> {
                 .infer(&frame.rgb, &frame.intrinsics, options)
                 .with_context(|| format!("running the model on {}", frame.name))?;
             let pred = &its.last().expect("iteration 0 exists").depth;
+            // Crop consistency (issue #11, camera-aware depth): the centre crop at the same
+            // focal should give the same pixels the same metric depth.
+            let crop = iternet_net::CentreCrop::of(&frame.rgb, &frame.intrinsics, CROP_CHECK);
+            let crop_its = model
+                .infer(&crop.rgb, &crop.intrinsics, options)
+                .with_context(|| format!("running the model on {}'s centre crop", frame.name))?;
+            let crop_depth = &crop_its.last().expect("iteration 0 exists").depth;
+            crop_ratios[mi].push(crop.depth_ratio(pred, crop_depth));
             scores[mi].push(score_real(frame, pred)?);
             row.push(colorize_depth(pred, Some(range)).resized(w, h));
         }
@@ -697,10 +710,13 @@ fn real(args: RealArgs) -> Result<()> {
         "rms (median-scaled)",
         "δ<1.25 (median-scaled)",
         "scale ratio",
+        "centre crop 0.75 / whole",
     ];
     let mut rows: Vec<Vec<String>> = Vec::new();
     for fi in 0..frames.len() {
-        for ((_, description), model_scores) in models.iter().zip(&scores) {
+        for (((_, description), model_scores), ratios) in
+            models.iter().zip(&scores).zip(&crop_ratios)
+        {
             let s = &model_scores[fi];
             rows.push(vec![
                 s.name.clone(),
@@ -712,6 +728,7 @@ fn real(args: RealArgs) -> Result<()> {
                 format!("{:.3}", s.median_scaled.rms),
                 format!("{:.3}", s.median_scaled.delta1),
                 format!("{:.2}", s.scale_ratio),
+                ratios[fi].map_or("–".into(), |r| format!("{r:.2}")),
             ]);
         }
     }
@@ -751,8 +768,14 @@ fn real(args: RealArgs) -> Result<()> {
         .iter()
         .zip(&scores)
         .zip(&summaries)
-        .map(|(((_, d), s), (_, summary))| {
-            serde_json::json!({ "model": d, "frames": s, "targets": summary })
+        .zip(&crop_ratios)
+        .map(|((((_, d), s), (_, summary)), crops)| {
+            serde_json::json!({
+                "model": d,
+                "frames": s,
+                "targets": summary,
+                "centre_crop_0_75_over_whole": crops,
+            })
         })
         .collect();
     write_json(&args.out.join("real.json"), &json)?;
