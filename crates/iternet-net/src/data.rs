@@ -96,6 +96,9 @@ pub fn load_split(
 /// option used it).
 pub const DEFAULT_MAX_ZOOM: f64 = 1.25;
 
+/// The largest zooms a run may ask for (a crop of at least half the image).
+pub const MAX_ZOOM_RANGE: std::ops::RangeInclusive<f64> = 1.0..=2.0;
+
 /// Random augmentation of one training sample, reproducible from `seed`:
 /// horizontal flip (p = ½), a crop of scale s ∈ [1, `max_zoom`] (1.25 unless a run asks for
 /// more: [`DEFAULT_MAX_ZOOM`]) resized back to the input size

@@ -101,26 +101,37 @@ impl CentreCrop {
         }
     }
 
+    /// Every crop pixel `(u, v)` with the photo pixel `(u + x0, v + y0)` it shows.
+    fn pixels(&self) -> impl Iterator<Item = ((usize, usize), (usize, usize))> + '_ {
+        let (cw, ch) = self.rgb.size();
+        (0..ch).flat_map(move |v| (0..cw).map(move |u| ((u, v), (u + self.x0, v + self.y0))))
+    }
+
     /// The median over the crop of `crop_depth / whole_depth` (pixels valid in both): 1 when
     /// the network gives the same pixels the same metric depth in the crop as in the photo.
     pub fn depth_ratio(&self, whole_depth: &DepthMap, crop_depth: &DepthMap) -> Option<f64> {
-        let mut ratios = Vec::new();
-        for v in 0..crop_depth.height {
-            for u in 0..crop_depth.width {
-                let (a, b) = (
-                    *whole_depth.get(u + self.x0, v + self.y0),
-                    *crop_depth.get(u, v),
-                );
-                if a > 0.0 && b > 0.0 {
-                    ratios.push(b as f64 / a as f64);
-                }
-            }
-        }
+        let mut ratios: Vec<f64> = self
+            .pixels()
+            .map(|((u, v), (x, y))| (*whole_depth.get(x, y), *crop_depth.get(u, v)))
+            .filter(|&(a, b)| a > 0.0 && b > 0.0)
+            .map(|(a, b)| b as f64 / a as f64)
+            .collect();
         if ratios.is_empty() {
             return None;
         }
         ratios.sort_by(f64::total_cmp);
         Some(ratios[ratios.len() / 2])
+    }
+
+    /// `whole_depth` with the geometric mean of it and `crop_depth` inside the crop (where
+    /// both are valid).
+    fn merge_into(&self, whole_depth: &mut DepthMap, crop_depth: &DepthMap) {
+        for ((u, v), (x, y)) in self.pixels() {
+            let (a, b) = (*whole_depth.get(x, y), *crop_depth.get(u, v));
+            if a > 0.0 && b > 0.0 {
+                *whole_depth.get_mut(x, y) = (a * b).sqrt();
+            }
+        }
     }
 }
 
@@ -445,9 +456,7 @@ impl IterNet {
         }
         Ok(out)
     }
-}
 
-impl IterNet {
     /// [`IterNet::infer`] with [`InferenceOptions::zoom_average`] `zoom`: the whole photo and
     /// its centre crop, each iteration's depth merged inside the crop.
     fn infer_zoom_averaged(
@@ -470,18 +479,9 @@ impl IterNet {
         };
         let mut whole = self.infer(rgb, intrinsics, single)?;
         let crop = CentreCrop::of(rgb, intrinsics, zoom);
-        let (x0, y0) = (crop.x0, crop.y0);
-        let (cw, ch) = crop.rgb.size();
         let zoomed = self.infer(&crop.rgb, &crop.intrinsics, single)?;
         for (it, z) in whole.iter_mut().zip(&zoomed) {
-            for v in 0..ch {
-                for u in 0..cw {
-                    let (a, b) = (*it.depth.get(u + x0, v + y0), *z.depth.get(u, v));
-                    if a > 0.0 && b > 0.0 {
-                        *it.depth.get_mut(u + x0, v + y0) = (a * b).sqrt();
-                    }
-                }
-            }
+            crop.merge_into(&mut it.depth, &z.depth);
         }
         Ok(whole)
     }

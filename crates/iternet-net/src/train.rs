@@ -726,11 +726,14 @@ pub fn train(
         )));
     }
     if let Some(o) = &options
-        && !(1.0..=2.0).contains(&o.max_zoom)
+        && !crate::data::MAX_ZOOM_RANGE.contains(&o.max_zoom)
     {
+        let r = crate::data::MAX_ZOOM_RANGE;
         return Err(NetError::Input(format!(
-            "max zoom {}: must be within 1–2 (crops of 1/zoom of the image)",
-            o.max_zoom
+            "max zoom {}: must be within {}–{} (crops of 1/zoom of the image)",
+            o.max_zoom,
+            r.start(),
+            r.end()
         )));
     }
     if data.datasets.is_empty() {

@@ -372,13 +372,17 @@ fn corridors_and_open_plans_are_opt_in_long_and_large() {
         let err = cfg.validate().unwrap_err().to_string();
         assert!(err.contains("unknown room type"), "{bad}: {err}");
     }
+    // The footprint's extent along x and y.
+    let extent = |layout: &iternet_synth::layout::Layout| {
+        let max = |axis: usize| layout.polygon.iter().map(|p| p[axis]).fold(0.0, f64::max);
+        (max(0), max(1))
+    };
     // Corridors: 1.5–2.6 m by 6–12 m, several doors, a light every 2.5 m or so.
     for k in 0..8 {
         let (seed, room) = scene_seed_among(3, k, &[RoomType::Corridor]);
         assert_eq!(room, RoomType::Corridor);
         let layout = generate(seed, room);
-        let xs = layout.polygon.iter().map(|p| p[0]).fold(0.0, f64::max);
-        let ys = layout.polygon.iter().map(|p| p[1]).fold(0.0, f64::max);
+        let (xs, ys) = extent(&layout);
         let (short, long) = (xs.min(ys), xs.max(ys));
         assert!(
             (1.5..=2.6).contains(&short) && (6.0..=12.0).contains(&long),
@@ -398,8 +402,7 @@ fn corridors_and_open_plans_are_opt_in_long_and_large() {
         assert!(layout.free.iter().any(|&f| f), "scene {k}: no free floor");
         let (seed, room) = scene_seed_among(3, k, &[RoomType::OpenPlan]);
         let layout = generate(seed, room);
-        let xs = layout.polygon.iter().map(|p| p[0]).fold(0.0, f64::max);
-        let ys = layout.polygon.iter().map(|p| p[1]).fold(0.0, f64::max);
+        let (xs, ys) = extent(&layout);
         assert!(xs >= 6.5 && ys >= 5.0, "open plan {xs} × {ys}");
         let sofas = layout
             .objects

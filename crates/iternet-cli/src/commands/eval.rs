@@ -538,13 +538,7 @@ fn ablation(a: AblationArgs) -> Result<()> {
         &model,
         &a.data,
         &a.split,
-        iternet_net::InferenceOptions {
-            iterations: a.iterations,
-            mirror_average: a.averaging.mirror(),
-            zoom_average: a.averaging.zoom(),
-            refinement,
-            ..Default::default()
-        },
+        super::netio::inference_options(a.iterations, a.averaging, a.refinement),
         &mut |i, n| {
             pb.set_length(n as u64);
             pb.set_position(i as u64);
@@ -651,13 +645,7 @@ fn real(args: RealArgs) -> Result<()> {
     models.push(super::netio::load_model(args.model.as_deref())?);
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
-    let options = iternet_net::InferenceOptions {
-        iterations: args.iterations,
-        mirror_average: args.averaging.mirror(),
-        zoom_average: args.averaging.zoom(),
-        refinement: args.refinement.refinement(),
-        ..Default::default()
-    };
+    let options = super::netio::inference_options(args.iterations, args.averaging, args.refinement);
     let pb = progress::bar(frames.len() as u64, "real frames");
     // scores[model][frame], and the crop consistency of each.
     let mut scores: Vec<Vec<RealScore>> = vec![Vec::new(); models.len()];

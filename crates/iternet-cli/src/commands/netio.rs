@@ -39,6 +39,22 @@ impl TestTimeArgs {
     }
 }
 
+/// The alternating inference's options of a command: K, its test-time averaging and how the
+/// semantic branch refines the depth.
+pub fn inference_options(
+    iterations: usize,
+    averaging: TestTimeArgs,
+    refinement: RefinementArgs,
+) -> iternet_net::InferenceOptions {
+    iternet_net::InferenceOptions {
+        iterations,
+        mirror_average: averaging.mirror(),
+        zoom_average: averaging.zoom(),
+        refinement: refinement.refinement(),
+        ..Default::default()
+    }
+}
+
 fn parse_zoom(s: &str) -> Result<f32, String> {
     let r = iternet_net::ZOOM_AVERAGE_RANGE;
     parse_within(s, *r.start(), *r.end())

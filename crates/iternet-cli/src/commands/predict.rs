@@ -4,7 +4,6 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use clap::Args;
-use iternet_net::InferenceOptions;
 
 use super::netio;
 use crate::progress;
@@ -79,13 +78,7 @@ pub fn run(args: PredictArgs) -> Result<()> {
             .infer(
                 &photo.rgb,
                 &k,
-                InferenceOptions {
-                    iterations: args.iterations,
-                    mirror_average: args.averaging.mirror(),
-                    zoom_average: args.averaging.zoom(),
-                    refinement: args.refinement.refinement(),
-                    ..Default::default()
-                },
+                netio::inference_options(args.iterations, args.averaging, args.refinement),
             )
             .with_context(|| format!("predicting {}", path.display()))?;
         let seconds = started.elapsed().as_secs_f64();
@@ -133,13 +126,7 @@ fn predict_dataset(
         let its = model.infer(
             &frame.rgb,
             &frame.camera.intrinsics,
-            InferenceOptions {
-                iterations: args.iterations,
-                mirror_average: args.averaging.mirror(),
-                zoom_average: args.averaging.zoom(),
-                refinement: args.refinement.refinement(),
-                ..Default::default()
-            },
+            netio::inference_options(args.iterations, args.averaging, args.refinement),
         )?;
         let last = its.last().expect("iterations");
         let dir = args.out.join(&f.scene);

@@ -120,9 +120,12 @@ pub fn run(args: TrainArgs) -> Result<()> {
     options.seed = args.seed;
     options.init = args.init.clone();
     options.camera_effects = !args.no_camera_effects;
+    let zooms = iternet_net::data::MAX_ZOOM_RANGE;
     anyhow::ensure!(
-        (1.0..=2.0).contains(&args.max_zoom),
-        "--max-zoom must be within 1–2, got {}",
+        zooms.contains(&args.max_zoom),
+        "--max-zoom must be within {}–{}, got {}",
+        zooms.start(),
+        zooms.end(),
         args.max_zoom
     );
     options.max_zoom = args.max_zoom;
