@@ -148,6 +148,19 @@ pub struct CrfWindowConfig {
     pub theta_gamma: f32,
 }
 
+impl CrfWindowConfig {
+    /// The CRF settings of `config`.
+    pub fn of(config: &NetConfig) -> Self {
+        CrfWindowConfig {
+            window: config.crf_window,
+            dilation: config.crf_dilation(),
+            theta_alpha: config.crf_theta_alpha,
+            theta_beta: config.crf_theta_beta,
+            theta_gamma: config.crf_theta_gamma,
+        }
+    }
+}
+
 impl DepthNet {
     pub fn new(config: &NetConfig, device: &Device) -> Self {
         let w = config.depth_widths;
@@ -176,13 +189,7 @@ impl DepthNet {
             semantic_conv: conv_same(SEMANTIC_EMBEDDING, config.semantic_width, 7, 1, device),
             semantic_head: conv1x1(config.semantic_width, 1, device),
             semantic_crf: CrfBlock::new(config.crf_iterations, device),
-            window: CrfWindowConfig {
-                window: config.crf_window,
-                dilation: config.crf_dilation(),
-                theta_alpha: config.crf_theta_alpha,
-                theta_beta: config.crf_theta_beta,
-                theta_gamma: config.crf_theta_gamma,
-            },
+            window: CrfWindowConfig::of(config),
             correction: SemanticCorrection::default(),
         }
     }

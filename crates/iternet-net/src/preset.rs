@@ -20,18 +20,31 @@ pub enum Preset {
     /// as on held-out ones); a `small` model initialises it by function-preserving widening
     /// ([`crate::widen`]).
     Medium,
+    /// `small` with DepthNet at twice the resolution (192×256, issue #11's "train and infer at
+    /// ≥ 192×256"; the CRFs' pixel scales θα, θγ doubled with it), SegNet as in `small`
+    /// (96×128). The same weights as `small`, so a `small` model starts a run of it
+    /// ([`crate::IterNet::adapted_to`]).
+    #[serde(rename = "small-hr")]
+    SmallHr,
     /// Full VGG-16 widths at the paper's resolutions, for a GPU.
     Paper,
 }
 
 impl Preset {
-    pub const ALL: [Preset; 4] = [Preset::Tiny, Preset::Small, Preset::Medium, Preset::Paper];
+    pub const ALL: [Preset; 5] = [
+        Preset::Tiny,
+        Preset::Small,
+        Preset::Medium,
+        Preset::SmallHr,
+        Preset::Paper,
+    ];
 
     pub fn name(self) -> &'static str {
         match self {
             Preset::Tiny => "tiny",
             Preset::Small => "small",
             Preset::Medium => "medium",
+            Preset::SmallHr => "small-hr",
             Preset::Paper => "paper",
         }
     }
@@ -42,7 +55,7 @@ impl Preset {
             .find(|p| p.name() == text)
             .ok_or_else(|| {
                 NetError::Config(format!(
-                    "unknown preset `{text}` (tiny, small, medium, paper)"
+                    "unknown preset `{text}` (tiny, small, medium, small-hr, paper)"
                 ))
             })
     }
@@ -91,6 +104,13 @@ impl Preset {
             Preset::Medium => NetConfig {
                 preset: self,
                 depth_widths: [32, 64, 96, 128, 128],
+                ..Preset::Small.config()
+            },
+            Preset::SmallHr => NetConfig {
+                preset: self,
+                depth_size: [192, 256],
+                crf_theta_alpha: 16.0,
+                crf_theta_gamma: 2.0,
                 ..Preset::Small.config()
             },
             Preset::Paper => NetConfig {

@@ -126,7 +126,7 @@ impl Stage {
     pub fn default_epochs(self, preset: Preset) -> usize {
         match preset {
             Preset::Tiny => 2,
-            Preset::Small | Preset::Medium => match self {
+            Preset::Small | Preset::Medium | Preset::SmallHr => match self {
                 Stage::DepthRgb => 14,
                 Stage::DepthSem => 3,
                 Stage::DepthFt => 4,

@@ -1,4 +1,4 @@
-//! Function-preserving widening of DepthNet (Net2WiderNet: Chen, Goodfellow & Shlens, "Net2Net:
+//! A model's start for a larger preset: function-preserving widening of DepthNet (Net2WiderNet: Chen, Goodfellow & Shlens, "Net2Net:
 //! Accelerating Learning via Knowledge Transfer", ICLR 2016, §2.2), so that a wider preset
 //! starts from a trained narrower model instead of from scratch.
 //!
@@ -12,6 +12,10 @@
 //! encoder channel it copies — the widened network computes exactly the narrower one's
 //! function (in inference and in training, where a copy's batch statistics equal its
 //! original's), and only training makes the copies differ.
+//!
+//! The same entry point ([`IterNet::adapted_to`]) moves DepthNet to another input size (e.g.
+//! `small` → `small-hr`, 96×128 → 192×256): the weights stay, and the CRFs' pixel scales (θα
+//! and the bilateral window's dilation, θγ) follow the resolution.
 
 use std::path::Path;
 
@@ -22,7 +26,7 @@ use burn::tensor::{Device, Tensor};
 
 use crate::NetError;
 use crate::blocks::{ConvBnRelu, ConvStage};
-use crate::depth::DepthNet;
+use crate::depth::{CrfWindowConfig, DepthNet};
 use crate::interpolate::detached_copy;
 use crate::model::IterNet;
 use crate::preset::NetConfig;
@@ -208,8 +212,9 @@ fn widen_depth(
 
 impl IterNet {
     /// The model a training run of `config` starts from: the file at `path` if it is of
-    /// `config`'s preset, else that model widened to `config` ([`IterNet::widened_to`]; e.g. a
-    /// `small` model for a `medium` run). Any other preset is an error naming the file.
+    /// `config`'s preset, else that model adapted to `config` ([`IterNet::adapted_to`]; e.g. a
+    /// `small` model for a `medium` or `small-hr` run). Any other preset is an error naming the
+    /// file.
     pub fn load_initial(
         path: &Path,
         config: &NetConfig,
@@ -220,43 +225,51 @@ impl IterNet {
         if model.config.preset == config.preset {
             return Ok(model);
         }
-        let widened = model
-            .widened_to(config, seed)
+        let adapted = model
+            .adapted_to(config, seed)
             .map_err(|_| NetError::Model {
                 path: path.to_path_buf(),
                 cause: format!(
-                    "model is `{}`, expected `{}` (or a preset it widens)",
+                    "model is `{}`, expected `{}` (or a preset it widens or resamples)",
                     model.config.preset.name(),
                     config.preset.name()
                 ),
             })?;
         tracing::info!(
-            "{}: `{}` model widened to `{}` ({} → {} parameters, same function)",
+            "{}: `{}` model adapted to `{}` ({} → {} parameters; DepthNet at {:?} → {:?})",
             path.display(),
             model.config.preset.name(),
             config.preset.name(),
             model.parameter_count(),
-            widened.parameter_count()
+            adapted.parameter_count(),
+            model.config.depth_size,
+            config.depth_size
         );
-        Ok(widened)
+        Ok(adapted)
     }
 
-    /// A model of `config` that computes what `self` computes, where `config` is `self`'s
-    /// configuration with a DepthNet at least as wide in every stage (e.g. `small` → `medium`);
-    /// `seed` draws the copies' weight shares (see the module doc). Any other difference is an
-    /// error.
-    pub fn widened_to(&self, config: &NetConfig, seed: u64) -> Result<IterNet, NetError> {
+    /// A model of `config` that starts from what `self` computes, where `config` is `self`'s
+    /// configuration with a DepthNet at least as wide in every stage (e.g. `small` → `medium`:
+    /// the same function, see the module doc; `seed` draws the copies' weight shares) and/or
+    /// DepthNet at another input size with the CRFs' pixel scales θα, θγ to match (e.g. `small`
+    /// → `small-hr`: the same weights at twice the resolution, so every filter sees half the
+    /// image it saw — a start for fine-tuning, not the same function). Any other difference is
+    /// an error.
+    pub fn adapted_to(&self, config: &NetConfig, seed: u64) -> Result<IterNet, NetError> {
         let old = self.config.depth_widths;
         let new = config.depth_widths;
         let same_otherwise = NetConfig {
             preset: config.preset,
             depth_widths: new,
+            depth_size: config.depth_size,
+            crf_theta_alpha: config.crf_theta_alpha,
+            crf_theta_gamma: config.crf_theta_gamma,
             ..self.config.clone()
         } == *config;
         if !same_otherwise || old.iter().zip(&new).any(|(o, n)| n < o) {
             return Err(NetError::Config(format!(
-                "a `{}` model cannot be widened to `{}`: only DepthNet's widths may differ, and \
-                 only grow",
+                "a `{}` model cannot be adapted to `{}`: only DepthNet's widths (growing), its \
+                 input size and the CRFs' pixel scales may differ",
                 self.config.preset.name(),
                 config.preset.name()
             )));
@@ -268,8 +281,10 @@ impl IterNet {
             crate::model::drawn(|| SegNet::new(config, &device)),
             &self.seg,
         );
+        let mut depth = widen_depth(&self.depth, old, new, seed, &device);
+        depth.window = CrfWindowConfig::of(config);
         Ok(IterNet {
-            depth: widen_depth(&self.depth, old, new, seed, &device),
+            depth,
             seg,
             config: config.clone(),
             canonical: self.canonical,
@@ -334,7 +349,7 @@ mod tests {
         }
         let mut wide_cfg = narrow_cfg.clone();
         wide_cfg.depth_widths = narrow_cfg.depth_widths.map(|w| 2 * w + 1);
-        let wide = model.widened_to(&wide_cfg, 3).unwrap();
+        let wide = model.adapted_to(&wide_cfg, 3).unwrap();
         assert!(wide.parameter_count() > model.parameter_count());
         let [h, w] = narrow_cfg.depth_size;
         let (rgb, colour) = crate::with_generator(|| {
@@ -359,11 +374,33 @@ mod tests {
         let model = IterNet::new_seeded(&Preset::Tiny.config(), &device, 1);
         let mut narrower = Preset::Tiny.config();
         narrower.depth_widths[2] -= 1;
-        assert!(model.widened_to(&narrower, 0).is_err());
+        assert!(model.adapted_to(&narrower, 0).is_err());
         let mut other = Preset::Tiny.config();
         other.seg_widths[0] += 4;
-        assert!(model.widened_to(&other, 0).is_err());
-        assert!(model.widened_to(&Preset::Tiny.config(), 0).is_ok());
+        assert!(model.adapted_to(&other, 0).is_err());
+        assert!(model.adapted_to(&Preset::Tiny.config(), 0).is_ok());
+    }
+
+    /// `small` → `small-hr`: the same weights, the CRF scales doubled with the resolution;
+    /// SegNet's size (or anything else) differing is refused.
+    #[test]
+    fn a_small_model_resamples_to_small_hr() {
+        let device = crate::cpu_device();
+        let model = IterNet::new_seeded(&Preset::Small.config(), &device, 2);
+        let hr = model.adapted_to(&Preset::SmallHr.config(), 0).unwrap();
+        assert_eq!(hr.config, Preset::SmallHr.config());
+        assert_eq!(hr.parameter_count(), model.parameter_count());
+        assert_eq!(hr.depth.window.dilation, 2 * model.depth.window.dilation);
+        assert_eq!(
+            hr.depth.window.theta_gamma,
+            2.0 * model.depth.window.theta_gamma
+        );
+        let a = to_floats(model.depth.side_heads[2].weight.val());
+        let b = to_floats(hr.depth.side_heads[2].weight.val());
+        assert_eq!(a, b);
+        let mut other = Preset::SmallHr.config();
+        other.seg_size = [192, 256];
+        assert!(model.adapted_to(&other, 0).is_err());
     }
 
     /// The bundled `small` model widened to `medium` gives the same depth and labels through

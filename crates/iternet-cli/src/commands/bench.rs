@@ -31,7 +31,7 @@ pub enum BenchCommand {
 
 #[derive(Args, Debug)]
 pub struct NetBenchArgs {
-    /// Presets to measure (comma-separated: tiny, small, medium, paper).
+    /// Presets to measure (comma-separated: tiny, small, medium, small-hr, paper).
     #[arg(long, default_value = "tiny,small")]
     presets: String,
     /// Batch size of the timed training steps (at least 2 for batch normalisation).

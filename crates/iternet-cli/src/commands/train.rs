@@ -34,7 +34,8 @@ pub struct TrainArgs {
     /// Run directory (checkpoints, metrics.json, model.bpk).
     #[arg(long)]
     out: PathBuf,
-    /// Architecture size: tiny, small, medium (small with a DepthNet twice as wide) or paper.
+    /// Architecture size: tiny, small, medium (small with a DepthNet twice as wide), small-hr
+    /// (small with DepthNet at 192×256; `--init` a small model) or paper.
     #[arg(long, default_value = "small")]
     preset: String,
     /// Stage(s) to run: one name, a comma-separated list, or `all`.
