@@ -1,6 +1,7 @@
-//! A model's start for a larger preset: function-preserving widening of DepthNet (Net2WiderNet: Chen, Goodfellow & Shlens, "Net2Net:
-//! Accelerating Learning via Knowledge Transfer", ICLR 2016, §2.2), so that a wider preset
-//! starts from a trained narrower model instead of from scratch.
+//! A model's start for a larger preset: function-preserving widening of DepthNet
+//! (Net2WiderNet: Chen, Goodfellow & Shlens, "Net2Net: Accelerating Learning via Knowledge
+//! Transfer", ICLR 2016, §2.2), so that a wider preset starts from a trained narrower model
+//! instead of from scratch.
 //!
 //! Every conv + BN + ReLU layer of the encoder and decoder gets more output channels; new
 //! channel `c'` copies old channel `g(c') = c' mod C` (its filter, bias and BN parameters and
