@@ -54,9 +54,8 @@ impl Preset {
             .into_iter()
             .find(|p| p.name() == text)
             .ok_or_else(|| {
-                NetError::Config(format!(
-                    "unknown preset `{text}` (tiny, small, medium, small-hr, paper)"
-                ))
+                let known: Vec<&str> = Preset::ALL.iter().map(|p| p.name()).collect();
+                NetError::Config(format!("unknown preset `{text}` ({})", known.join(", ")))
             })
     }
 
