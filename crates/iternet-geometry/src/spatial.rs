@@ -79,6 +79,23 @@ impl PointIndex {
             .map(|r| (r.item as usize, r.distance))
             .collect()
     }
+
+    /// The `k` nearest points within `radius`, nearest first: `(index, squared distance)`
+    /// (fewer than `k` when fewer lie within `radius`). Cheaper than [`Self::nearest_k`] when
+    /// the radius is small: the search prunes everything beyond it.
+    pub fn nearest_k_within(&self, p: &Point3<f32>, k: usize, radius: f32) -> Vec<(usize, f32)> {
+        let (Some(tree), Some(k)) = (self.tree.as_ref(), std::num::NonZeroUsize::new(k)) else {
+            return Vec::new();
+        };
+        let q = [p.x, p.y, p.z];
+        tree.query(&q)
+            .nearest_n::<SquaredEuclidean<f32>>(k)
+            .within(radius * radius)
+            .execute()
+            .into_iter()
+            .map(|r| (r.item as usize, r.distance))
+            .collect()
+    }
 }
 
 /// One 3D index per label (DESIGN §4), for exact gated 7D correspondence search.
@@ -177,13 +194,12 @@ impl LabelIndex {
                 });
             }
         };
-        let r2 = radius * radius;
-        let near = index.nearest_k(p, K);
+        let near = index.nearest_k_within(p, K, radius);
         let mut best = None;
-        for &(i, d2) in near.iter().filter(|(_, d2)| *d2 <= r2) {
+        for &(i, d2) in &near {
             score(&mut best, i, d2);
         }
-        let exhausted = near.len() < K || near.last().is_some_and(|&(_, d2)| d2 > r2);
+        let exhausted = near.len() < K;
         let settled =
             best.is_some_and(|b: Match| near.last().is_some_and(|&(_, d2)| d2 > b.dist2_6d));
         if exhausted || settled {
@@ -231,6 +247,16 @@ mod tests {
             let k = index.nearest_k(&q, 5);
             assert_eq!(k.len(), 5);
             assert!((k[0].1 - brute.1).abs() < 1e-6);
+            // The radius-bounded k nearest: the k nearest, cut at the radius.
+            for radius in [0.03, 0.06, 0.2] {
+                let bounded = index.nearest_k_within(&q, 8, radius);
+                let expect: Vec<(usize, f32)> = index
+                    .nearest_k(&q, 8)
+                    .into_iter()
+                    .filter(|(_, d2)| *d2 <= radius * radius)
+                    .collect();
+                assert_eq!(bounded, expect, "radius {radius}");
+            }
         }
         assert!(PointIndex::new(&[]).nearest(&Point3::origin()).is_none());
     }

@@ -8,6 +8,7 @@ use iternet_geometry::rigid::fit_rigid;
 use iternet_geometry::spatial::{LabelIndex, PointIndex};
 use nalgebra::{Isometry3, Matrix6, Point3, Translation3, UnitQuaternion, Vector3, Vector6};
 use rayon::prelude::*;
+use std::collections::VecDeque;
 
 /// Registration method.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -209,6 +210,32 @@ fn correspond(
     }
 }
 
+/// Stops an ICP stage caught in a limit cycle: the exact-metric stages can visit the same few
+/// correspondence sets in turn (on the Redwood photos, point-to-plane steps of 0.03° / 0.7 mm
+/// that repeat every 4 iterations), so the step never falls below the convergence threshold
+/// and the stage ran to its iteration cap. A set seen again within the last
+/// [`Self::MEMORY`] iterations means the cycle has closed: the pose only goes round it.
+#[derive(Debug, Default)]
+struct CycleDetector {
+    recent: VecDeque<Vec<(usize, usize)>>,
+}
+
+impl CycleDetector {
+    const MEMORY: usize = 4;
+
+    /// Whether `pairs` repeats one of the last [`Self::MEMORY`] sets; remembers it.
+    fn closes(&mut self, pairs: &[(usize, usize)]) -> bool {
+        if self.recent.iter().any(|p| p == pairs) {
+            return true;
+        }
+        if self.recent.len() == Self::MEMORY {
+            self.recent.pop_front();
+        }
+        self.recent.push_back(pairs.to_vec());
+        false
+    }
+}
+
 /// Registers `source` to `target` starting from `init` (`T_target_from_source`).
 pub fn register(
     source: &PointCloud,
@@ -284,6 +311,7 @@ pub fn register_prepared(
         };
         let stage_start = std::time::Instant::now();
         let stage_iter0 = iterations;
+        let mut cycle = CycleDetector::default();
         for _ in 0..max_iter {
             iterations += 1;
             let m = pose.to_homogeneous().cast::<f32>();
@@ -322,7 +350,8 @@ pub fn register_prepared(
                         .map_err(|e| RegisterError::Degenerate(e.to_string()))?
                 }
             };
-            if step.rotation.angle() < eps && step.translation.vector.norm() < eps {
+            let small = step.rotation.angle() < eps && step.translation.vector.norm() < eps;
+            if small || cycle.closes(&pairs) {
                 pose = step * pose;
                 converged = true;
                 break;
@@ -413,6 +442,28 @@ fn point_to_plane_step(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_correspondence_set_seen_again_closes_the_cycle() {
+        let set = |k: usize| vec![(k, k + 1), (k + 2, k + 3)];
+        let mut cycle = CycleDetector::default();
+        // A period-4 cycle closes on its fifth set.
+        for k in 0..4 {
+            assert!(!cycle.closes(&set(k)), "set {k} is new");
+        }
+        assert!(cycle.closes(&set(0)));
+        // Sets that keep changing never close; one older than the memory is forgotten.
+        let mut cycle = CycleDetector::default();
+        for k in 0..6 {
+            assert!(!cycle.closes(&set(k)));
+        }
+        assert!(!cycle.closes(&set(1)), "set 1 was 5 sets ago");
+        // Sets compare as sequences (ICP lists its pairs in source order, so a repeated set
+        // repeats in the same order).
+        let mut cycle = CycleDetector::default();
+        assert!(!cycle.closes(&[(1, 2), (3, 4)]));
+        assert!(!cycle.closes(&[(3, 4), (1, 2)]));
+    }
 
     #[test]
     fn a_target_prepared_for_another_method_is_an_error_not_a_panic() {

@@ -653,6 +653,12 @@ pub fn place_and_fuse(
             .enumerate()
             .map(|(j, &v)| {
                 let (depth, stats) = refine_depth(&stereo_views, j, sc);
+                if stats.accepted_fraction == 0.0 {
+                    // Nothing accepted leaves the depth as it was: so is its cloud.
+                    stereo_stats[v] = Some(stats);
+                    let cloud = clouds[v].clone().expect("placed views have a cloud");
+                    return (v, cloud, depth);
+                }
                 let refined =
                     cloud_from_depth(&views[v], &depth, &stereo_views[j].intrinsics, &cfg.cloud);
                 match refined {

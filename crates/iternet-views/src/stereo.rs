@@ -7,10 +7,12 @@
 //! view's grayscale photo into the reference through the plane's homography
 //! `H = K_s (R + t nᵀ / d) K_r⁻¹` (`(R, t)` = `T_source_from_reference`, `n = (0, 0, 1)`), and
 //! scores the warped image against the reference by zero-mean normalised cross-correlation
-//! (ZNCC) over a square window, computed for every pixel at once from box sums. Per pixel, the
-//! score of a plane is the mean of the best two sources (the others may be occluded there),
-//! and only planes within ±[`StereoConfig::prior_range`] of the view's corrected predicted
-//! depth are searched, so the monocular depth is the prior that rules out far-off matches.
+//! (ZNCC) over a square window from separable window sums. Per pixel, the score of a plane is
+//! the mean of the best two sources (the others may be occluded there), and only planes within
+//! ±[`StereoConfig::prior_range`] of the view's corrected predicted depth are searched, so the
+//! monocular depth is the prior that rules out far-off matches. A plane is scored only at the
+//! pixels that search it (about a sixth of the image each with the defaults), and warped only
+//! where their windows reach.
 //!
 //! A pixel's stereo depth (parabola-refined in inverse depth) is accepted only where the
 //! reference window has texture, the best score is high, the peak is unique (no other plane
@@ -89,6 +91,43 @@ pub struct StereoStats {
     pub median_change: f64,
     /// Other views the sweep used.
     pub sources: usize,
+}
+
+/// Half-open column range `[start, end)` of one image row; empty when `start >= end`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Span {
+    start: usize,
+    end: usize,
+}
+
+impl Span {
+    const EMPTY: Span = Span {
+        start: usize::MAX,
+        end: 0,
+    };
+
+    fn is_empty(self) -> bool {
+        self.start >= self.end
+    }
+
+    /// The smallest span holding both.
+    fn hull(self, other: Span) -> Span {
+        Span {
+            start: self.start.min(other.start),
+            end: self.end.max(other.end),
+        }
+    }
+
+    /// Grown by `r` on both sides, clamped to a row of `w` pixels.
+    fn dilated(self, r: usize, w: usize) -> Span {
+        if self.is_empty() {
+            return self;
+        }
+        Span {
+            start: self.start.saturating_sub(r),
+            end: (self.end + r).min(w),
+        }
+    }
 }
 
 /// Box sums of a `w × h` image over `(2r+1)²` windows (clamped at the borders: the window
@@ -208,48 +247,84 @@ impl<'a> Reference<'a> {
         source.intrinsics.matrix() * (rot + t * n.transpose() / d) * kinv(&self.view.intrinsics)
     }
 
-    fn zncc(&self, source: &StereoView, d: f64) -> Vec<f32> {
+    /// ZNCC of the reference against `source` warped through the plane `z = d`, at the
+    /// pixels of each row's `scored` span (NaN elsewhere, where the window leaves the source
+    /// or where either window has no texture). Only the rows and columns those windows cover
+    /// are warped: a pixel searches a few of the planes (its prior's range), so most of each
+    /// plane's image is never looked at.
+    fn zncc(&self, source: &StereoView, d: f64, scored: &[Span]) -> Vec<f32> {
         let (w, h) = self.view.depth.size();
         let (sw, sh) = source.depth.size();
+        let r = self.r;
         let hm = self.homography(source, d);
-        let mut warped = vec![0f32; w * h];
-        let mut valid = vec![0f32; w * h];
-        for y in 0..h {
-            for x in 0..w {
-                let p = hm * Vector3::new(x as f64, y as f64, 1.0);
-                if p.z <= 1e-9 {
+        let step = hm.column(0).into_owned();
+        // Row sums of the window statistics (valid, warped, warped², warped × reference) on
+        // every row some scored window reaches, over the columns it needs. Each sum adds its
+        // window's pixels in order (no running total), so a pixel's score does not depend on
+        // which other pixels are scored.
+        let mut row_sums = vec![[0f32; 4]; w * h];
+        let mut stats = vec![[0f32; 4]; w];
+        for yy in 0..h {
+            let need = (yy.saturating_sub(r)..(yy + r + 1).min(h))
+                .fold(Span::EMPTY, |acc, y| acc.hull(scored[y]));
+            if need.is_empty() {
+                continue;
+            }
+            let warp = need.dilated(r, w);
+            let base = hm * Vector3::new(0.0, yy as f64, 1.0);
+            let reference = &self.centred[yy * w..(yy + 1) * w];
+            for x in warp.start..warp.end {
+                let p = base + step * x as f64;
+                let g = (p.z > 1e-9)
+                    .then(|| bilinear(&source.gray, sw, sh, p.x / p.z, p.y / p.z))
+                    .flatten();
+                stats[x] = match g {
+                    Some(g) => {
+                        let g = g - 128.0;
+                        [1.0, g, g * g, g * reference[x]]
+                    }
+                    None => [0.0; 4],
+                };
+            }
+            for x in need.start..need.end {
+                let mut acc = [0f32; 4];
+                for s in &stats[x.saturating_sub(r)..(x + r + 1).min(w)] {
+                    accumulate(&mut acc, *s);
+                }
+                row_sums[yy * w + x] = acc;
+            }
+        }
+        let mut out = vec![f32::NAN; w * h];
+        for (y, span) in scored.iter().enumerate() {
+            let rows = y.saturating_sub(r)..(y + r + 1).min(h);
+            for x in span.start..span.end.min(w) {
+                let i = y * w + x;
+                let mut sum = [0f32; 4];
+                for yy in rows.clone() {
+                    accumulate(&mut sum, row_sums[yy * w + x]);
+                }
+                let [sv, sw_, sw2, sx] = sum;
+                let n = self.count[i];
+                if sv < n - 0.5 {
                     continue;
                 }
-                if let Some(g) = bilinear(&source.gray, sw, sh, p.x / p.z, p.y / p.z) {
-                    warped[y * w + x] = g - 128.0;
-                    valid[y * w + x] = 1.0;
+                let m = sw_ / n;
+                let var = (sw2 / n - m * m).max(0.0);
+                let cov = sx / n - m * self.mean[i];
+                let denom = var.sqrt() * self.std[i];
+                if denom >= 1e-3 {
+                    out[i] = cov / denom;
                 }
             }
         }
-        let r = self.r;
-        let n = &self.count;
-        let sv = box_sum(&valid, w, h, r);
-        let sw_ = box_sum(&warped, w, h, r);
-        let sq: Vec<f32> = warped.iter().map(|g| g * g).collect();
-        let sw2 = box_sum(&sq, w, h, r);
-        let cross: Vec<f32> = warped
-            .iter()
-            .zip(&self.centred)
-            .map(|(a, b)| a * b)
-            .collect();
-        let sx = box_sum(&cross, w, h, r);
-        (0..w * h)
-            .map(|i| {
-                if sv[i] < n[i] - 0.5 {
-                    return f32::NAN;
-                }
-                let m = sw_[i] / n[i];
-                let var = (sw2[i] / n[i] - m * m).max(0.0);
-                let cov = sx[i] / n[i] - m * self.mean[i];
-                let denom = var.sqrt() * self.std[i];
-                if denom < 1e-3 { f32::NAN } else { cov / denom }
-            })
-            .collect()
+        out
+    }
+}
+
+/// `acc += v`, channel by channel.
+fn accumulate(acc: &mut [f32; 4], v: [f32; 4]) {
+    for (a, v) in acc.iter_mut().zip(v) {
+        *a += v;
     }
 }
 
@@ -304,15 +379,91 @@ pub fn refine_depth(
     let (inv_near, inv_far) = (1.0 / lo.max(0.1), 1.0 / hi);
     let planes = cfg.planes.max(8);
     let depth_of = |k: f64| 1.0 / (inv_near + (inv_far - inv_near) * k / (planes - 1) as f64);
+    let started = std::time::Instant::now();
     let reference_img = Reference::new(rv, cfg.window_radius);
 
-    // scores[k][i]: mean ZNCC of the best two sources at plane k, pixel i.
+    let source_from_reference: Vec<Pose> =
+        sources.iter().map(|s| s.pose.inverse() * rv.pose).collect();
+    let reference_kinv = kinv(&rv.intrinsics);
+    let shift_at = |x: usize, y: usize, k: usize| -> f64 {
+        // Largest window shift between planes k and k+1 over the sources.
+        let (d0, d1) = (depth_of(k as f64), depth_of((k + 1) as f64));
+        let pr = reference_kinv * Vector3::new(x as f64, y as f64, 1.0);
+        sources
+            .iter()
+            .zip(&source_from_reference)
+            .map(|(s, s_from_r)| {
+                let project = |d: f64| {
+                    let q = s_from_r * nalgebra::Point3::from(pr * d);
+                    let k = &s.intrinsics;
+                    (k.fx * q.x / q.z + k.cx, k.fy * q.y / q.z + k.cy)
+                };
+                let (a, b) = (project(d0), project(d1));
+                (a.0 - b.0).hypot(a.1 - b.1)
+            })
+            .fold(0.0, f64::max)
+    };
+    // The planes each pixel searches, prior·(1 ± range) (inverse depth decreases with k);
+    // `None` where no depth found there could be accepted: no prior, no texture, fewer than
+    // three planes in range (the peak must lie inside it), or a baseline that does not
+    // resolve the range at any peak it could have (the test of the peak loop below, at its
+    // most lenient) — so a view whose baseline is too short for stereo costs no sweep.
+    let kf = |d: f64| (1.0 / d - inv_near) / (inv_far - inv_near) * (planes - 1) as f64;
+    let search: Vec<Option<(usize, usize)>> = (0..w * h)
+        .into_par_iter()
+        .map(|i| {
+            let prior = rv.depth.data[i] as f64;
+            if !(prior > 0.0 && prior.is_finite()) || reference_img.std[i] < cfg.min_texture {
+                return None;
+            }
+            let k_lo = kf(prior / (1.0 + cfg.prior_range)).floor().max(0.0) as usize;
+            let k_hi = (kf(prior * (1.0 + cfg.prior_range)).ceil() as usize).min(planes - 1);
+            if k_hi < k_lo + 2 {
+                return None;
+            }
+            let range_planes =
+                (kf(prior * (1.0 + cfg.prior_range)) - kf(prior / (1.0 + cfg.prior_range))).abs();
+            let (x, y) = (i % w, i / w);
+            let widest = (k_lo + 1..k_hi)
+                .map(|k| shift_at(x, y, k))
+                .fold(0.0, f64::max);
+            (widest * range_planes >= cfg.min_range_shift_px).then_some((k_lo, k_hi))
+        })
+        .collect();
+    if search.iter().all(Option::is_none) {
+        // Nothing can be accepted: the result of the full sweep, without it.
+        tracing::debug!("stereo of a {w}×{h} view: no pixel where the baseline resolves depth");
+        let stats = StereoStats {
+            accepted_fraction: 0.0,
+            median_change: 0.0,
+            sources: sources.len(),
+        };
+        return (rv.depth.clone(), stats);
+    }
+    // Per plane and row, the columns of the pixels that search the plane.
+    let mut scored = vec![vec![Span::EMPTY; h]; planes];
+    for (i, range) in search.iter().enumerate() {
+        if let Some((k_lo, k_hi)) = *range {
+            let (x, y) = (i % w, i / w);
+            for spans in &mut scored[k_lo..=k_hi] {
+                spans[y] = spans[y].hull(Span {
+                    start: x,
+                    end: x + 1,
+                });
+            }
+        }
+    }
+
+    // scores[k][i]: mean ZNCC of the best two sources at plane k, pixel i (NaN where pixel i
+    // does not search plane k).
     let scores: Vec<Vec<f32>> = (0..planes)
         .into_par_iter()
         .map(|k| {
             let d = depth_of(k as f64);
-            let per_source: Vec<Vec<f32>> =
-                sources.iter().map(|s| reference_img.zncc(s, d)).collect();
+            let per_source: Vec<Vec<f32>> = sources
+                .iter()
+                .map(|s| reference_img.zncc(s, d, &scored[k]))
+                .collect();
             (0..w * h)
                 .map(|i| {
                     let mut best = [f32::NEG_INFINITY; 2];
@@ -338,41 +489,17 @@ pub fn refine_depth(
         })
         .collect();
 
+    let seconds_sweep = started.elapsed().as_secs_f64();
     // Per pixel: the peak within the prior's range.
-    let source_from_reference: Vec<Pose> =
-        sources.iter().map(|s| s.pose.inverse() * rv.pose).collect();
-    let reference_kinv = kinv(&rv.intrinsics);
-    let shift_at = |x: usize, y: usize, k: usize| -> f64 {
-        // Largest window shift between planes k and k+1 over the sources.
-        let (d0, d1) = (depth_of(k as f64), depth_of((k + 1) as f64));
-        let pr = reference_kinv * Vector3::new(x as f64, y as f64, 1.0);
-        sources
-            .iter()
-            .zip(&source_from_reference)
-            .map(|(s, s_from_r)| {
-                let project = |d: f64| {
-                    let q = s_from_r * nalgebra::Point3::from(pr * d);
-                    let k = &s.intrinsics;
-                    (k.fx * q.x / q.z + k.cx, k.fy * q.y / q.z + k.cy)
-                };
-                let (a, b) = (project(d0), project(d1));
-                (a.0 - b.0).hypot(a.1 - b.1)
-            })
-            .fold(0.0, f64::max)
-    };
     let mut stereo = vec![f32::NAN; w * h];
     let mut weight = vec![0f32; w * h];
     for y in 0..h {
         for x in 0..w {
             let i = y * w + x;
-            let prior = rv.depth.data[i] as f64;
-            if !(prior > 0.0 && prior.is_finite()) || reference_img.std[i] < cfg.min_texture {
+            let Some((k_lo, k_hi)) = search[i] else {
                 continue;
-            }
-            // Plane indices covering prior·(1 ± range): inverse depth decreases with k.
-            let kf = |d: f64| (1.0 / d - inv_near) / (inv_far - inv_near) * (planes - 1) as f64;
-            let k_lo = kf(prior / (1.0 + cfg.prior_range)).floor().max(0.0) as usize;
-            let k_hi = (kf(prior * (1.0 + cfg.prior_range)).ceil() as usize).min(planes - 1);
+            };
+            let prior = rv.depth.data[i] as f64;
             let mut best = (f32::NEG_INFINITY, usize::MAX);
             for (k, s) in scores.iter().enumerate().take(k_hi + 1).skip(k_lo) {
                 let v = s[i];
@@ -424,6 +551,7 @@ pub fn refine_depth(
         }
     }
 
+    let seconds_peaks = started.elapsed().as_secs_f64() - seconds_sweep;
     // Spread the stereo / prior ratio (normalised convolution, separable Gaussian).
     let sigma = cfg.spread_sigma_px.max(0.5);
     let radius = (3.0 * sigma).ceil() as isize;
@@ -460,6 +588,12 @@ pub fn refine_depth(
         }
     }
     changes.sort_by(f32::total_cmp);
+    tracing::debug!(
+        "stereo of a {w}×{h} view against {} sources: {} pixels accepted; sweep {seconds_sweep:.3} s, peaks {seconds_peaks:.3} s, spread {:.3} s",
+        sources.len(),
+        changes.len(),
+        started.elapsed().as_secs_f64() - seconds_sweep - seconds_peaks
+    );
     let stats = StereoStats {
         accepted_fraction: changes.len() as f64 / valid.max(1) as f64,
         median_change: changes.get(changes.len() / 2).copied().unwrap_or(0.0) as f64,
@@ -585,6 +719,85 @@ mod tests {
                 "pixel {i}: {}",
                 refined.data[i]
             );
+        }
+    }
+
+    /// ZNCC of one window computed directly in f64 (the definition).
+    fn zncc_by_definition(
+        reference: &Reference,
+        source: &StereoView,
+        d: f64,
+        x: usize,
+        y: usize,
+    ) -> f64 {
+        let hm = reference.homography(source, d);
+        let r = reference.r as isize;
+        let (mut a, mut b) = (Vec::new(), Vec::new());
+        for yy in (y as isize - r).max(0)..(y as isize + r + 1).min(H as isize) {
+            for xx in (x as isize - r).max(0)..(x as isize + r + 1).min(W as isize) {
+                let p = hm * Vector3::new(xx as f64, yy as f64, 1.0);
+                let Some(g) = bilinear(&source.gray, W, H, p.x / p.z, p.y / p.z) else {
+                    return f64::NAN;
+                };
+                a.push(reference.view.gray[yy as usize * W + xx as usize] as f64);
+                b.push(g as f64);
+            }
+        }
+        let n = a.len() as f64;
+        let (ma, mb) = (a.iter().sum::<f64>() / n, b.iter().sum::<f64>() / n);
+        let cov: f64 = a
+            .iter()
+            .zip(&b)
+            .map(|(a, b)| (a - ma) * (b - mb))
+            .sum::<f64>()
+            / n;
+        let va: f64 = a.iter().map(|a| (a - ma).powi(2)).sum::<f64>() / n;
+        let vb: f64 = b.iter().map(|b| (b - mb).powi(2)).sum::<f64>() / n;
+        cov / (va * vb).sqrt()
+    }
+
+    #[test]
+    fn a_pixels_score_is_the_definitions_whichever_pixels_are_scored() {
+        let (a, _) = view(pose(0.0, 0.0));
+        let (b, _) = view(pose(0.45, -2.0));
+        let reference = Reference::new(&a, 3);
+        let every = vec![Span { start: 0, end: W }; H];
+        // A block in the middle, a lone pixel at a corner, rows left out.
+        let mut some = vec![Span::EMPTY; H];
+        for spans in &mut some[20..60] {
+            *spans = Span { start: 30, end: 90 };
+        }
+        some[0] = Span { start: 0, end: 1 };
+        for d in [1.8, 2.0, 2.5, 3.0] {
+            let all = reference.zncc(&b, d, &every);
+            let part = reference.zncc(&b, d, &some);
+            let mut compared = 0;
+            for y in 0..H {
+                for x in 0..W {
+                    let i = y * W + x;
+                    let scored = x >= some[y].start && x < some[y].end;
+                    if !scored {
+                        assert!(part[i].is_nan(), "({x}, {y}) was not asked for");
+                        continue;
+                    }
+                    assert_eq!(part[i].to_bits(), all[i].to_bits(), "({x}, {y}) at d {d}");
+                    let truth = zncc_by_definition(&reference, &b, d, x, y);
+                    assert_eq!(
+                        truth.is_nan(),
+                        all[i].is_nan(),
+                        "({x}, {y}) at d {d}: {truth}"
+                    );
+                    if !truth.is_nan() {
+                        assert!(
+                            (truth - all[i] as f64).abs() < 1e-4,
+                            "({x}, {y}): {truth} vs {}",
+                            all[i]
+                        );
+                        compared += 1;
+                    }
+                }
+            }
+            assert!(compared > 1500, "{compared}");
         }
     }
 
