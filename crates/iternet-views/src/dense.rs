@@ -85,23 +85,30 @@ impl Gray {
     /// The patch of radius `r` at integer `(x, y)`, mean-subtracted and unit-norm; `None` at
     /// the border or without texture.
     fn patch(&self, x: isize, y: isize, r: usize) -> Option<Vec<f32>> {
+        let mut p = Vec::new();
+        self.patch_into(x, y, r, &mut p).then_some(p)
+    }
+
+    /// [`Self::patch`] into `p` (reused: the search scores 169 patches per corner); false at
+    /// the border or without texture.
+    fn patch_into(&self, x: isize, y: isize, r: usize, p: &mut Vec<f32>) -> bool {
         let r = r as isize;
         if x < r || y < r || x + r >= self.w as isize || y + r >= self.h as isize {
-            return None;
+            return false;
         }
-        let mut p = Vec::with_capacity(((2 * r + 1) * (2 * r + 1)) as usize);
+        p.clear();
         for dy in -r..=r {
-            for dx in -r..=r {
-                p.push(self.at((x + dx) as usize, (y + dy) as usize));
-            }
+            let row = (y + dy) as usize * self.w;
+            p.extend_from_slice(&self.data[row + (x - r) as usize..=row + (x + r) as usize]);
         }
         let mean = p.iter().sum::<f32>() / p.len() as f32;
         p.iter_mut().for_each(|v| *v -= mean);
         let norm = p.iter().map(|v| v * v).sum::<f32>().sqrt();
-        (norm > 1e-3).then(|| {
-            p.iter_mut().for_each(|v| *v /= norm);
-            p
-        })
+        if norm <= 1e-3 {
+            return false;
+        }
+        p.iter_mut().for_each(|v| *v /= norm);
+        true
     }
 
     /// Smaller eigenvalue of the structure tensor (mean over the patch) at `(x, y)`.
@@ -145,9 +152,10 @@ fn search(
     let rr = radius as isize;
     let side = 2 * rr + 1;
     let mut scores = vec![f32::NAN; (side * side) as usize];
+    let mut q = Vec::with_capacity(patch.len());
     for dy in -rr..=rr {
         for dx in -rr..=rr {
-            if let Some(q) = img.patch(centre.0 + dx, centre.1 + dy, cfg.patch_radius) {
+            if img.patch_into(centre.0 + dx, centre.1 + dy, cfg.patch_radius, &mut q) {
                 let s: f32 = patch.iter().zip(&q).map(|(a, b)| a * b).sum();
                 scores[((dy + rr) * side + dx + rr) as usize] = s;
             }
