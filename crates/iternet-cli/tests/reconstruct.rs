@@ -478,3 +478,58 @@ fn demo_reconstructs_a_generated_room_from_its_photos_and_refuses_to_overwrite()
     assert!(out.join("report.html").exists());
     assert!(out.join(".iternet-output").is_file(), "output not marked");
 }
+
+/// `iternet bench reconstruct`: the whole run timed per stage (the JSON has every stage, each
+/// time positive, the parts within the whole), and a missing photo is an error naming it.
+#[test]
+fn bench_reconstruct_times_every_stage_and_names_a_missing_photo() {
+    let tmp = tempfile::tempdir().unwrap();
+    let json = tmp.path().join("bench.json");
+    let o = iternet(&[
+        "bench",
+        "reconstruct",
+        &redwood(0),
+        &redwood(2),
+        "--intrinsics",
+        "525,525,319.5,239.5",
+        "--runs",
+        "1",
+        "--json",
+        s(&json),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(stdout.contains("issue #11's 1 s"), "{stdout}");
+    let stages: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let time = |name: &str| {
+        let stage = stages
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|st| st["stage"] == name)
+            .unwrap_or_else(|| panic!("no stage {name} in {stages}"));
+        assert_eq!(stage["runs"].as_array().unwrap().len(), 1);
+        stage["median"].as_f64().unwrap()
+    };
+    let (total, registration, per_view) = (
+        time("total"),
+        time("registration (all of it)"),
+        time("per view"),
+    );
+    assert!(registration > 0.0 && registration < total, "{stages}");
+    assert!(time("features") < registration && time("stereo") < registration);
+    assert!((per_view - total / 2.0).abs() < 1e-9, "{stages}");
+    let missing = tmp.path().join("missing.jpg");
+    assert_fails(
+        &iternet(&[
+            "bench",
+            "reconstruct",
+            &redwood(0),
+            s(&missing),
+            "--runs",
+            "1",
+        ]),
+        "missing.jpg",
+    );
+}

@@ -27,6 +27,37 @@ pub enum BenchCommand {
     /// alternating inference (K = 3) on a 320×240 photo. Compare the training figures with
     /// scripts/bench_torch.py (the same `small` architecture in PyTorch).
     Net(NetBenchArgs),
+    /// End-to-end reconstruction of a few photos (default: the Redwood frames 00000, 00002
+    /// and 00004 of ../shared/data with their intrinsics), repeated with the model loaded once:
+    /// median and fastest time per stage and per view, against issue #11's 1 s per view.
+    Reconstruct(ReconstructBenchArgs),
+}
+
+#[derive(Args, Debug)]
+pub struct ReconstructBenchArgs {
+    /// Photos of one room (default: Redwood 00000, 00002, 00004 from $ITERNET_SHARED_DATA
+    /// or ../shared/data, with --intrinsics 525,525,319.5,239.5).
+    images: Vec<PathBuf>,
+    /// Intrinsics fx,fy,cx,cy in pixels (same for every photo).
+    #[arg(long)]
+    intrinsics: Option<String>,
+    /// Horizontal field of view of every photo, degrees.
+    #[arg(long, conflicts_with = "intrinsics")]
+    fov: Option<f64>,
+    /// Timed runs after one untimed warm-up run.
+    #[arg(long, default_value_t = 5, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..=1000))]
+    runs: usize,
+    /// Model file or training run directory (default: the bundled small model).
+    #[arg(long)]
+    model: Option<PathBuf>,
+    #[command(flatten)]
+    stereo: super::reconstruct::StereoArgs,
+    /// Threads (default: all cores).
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Write every run's timings and the medians as JSON.
+    #[arg(long)]
+    json: Option<PathBuf>,
 }
 
 #[derive(Args, Debug)]
@@ -106,7 +137,126 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
         BenchCommand::Hha(a) => bench_hha(a),
         BenchCommand::Render(a) => bench_render(a),
         BenchCommand::Register(a) => bench_register(a),
+        BenchCommand::Reconstruct(a) => bench_reconstruct(a),
     }
+}
+
+/// One stage's times over the runs (s).
+#[derive(Debug, serde::Serialize)]
+struct StageTimes {
+    stage: &'static str,
+    median: f64,
+    min: f64,
+    runs: Vec<f64>,
+}
+
+impl StageTimes {
+    fn new(stage: &'static str, mut runs: Vec<f64>) -> Self {
+        let mut sorted = runs.clone();
+        sorted.sort_by(f64::total_cmp);
+        runs.shrink_to_fit();
+        StageTimes {
+            stage,
+            median: sorted[sorted.len() / 2],
+            min: sorted[0],
+            runs,
+        }
+    }
+}
+
+fn bench_reconstruct(args: ReconstructBenchArgs) -> Result<()> {
+    use iternet_recon::{ModelChoice, ReconstructConfig, Reconstructor, ViewInput};
+    super::set_threads(args.threads);
+    let (images, intrinsics) = if args.images.is_empty() {
+        let dir = iternet_core::reference::shared_data_dir()
+            .map_err(anyhow::Error::msg)?
+            .join("rgbd-frames/redwood/color");
+        let photos = ["00000.jpg", "00002.jpg", "00004.jpg"].map(|f| dir.join(f));
+        let intrinsics = args.intrinsics.clone().or_else(|| {
+            args.fov
+                .is_none()
+                .then(|| "525,525,319.5,239.5".to_string())
+        });
+        (photos.to_vec(), intrinsics)
+    } else {
+        (args.images.clone(), args.intrinsics.clone())
+    };
+    let mut views = Vec::new();
+    for path in &images {
+        let photo = super::netio::read_photo(path)?;
+        let (k, source) = super::netio::choose_intrinsics(&photo, intrinsics.as_deref(), args.fov)
+            .with_context(|| format!("intrinsics of {}", path.display()))?;
+        views.push(ViewInput {
+            name: iternet_recon::photo_name(path),
+            rgb: photo.rgb,
+            intrinsics: k,
+            intrinsics_source: source.describe().to_string(),
+        });
+    }
+    let config = ReconstructConfig {
+        model: args
+            .model
+            .clone()
+            .map_or(ModelChoice::Bundled, ModelChoice::File),
+        stereo: args.stereo.enabled(),
+        ..ReconstructConfig::default()
+    };
+    let reconstructor = Reconstructor::new(config).context("loading the model")?;
+    let pb = crate::progress::bar(args.runs as u64 + 1, "bench reconstruct");
+    let mut timings = Vec::new();
+    for run in 0..=args.runs {
+        pb.set_message(if run == 0 {
+            "warm-up".to_string()
+        } else {
+            format!("run {run}")
+        });
+        let r = reconstructor.run(&views, &mut |_| {})?;
+        if run > 0 {
+            timings.push(r.timings);
+        }
+        pb.inc(1);
+    }
+    pb.finish_and_clear();
+    let n = views.len() as f64;
+    let stage = |name, f: &dyn Fn(&iternet_recon::Timings) -> f64| {
+        StageTimes::new(name, timings.iter().map(f).collect())
+    };
+    let stages = vec![
+        stage("network (all views)", &|t| t.predict_per_view.iter().sum()),
+        stage("clouds", &|t| t.cloud_per_view.iter().sum()),
+        stage("features", &|t| t.features),
+        stage("view geometry", &|t| t.view_geometry),
+        stage("stereo", &|t| t.stereo),
+        stage("registration (all of it)", &|t| t.registration),
+        stage("total", &|t| t.total),
+        stage("per view", &|t| t.total / n),
+    ];
+    println!(
+        "reconstruct {} photos ({}), {} runs after a warm-up, {} threads:",
+        views.len(),
+        views
+            .iter()
+            .map(|v| format!("{}×{}", v.rgb.width, v.rgb.height))
+            .collect::<Vec<_>>()
+            .join(", "),
+        args.runs,
+        rayon::current_num_threads()
+    );
+    for s in &stages {
+        println!(
+            "  {:<26} median {:6.3} s   min {:6.3} s",
+            s.stage, s.median, s.min
+        );
+    }
+    let per_view = stages.last().expect("per view");
+    println!(
+        "per view: median {:.3} s = {:.2}× issue #11's 1 s (fastest run {:.2}×)",
+        per_view.median, per_view.median, per_view.min
+    );
+    if let Some(path) = &args.json {
+        super::write_json(path, &stages)?;
+    }
+    Ok(())
 }
 
 fn bench_hha(args: HhaBenchArgs) -> Result<()> {
