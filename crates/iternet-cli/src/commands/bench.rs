@@ -165,7 +165,7 @@ impl StageTimes {
 }
 
 fn bench_reconstruct(args: ReconstructBenchArgs) -> Result<()> {
-    use iternet_recon::{ModelChoice, ReconstructConfig, Reconstructor, ViewInput};
+    use iternet_recon::{ModelChoice, ReconstructConfig, Reconstructor};
     super::set_threads(args.threads);
     let (images, intrinsics) = if args.images.is_empty() {
         let dir = iternet_core::reference::shared_data_dir()
@@ -181,18 +181,7 @@ fn bench_reconstruct(args: ReconstructBenchArgs) -> Result<()> {
     } else {
         (args.images.clone(), args.intrinsics.clone())
     };
-    let mut views = Vec::new();
-    for path in &images {
-        let photo = super::netio::read_photo(path)?;
-        let (k, source) = super::netio::choose_intrinsics(&photo, intrinsics.as_deref(), args.fov)
-            .with_context(|| format!("intrinsics of {}", path.display()))?;
-        views.push(ViewInput {
-            name: iternet_recon::photo_name(path),
-            rgb: photo.rgb,
-            intrinsics: k,
-            intrinsics_source: source.describe().to_string(),
-        });
-    }
+    let views = super::reconstruct::read_views(&images, intrinsics.as_deref(), args.fov)?;
     let config = ReconstructConfig {
         model: args
             .model

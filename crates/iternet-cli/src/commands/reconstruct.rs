@@ -106,26 +106,7 @@ pub fn run(args: ReconstructArgs) -> Result<()> {
         )
     })?;
     // Read and check every photo before any work.
-    let mut views = Vec::new();
-    for path in &args.images {
-        let photo = netio::read_photo(path)?;
-        let (k, source) = netio::choose_intrinsics(&photo, args.intrinsics.as_deref(), args.fov)
-            .with_context(|| format!("intrinsics of {}", path.display()))?;
-        let name = iternet_recon::photo_name(path);
-        tracing::info!(
-            "{}: {}×{}, intrinsics from {}",
-            path.display(),
-            photo.rgb.width,
-            photo.rgb.height,
-            source.describe()
-        );
-        views.push(ViewInput {
-            name,
-            rgb: photo.rgb,
-            intrinsics: k,
-            intrinsics_source: source.describe().to_string(),
-        });
-    }
+    let views = read_views(&args.images, args.intrinsics.as_deref(), args.fov)?;
     let config = ReconstructConfig {
         model: args
             .model
@@ -157,6 +138,35 @@ pub fn run(args: ReconstructArgs) -> Result<()> {
         .with_context(|| format!("writing {}", args.out.display()))?;
     print_summary(&summary, &args.out);
     Ok(())
+}
+
+/// Reads every photo and chooses its intrinsics (`--intrinsics`, else `--fov`, else EXIF,
+/// else the default field of view; logged per photo).
+pub fn read_views(
+    images: &[PathBuf],
+    intrinsics: Option<&str>,
+    fov: Option<f64>,
+) -> Result<Vec<ViewInput>> {
+    let mut views = Vec::new();
+    for path in images {
+        let photo = netio::read_photo(path)?;
+        let (k, source) = netio::choose_intrinsics(&photo, intrinsics, fov)
+            .with_context(|| format!("intrinsics of {}", path.display()))?;
+        tracing::info!(
+            "{}: {}×{}, intrinsics from {}",
+            path.display(),
+            photo.rgb.width,
+            photo.rgb.height,
+            source.describe()
+        );
+        views.push(ViewInput {
+            name: iternet_recon::photo_name(path),
+            rgb: photo.rgb,
+            intrinsics: k,
+            intrinsics_source: source.describe().to_string(),
+        });
+    }
+    Ok(views)
 }
 
 /// Runs the reconstructor with a progress bar naming the stage and the view.
