@@ -772,10 +772,10 @@ mod tests {
             let all = reference.zncc(&b, d, &every);
             let part = reference.zncc(&b, d, &some);
             let mut compared = 0;
-            for y in 0..H {
+            for (y, span) in some.iter().enumerate() {
                 for x in 0..W {
                     let i = y * W + x;
-                    let scored = x >= some[y].start && x < some[y].end;
+                    let scored = x >= span.start && x < span.end;
                     if !scored {
                         assert!(part[i].is_nan(), "({x}, {y}) was not asked for");
                         continue;
