@@ -25,7 +25,7 @@ use iternet_register::fusion::{
     PipelineConfig, PipelineResult, ViewResult, apply_local, fuse, local_refine,
 };
 use iternet_register::global::{global_register, view_gravity};
-use iternet_register::icp::{RegistrationResult, Target, register_prepared};
+use iternet_register::icp::{IcpConfig, RegistrationResult, Target, register_prepared};
 use serde::Serialize;
 use std::time::Instant;
 
@@ -539,7 +539,14 @@ pub fn place_and_fuse(
             let mut polish = None;
             let mut global = None;
             if cfg.polish {
-                match register_prepared(cloud, &target, &feature_pose, &reg.icp, reg.method) {
+                // From a feature pose the ICP starts within centimetres: the exact 5 cm metric
+                // from the start, as the per-label local stage does (the coarse 40 / 20 / 10 cm
+                // gates are for depth-only starts).
+                let polish_icp = IcpConfig {
+                    coarse_gates: Vec::new(),
+                    ..reg.icp.clone()
+                };
+                match register_prepared(cloud, &target, &feature_pose, &polish_icp, reg.method) {
                     Ok(r) => {
                         let candidate = r.transformation;
                         let report =
