@@ -279,11 +279,9 @@ pub fn colorize_depth(depth: &DepthMap, range: Option<(f32, f32)>) -> RgbImage {
         if v.is_empty() {
             return (0.0, 1.0);
         }
-        v.sort_by(f32::total_cmp);
-        (
-            v[v.len() * 2 / 100],
-            v[(v.len() * 98 / 100).min(v.len() - 1)],
-        )
+        let ranks = [v.len() * 2 / 100, (v.len() * 98 / 100).min(v.len() - 1)];
+        let [near, far] = crate::ranks(&mut v, ranks);
+        (near, far)
     });
     let span = (far - near).max(1e-6);
     depth.map(|&d| {

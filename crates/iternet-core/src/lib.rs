@@ -47,3 +47,50 @@ pub use camera::{Intrinsics, Pose};
 pub use cloud::PointCloud;
 pub use error::{CoreError, Result};
 pub use image_buf::{DepthMap, ImageBuf, LabelMap, RgbImage, is_valid_depth, luma};
+
+/// The values at `ranks` (0-based, ascending order) of `values` sorted by [`f32::total_cmp`],
+/// found by selection instead of a sort (`values` is reordered). The value at each rank is the
+/// sorted slice's, ties and all: what `sorted[rank]` gives, in linear time — the colour
+/// ranges of the depth pictures take two quantiles of 300 000 values per picture.
+///
+/// # Panics
+/// When a rank is out of bounds or `ranks` is not ascending.
+pub fn ranks<const N: usize>(values: &mut [f32], ranks: [usize; N]) -> [f32; N] {
+    let mut out = [0f32; N];
+    let mut start = 0;
+    for (o, &r) in out.iter_mut().zip(&ranks) {
+        assert!(r >= start, "ranks must ascend: {ranks:?}");
+        // Everything before `start` is ≤ everything after it (an earlier selection).
+        let (_, v, _) = values[start..].select_nth_unstable_by(r - start, f32::total_cmp);
+        *o = *v;
+        start = r;
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn ranks_are_those_of_the_sorted_values() {
+        let mut state = 7u64;
+        let values: Vec<f32> = (0..1001)
+            .map(|_| {
+                state = state
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                ((state >> 40) % 97) as f32 * 0.5 // many ties
+            })
+            .collect();
+        let mut sorted = values.clone();
+        sorted.sort_by(f32::total_cmp);
+        for ranks in [[0, 1000], [20, 980], [500, 500], [3, 4]] {
+            let mut v = values.clone();
+            assert_eq!(
+                super::ranks(&mut v, ranks),
+                ranks.map(|r| sorted[r]),
+                "{ranks:?}"
+            );
+        }
+        assert_eq!(super::ranks(&mut [3.0, 1.0, 2.0], [1]), [2.0]);
+    }
+}

@@ -17,6 +17,7 @@ use iternet_core::outdir;
 use iternet_core::ply::{PlyFormat, write_ply};
 use iternet_core::{DepthMap, LabelMap, PointCloud, RgbImage};
 use iternet_net::Iteration;
+use iternet_register::fusion::ViewResult;
 use iternet_views::scene::PlacedBy;
 use iternet_views::twoview::PairReport;
 use serde_json::json;
@@ -25,7 +26,7 @@ use crate::summary::{
     ClassCount, IntrinsicsSummary, IterationChange, Summary, TimingSummary, ViewSeconds,
     ViewSummary,
 };
-use crate::{ReconError, Reconstruction, WriteOptions};
+use crate::{ReconError, Reconstruction, ViewOutput, WriteOptions};
 
 const THREE_JS: &str = include_str!("../assets/three-0.147.0.min.js");
 const ORBIT_CONTROLS_JS: &str = include_str!("../assets/OrbitControls-0.147.0.js");
@@ -69,9 +70,9 @@ pub fn depth_range(depth: &DepthMap) -> (f32, f32) {
     if v.is_empty() {
         return (0.5, 5.0);
     }
-    v.sort_by(f32::total_cmp);
-    let at = |q: f64| v[((v.len() - 1) as f64 * q) as usize];
-    (at(0.02), at(0.98).max(at(0.02) + 1e-3))
+    let last = (v.len() - 1) as f64;
+    let [near, far] = iternet_core::ranks(&mut v, [0.02, 0.98].map(|q| (last * q) as usize));
+    (near, far.max(near + 1e-3))
 }
 
 /// Writes depth (16-bit mm + colour map) and labels (ids + colour) of every iteration as
@@ -82,25 +83,101 @@ pub fn write_iterations(
     stem: &str,
     iterations: &[Iteration],
 ) -> Result<Vec<PathBuf>, ReconError> {
-    let mut written = Vec::new();
+    use rayon::prelude::*;
     let range = iterations.last().map(|it| depth_range(&it.depth));
-    for (k, it) in iterations.iter().enumerate() {
-        let p = dir.join(format!("{stem}_depth_k{k}.png"));
-        io::write_depth_png(&p, &it.depth)?;
-        written.push(p);
-        let p = dir.join(format!("{stem}_depth_k{k}_color.png"));
-        io::write_rgb_png(&p, &io::colorize_depth(&it.depth, range))?;
-        written.push(p);
-        if let Some(l) = &it.labels {
-            let p = dir.join(format!("{stem}_labels_k{k}.png"));
-            io::write_labels_png(&p, l)?;
-            written.push(p);
-            let p = dir.join(format!("{stem}_labels_k{k}_color.png"));
-            io::write_rgb_png(&p, &io::colorize_labels(l))?;
-            written.push(p);
-        }
+    // Every picture is its own file: encoded in parallel (PNG compression is most of the
+    // time `reconstruct` spends writing), listed in order.
+    let jobs: Vec<(usize, u8)> = iterations
+        .iter()
+        .enumerate()
+        .flat_map(|(k, it)| {
+            let kinds: &[u8] = if it.labels.is_some() {
+                &[0, 1, 2, 3]
+            } else {
+                &[0, 1]
+            };
+            kinds.iter().map(move |&kind| (k, kind))
+        })
+        .collect();
+    jobs.par_iter()
+        .map(|&(k, kind)| {
+            let it = &iterations[k];
+            let labels = || it.labels.as_ref().expect("a label job has labels");
+            let p = match kind {
+                0 => dir.join(format!("{stem}_depth_k{k}.png")),
+                1 => dir.join(format!("{stem}_depth_k{k}_color.png")),
+                2 => dir.join(format!("{stem}_labels_k{k}.png")),
+                _ => dir.join(format!("{stem}_labels_k{k}_color.png")),
+            };
+            match kind {
+                0 => io::write_depth_png(&p, &it.depth)?,
+                1 => io::write_rgb_png(&p, &io::colorize_depth(&it.depth, range))?,
+                2 => io::write_labels_png(&p, labels())?,
+                _ => io::write_rgb_png(&p, &io::colorize_labels(labels()))?,
+            }
+            Ok(p)
+        })
+        .collect()
+}
+
+/// One view's pictures under `views/` (photo, every iteration, the fused depth), its entry of
+/// `poses.json` and its summary.
+fn write_view(
+    r: &Reconstruction,
+    out: &Path,
+    i: usize,
+    v: &ViewOutput,
+    reg: &ViewResult,
+) -> Result<(serde_json::Value, ViewSummary), ReconError> {
+    let stem = format!("{i:02}_{}", v.input.name);
+    io::write_rgb_png(
+        &out.join("views").join(format!("{stem}_rgb.png")),
+        &v.input.rgb,
+    )?;
+    write_iterations(&out.join("views"), &stem, &v.iterations)?;
+    if let Some(d) = &v.fused_depth {
+        let range = v.iterations.last().map(|it| depth_range(&it.depth));
+        io::write_depth_png(
+            &out.join("views").join(format!("{stem}_depth_fused.png")),
+            d,
+        )?;
+        io::write_rgb_png(
+            &out.join("views")
+                .join(format!("{stem}_depth_fused_color.png")),
+            &io::colorize_depth(d, range),
+        )?;
     }
-    Ok(written)
+    let k = &v.input.intrinsics;
+    let pose =
+        json!({ "view": v.input.name, "T_first_from_view": reg.pose.as_ref().map(pose_to_rows) });
+    let view = ViewSummary {
+        name: v.input.name.clone(),
+        width: v.input.rgb.width,
+        height: v.input.rgb.height,
+        intrinsics: IntrinsicsSummary {
+            fx: k.fx,
+            fy: k.fy,
+            cx: k.cx,
+            cy: k.cy,
+            source: v.input.intrinsics_source.clone(),
+        },
+        cloud_points: v.cloud.len(),
+        registered: reg.pose.is_some(),
+        failure: reg.failure.clone(),
+        fitness: reg.global.as_ref().map(|g| g.fitness),
+        inlier_rmse_m: reg.global.as_ref().map(|g| g.inlier_rmse),
+        local_labels: reg
+            .local_labels
+            .iter()
+            .map(|(l, _)| labels::name(*l).to_string())
+            .collect(),
+        convergence: iteration_changes(&v.iterations),
+        seconds: ViewSeconds {
+            predict: r.timings.predict_per_view.get(i).copied(),
+            cloud: r.timings.cloud_per_view.get(i).copied(),
+        },
+    };
+    Ok((pose, view))
 }
 
 /// Change between consecutive iterations (a convergence measure that needs no ground truth):
@@ -200,57 +277,16 @@ fn write_into(r: &Reconstruction, out: &Path, opts: &WriteOptions) -> Result<Sum
             }
         }
     }
-    let mut views = Vec::new();
-    let mut poses = Vec::new();
-    for (i, (v, reg)) in r.views.iter().zip(&r.registration.views).enumerate() {
-        let stem = format!("{i:02}_{}", v.input.name);
-        io::write_rgb_png(
-            &out.join("views").join(format!("{stem}_rgb.png")),
-            &v.input.rgb,
-        )?;
-        write_iterations(&out.join("views"), &stem, &v.iterations)?;
-        if let Some(d) = &v.fused_depth {
-            let range = v.iterations.last().map(|it| depth_range(&it.depth));
-            io::write_depth_png(
-                &out.join("views").join(format!("{stem}_depth_fused.png")),
-                d,
-            )?;
-            io::write_rgb_png(
-                &out.join("views")
-                    .join(format!("{stem}_depth_fused_color.png")),
-                &io::colorize_depth(d, range),
-            )?;
-        }
-        let k = &v.input.intrinsics;
-        poses.push(json!({ "view": v.input.name, "T_first_from_view": reg.pose.as_ref().map(pose_to_rows) }));
-        views.push(ViewSummary {
-            name: v.input.name.clone(),
-            width: v.input.rgb.width,
-            height: v.input.rgb.height,
-            intrinsics: IntrinsicsSummary {
-                fx: k.fx,
-                fy: k.fy,
-                cx: k.cx,
-                cy: k.cy,
-                source: v.input.intrinsics_source.clone(),
-            },
-            cloud_points: v.cloud.len(),
-            registered: reg.pose.is_some(),
-            failure: reg.failure.clone(),
-            fitness: reg.global.as_ref().map(|g| g.fitness),
-            inlier_rmse_m: reg.global.as_ref().map(|g| g.inlier_rmse),
-            local_labels: reg
-                .local_labels
-                .iter()
-                .map(|(l, _)| labels::name(*l).to_string())
-                .collect(),
-            convergence: iteration_changes(&v.iterations),
-            seconds: ViewSeconds {
-                predict: r.timings.predict_per_view.get(i).copied(),
-                cloud: r.timings.cloud_per_view.get(i).copied(),
-            },
-        });
-    }
+    // The views' pictures are independent files: written in parallel.
+    use rayon::prelude::*;
+    let per_view: Vec<(serde_json::Value, ViewSummary)> = r
+        .views
+        .par_iter()
+        .zip(&r.registration.views)
+        .enumerate()
+        .map(|(i, (v, reg))| write_view(r, out, i, v, reg))
+        .collect::<Result<_, _>>()?;
+    let (poses, views): (Vec<_>, Vec<_>) = per_view.into_iter().unzip();
     crate::write_json(&out.join("poses.json"), &json!(poses))?;
     let n_views = r.views.len().max(1) as f64;
     let summary = Summary {
