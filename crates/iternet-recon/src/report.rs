@@ -83,41 +83,43 @@ pub fn write_iterations(
     stem: &str,
     iterations: &[Iteration],
 ) -> Result<Vec<PathBuf>, ReconError> {
-    use rayon::prelude::*;
     let range = iterations.last().map(|it| depth_range(&it.depth));
-    // Every picture is its own file: encoded in parallel (PNG compression is most of the
-    // time `reconstruct` spends writing), listed in order.
-    let jobs: Vec<(usize, u8)> = iterations
-        .iter()
+    write_iterations_in(dir, stem, iterations, range)
+}
+
+/// [`write_iterations`] with the depth colour range given. The iterations are encoded in
+/// parallel (PNG compression is most of the time `reconstruct` spends writing); the files are
+/// listed in order.
+fn write_iterations_in(
+    dir: &Path,
+    stem: &str,
+    iterations: &[Iteration],
+    range: Option<(f32, f32)>,
+) -> Result<Vec<PathBuf>, ReconError> {
+    use rayon::prelude::*;
+    let per_iteration = iterations
+        .par_iter()
         .enumerate()
-        .flat_map(|(k, it)| {
-            let kinds: &[u8] = if it.labels.is_some() {
-                &[0, 1, 2, 3]
-            } else {
-                &[0, 1]
-            };
-            kinds.iter().map(move |&kind| (k, kind))
-        })
-        .collect();
-    jobs.par_iter()
-        .map(|&(k, kind)| {
-            let it = &iterations[k];
-            let labels = || it.labels.as_ref().expect("a label job has labels");
-            let p = match kind {
-                0 => dir.join(format!("{stem}_depth_k{k}.png")),
-                1 => dir.join(format!("{stem}_depth_k{k}_color.png")),
-                2 => dir.join(format!("{stem}_labels_k{k}.png")),
-                _ => dir.join(format!("{stem}_labels_k{k}_color.png")),
-            };
-            match kind {
-                0 => io::write_depth_png(&p, &it.depth)?,
-                1 => io::write_rgb_png(&p, &io::colorize_depth(&it.depth, range))?,
-                2 => io::write_labels_png(&p, labels())?,
-                _ => io::write_rgb_png(&p, &io::colorize_labels(labels()))?,
+        .map(|(k, it)| -> Result<Vec<PathBuf>, ReconError> {
+            let mut written = Vec::new();
+            let p = dir.join(format!("{stem}_depth_k{k}.png"));
+            io::write_depth_png(&p, &it.depth)?;
+            written.push(p);
+            let p = dir.join(format!("{stem}_depth_k{k}_color.png"));
+            io::write_rgb_png(&p, &io::colorize_depth(&it.depth, range))?;
+            written.push(p);
+            if let Some(l) = &it.labels {
+                let p = dir.join(format!("{stem}_labels_k{k}.png"));
+                io::write_labels_png(&p, l)?;
+                written.push(p);
+                let p = dir.join(format!("{stem}_labels_k{k}_color.png"));
+                io::write_rgb_png(&p, &io::colorize_labels(l))?;
+                written.push(p);
             }
-            Ok(p)
+            Ok(written)
         })
-        .collect()
+        .collect::<Result<Vec<_>, _>>()?;
+    Ok(per_iteration.concat())
 }
 
 /// One view's pictures under `views/` (photo, every iteration, the fused depth), its entry of
@@ -134,9 +136,9 @@ fn write_view(
         &out.join("views").join(format!("{stem}_rgb.png")),
         &v.input.rgb,
     )?;
-    write_iterations(&out.join("views"), &stem, &v.iterations)?;
+    let range = v.iterations.last().map(|it| depth_range(&it.depth));
+    write_iterations_in(&out.join("views"), &stem, &v.iterations, range)?;
     if let Some(d) = &v.fused_depth {
-        let range = v.iterations.last().map(|it| depth_range(&it.depth));
         io::write_depth_png(
             &out.join("views").join(format!("{stem}_depth_fused.png")),
             d,

@@ -93,6 +93,15 @@ pub struct StereoStats {
     pub sources: usize,
 }
 
+/// The planes one pixel searches, `k_lo..=k_hi` (prior·(1 ± range)), and the width of that
+/// range in planes (fractional: the range's ends need not fall on planes).
+#[derive(Debug, Clone, Copy)]
+struct Search {
+    k_lo: usize,
+    k_hi: usize,
+    range_planes: f64,
+}
+
 /// Half-open column range `[start, end)` of one image row; empty when `start >= end`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct Span {
@@ -409,7 +418,7 @@ pub fn refine_depth(
     // resolve the range at any peak it could have (the test of the peak loop below, at its
     // most lenient) — so a view whose baseline is too short for stereo costs no sweep.
     let kf = |d: f64| (1.0 / d - inv_near) / (inv_far - inv_near) * (planes - 1) as f64;
-    let search: Vec<Option<(usize, usize)>> = (0..w * h)
+    let search: Vec<Option<Search>> = (0..w * h)
         .into_par_iter()
         .map(|i| {
             let prior = rv.depth.data[i] as f64;
@@ -427,7 +436,11 @@ pub fn refine_depth(
             let widest = (k_lo + 1..k_hi)
                 .map(|k| shift_at(x, y, k))
                 .fold(0.0, f64::max);
-            (widest * range_planes >= cfg.min_range_shift_px).then_some((k_lo, k_hi))
+            (widest * range_planes >= cfg.min_range_shift_px).then_some(Search {
+                k_lo,
+                k_hi,
+                range_planes,
+            })
         })
         .collect();
     if search.iter().all(Option::is_none) {
@@ -443,7 +456,7 @@ pub fn refine_depth(
     // Per plane and row, the columns of the pixels that search the plane.
     let mut scored = vec![vec![Span::EMPTY; h]; planes];
     for (i, range) in search.iter().enumerate() {
-        if let Some((k_lo, k_hi)) = *range {
+        if let Some(Search { k_lo, k_hi, .. }) = *range {
             let (x, y) = (i % w, i / w);
             for spans in &mut scored[k_lo..=k_hi] {
                 spans[y] = spans[y].hull(Span {
@@ -496,10 +509,14 @@ pub fn refine_depth(
     for y in 0..h {
         for x in 0..w {
             let i = y * w + x;
-            let Some((k_lo, k_hi)) = search[i] else {
+            let Some(Search {
+                k_lo,
+                k_hi,
+                range_planes,
+            }) = search[i]
+            else {
                 continue;
             };
-            let prior = rv.depth.data[i] as f64;
             let mut best = (f32::NEG_INFINITY, usize::MAX);
             for (k, s) in scores.iter().enumerate().take(k_hi + 1).skip(k_lo) {
                 let v = s[i];
@@ -514,7 +531,7 @@ pub fn refine_depth(
             if kb == k_lo || kb == k_hi {
                 continue; // the peak is at the edge of the searched range
             }
-            let shift = shift_at(x, y, kb.min(planes - 2));
+            let shift = shift_at(x, y, kb);
             // Planes within a window shift of the peak are its own slope, not rivals.
             let exclusion = ((cfg.window_radius as f64 / shift.max(1e-3)).ceil() as usize).max(3);
             let rival = (k_lo..=k_hi)
@@ -525,14 +542,7 @@ pub fn refine_depth(
             if rival > best.0 - cfg.min_uniqueness {
                 continue;
             }
-            let range_shift = {
-                let (a, b) = (
-                    kf(prior * (1.0 + cfg.prior_range)),
-                    kf(prior / (1.0 + cfg.prior_range)),
-                );
-                shift * (a - b).abs()
-            };
-            if range_shift < cfg.min_range_shift_px {
+            if shift * range_planes < cfg.min_range_shift_px {
                 continue;
             }
             let (a, b, c) = (scores[kb - 1][i], best.0, scores[kb + 1][i]);

@@ -151,10 +151,9 @@ struct StageTimes {
 }
 
 impl StageTimes {
-    fn new(stage: &'static str, mut runs: Vec<f64>) -> Self {
+    fn new(stage: &'static str, runs: Vec<f64>) -> Self {
         let mut sorted = runs.clone();
         sorted.sort_by(f64::total_cmp);
-        runs.shrink_to_fit();
         StageTimes {
             stage,
             median: sorted[sorted.len() / 2],
