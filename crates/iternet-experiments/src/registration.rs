@@ -409,6 +409,7 @@ mod tests {
                 correspondences: 10,
                 iterations: 5,
                 converged: true,
+                left_leash: false,
             }),
             local_labels: Vec::new(),
         }

@@ -3,10 +3,13 @@
 use crate::RegisterError;
 use crate::filter::{FilterConfig, filter_view};
 use crate::global::{GlobalConfig, global_register, view_gravity};
-use crate::icp::{IcpConfig, Method, RegistrationResult, Target, register_prepared};
+use crate::icp::{
+    IcpConfig, Method, RegistrationResult, Target, register_leashed, register_prepared,
+};
 use iternet_core::{PointCloud, Pose};
 use iternet_geometry::rigid::pose_error;
 use iternet_geometry::spatial::LabelIndex;
+use rayon::prelude::*;
 
 /// Settings of the multi-view pipeline.
 #[derive(Debug, Clone, PartialEq)]
@@ -20,6 +23,9 @@ pub struct PipelineConfig {
     /// A label's local transform is rejected if it moves more than this from the global
     /// one (degrees, metres) — the guard against degenerate subsets (a single plane slides).
     pub local_max_deviation: (f64, f64),
+    /// A label's ICP stops once it is this many times beyond `local_max_deviation` (it would
+    /// be rejected there, and a sliding subset does not come back).
+    pub local_leash: f64,
     /// Same-label points closer than this are averaged when fusing (m).
     pub fusion_radius: f32,
     /// With `Some`, each view is also initialised by the FPFH + RANSAC global registration
@@ -41,6 +47,7 @@ impl Default for PipelineConfig {
             local: true,
             local_min_points: 200,
             local_max_deviation: (5.0, 0.15),
+            local_leash: 4.0,
             fusion_radius: 0.015,
             global_init: None,
             filter: None,
@@ -78,7 +85,6 @@ pub fn local_refine(
     global: &Pose,
     cfg: &PipelineConfig,
 ) -> Vec<(u8, Pose)> {
-    let mut out = Vec::new();
     // Starting from the global pose, only the final (exact, 5 cm) stage is needed.
     let icp = IcpConfig {
         coarse_gates: Vec::new(),
@@ -86,28 +92,48 @@ pub fn local_refine(
     };
     let hs = source.label_histogram();
     let ht = target.label_histogram();
-    for label in 0..=40u8 {
-        if hs[label as usize] < cfg.local_min_points || ht[label as usize] < cfg.local_min_points {
-            continue;
-        }
-        let pick = |c: &PointCloud| {
-            c.select(
-                &(0..c.len())
-                    .filter(|&i| c.labels[i] == label)
-                    .collect::<Vec<_>>(),
-            )
-        };
-        let (s, t) = (pick(source), pick(target));
-        let prepared = Target::for_config(&t, cfg.method, &icp);
-        let Ok(r) = register_prepared(&s, &prepared, global, &icp, cfg.method) else {
-            continue;
-        };
-        let (rot, tr) = pose_error(&r.transformation, global);
-        if rot <= cfg.local_max_deviation.0 && tr <= cfg.local_max_deviation.1 && r.fitness >= 0.3 {
-            out.push((label, r.transformation));
-        }
-    }
-    out
+    let labels: Vec<u8> = (0..=40u8)
+        .filter(|&l| {
+            hs[l as usize] >= cfg.local_min_points && ht[l as usize] >= cfg.local_min_points
+        })
+        .collect();
+    // Each label's registration is independent of the others': in parallel, in label order.
+    labels
+        .into_par_iter()
+        .filter_map(|label| {
+            let pick = |c: &PointCloud| {
+                c.select(
+                    &(0..c.len())
+                        .filter(|&i| c.labels[i] == label)
+                        .collect::<Vec<_>>(),
+                )
+            };
+            let (s, t) = (pick(source), pick(target));
+            let prepared = Target::for_config(&t, cfg.method, &icp);
+            let (max_rot, max_tr) = cfg.local_max_deviation;
+            let leash = |p: &Pose| {
+                let (rot, tr) = pose_error(p, global);
+                rot <= cfg.local_leash * max_rot && tr <= cfg.local_leash * max_tr
+            };
+            let r = register_leashed(&s, &prepared, global, &icp, cfg.method, &leash).ok()?;
+            let (rot, tr) = pose_error(&r.transformation, global);
+            let kept = rot <= max_rot && tr <= max_tr && r.fitness >= 0.3;
+            tracing::debug!(
+                "local stage, label {label}: moves {rot:.2}° / {:.1} cm, fitness {:.2}, {} \
+                 iterations{}: {}",
+                tr * 100.0,
+                r.fitness,
+                r.iterations,
+                if r.left_leash {
+                    " (left the leash)"
+                } else {
+                    ""
+                },
+                if kept { "kept" } else { "refused" }
+            );
+            kept.then_some((label, r.transformation))
+        })
+        .collect()
 }
 
 /// Applies per-label transforms (global for the others) to `source`.

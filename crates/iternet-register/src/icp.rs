@@ -96,6 +96,9 @@ pub struct RegistrationResult {
     pub correspondences: usize,
     pub iterations: usize,
     pub converged: bool,
+    /// The loop stopped early because the pose left the region the caller's leash allows
+    /// ([`register_leashed`]); `transformation` is the first pose outside it.
+    pub left_leash: bool,
 }
 
 /// A target prepared once for repeated queries.
@@ -256,6 +259,21 @@ pub fn register_prepared(
     cfg: &IcpConfig,
     method: Method,
 ) -> Result<RegistrationResult, RegisterError> {
+    register_leashed(source, t, init, cfg, method, &|_| true)
+}
+
+/// As [`register_prepared`], stopping as soon as an update takes the pose to where
+/// `leash(pose)` is false — for a caller that will refuse any result out there (the guarded
+/// polish of a feature pose), the remaining iterations are wasted. The result then says
+/// `left_leash`, and its pose is that first pose outside.
+pub fn register_leashed(
+    source: &PointCloud,
+    t: &Target,
+    init: &Pose,
+    cfg: &IcpConfig,
+    method: Method,
+    leash: &dyn Fn(&Pose) -> bool,
+) -> Result<RegistrationResult, RegisterError> {
     if !t.supports(method) {
         return Err(RegisterError::TargetMethod {
             prepared: t.method,
@@ -280,6 +298,7 @@ pub fn register_prepared(
     let mut iterations = 0;
     let mut converged = false;
     let mut pairs: Vec<(usize, usize)> = Vec::new();
+    let mut left_leash = false;
     // Stages: (coarse gate, or None for the exact final metric; source stride). Coarse stages
     // use a sub-sample of at most ~`COARSE_POINTS` source points, the final metric first runs on
     // every `sub_stride`-th point (at most ~`SUBSAMPLED_POINTS`; cheap iterations while the pose still moves), then polishes on all.
@@ -298,7 +317,7 @@ pub fn register_prepared(
     }
     stages.push((None, 1));
     let n_stages = stages.len();
-    for (si, &(gate, stride)) in stages.iter().enumerate() {
+    'stages: for (si, &(gate, stride)) in stages.iter().enumerate() {
         converged = false;
         let mut previous_step: Option<Vector6<f64>> = None;
         let (max_iter, eps) = match (gate, stride) {
@@ -354,6 +373,10 @@ pub fn register_prepared(
             if small || cycle.closes(&pairs) {
                 pose = step * pose;
                 converged = true;
+                if !leash(&pose) {
+                    left_leash = true;
+                    break 'stages;
+                }
                 break;
             }
             // Point-to-point updates creep along planes in ever smaller, aligned steps; when two
@@ -377,6 +400,17 @@ pub fn register_prepared(
                 step * pose
             };
             previous_step = Some(v);
+            if !leash(&pose) {
+                left_leash = true;
+                converged = false;
+                tracing::debug!(
+                    "ICP {} stage gate {:?} stride {stride}: left the leash after {} iterations",
+                    method.name(),
+                    gate,
+                    iterations - stage_iter0
+                );
+                break 'stages;
+            }
         }
         tracing::debug!(
             "ICP {} stage gate {:?} stride {stride}: {} iterations in {:.3} s, {} correspondences",
@@ -403,6 +437,7 @@ pub fn register_prepared(
         correspondences: pairs.len(),
         iterations,
         converged,
+        left_leash,
     })
 }
 
@@ -546,6 +581,52 @@ mod tests {
             );
             assert!(r.fitness > 0.9);
         }
+    }
+
+    /// A leash that the motion to recover leaves stops the loop at the first pose outside it;
+    /// one that holds everywhere gives exactly `register_prepared`'s result.
+    #[test]
+    fn a_leashed_registration_stops_at_the_first_pose_outside_the_leash() {
+        let target = corner(60);
+        let truth = Isometry3::new(
+            Vector3::new(0.02, -0.015, 0.01),
+            Vector3::new(0.01, -0.02, 0.015),
+        );
+        let source = target.transformed(&truth.inverse());
+        let cfg = IcpConfig::default();
+        let t = Target::for_config(&target, Method::SevenD, &cfg);
+        let init = Pose::identity();
+        let free = register_prepared(&source, &t, &init, &cfg, Method::SevenD).unwrap();
+        let loose = register_leashed(&source, &t, &init, &cfg, Method::SevenD, &|_| true).unwrap();
+        assert!(!free.left_leash && !loose.left_leash);
+        assert_eq!(free.transformation, loose.transformation);
+        assert_eq!(free.iterations, loose.iterations);
+        // The truth moves 2.9 cm: a 1 cm leash stops the loop on its way there.
+        let visited = std::cell::RefCell::new(Vec::new());
+        let within_1cm = |p: &Pose| {
+            visited.borrow_mut().push(*p);
+            p.translation.vector.norm() <= 0.01
+        };
+        let r = register_leashed(&source, &t, &init, &cfg, Method::SevenD, &within_1cm).unwrap();
+        let visited = visited.into_inner();
+        assert!(r.left_leash && !r.converged);
+        assert!(r.transformation.translation.vector.norm() > 0.01);
+        assert_eq!(
+            r.transformation,
+            *visited.last().unwrap(),
+            "the first pose outside"
+        );
+        assert!(
+            visited[..visited.len() - 1]
+                .iter()
+                .all(|p| p.translation.vector.norm() <= 0.01)
+        );
+        assert!(
+            r.iterations < free.iterations,
+            "{} vs {}",
+            r.iterations,
+            free.iterations
+        );
     }
 
     /// Two samplings of the same surfaces: point-to-point pairs are off by up to half a grid

@@ -379,7 +379,7 @@ pub fn place_views(views: &[ViewImage<'_>], cfg: &PlaceConfig) -> Placement {
     let n = views.len();
     let t = Instant::now();
     let features: Vec<Features> = views
-        .iter()
+        .par_iter()
         .map(|v| {
             extract(v.rgb, &cfg.features).unwrap_or_else(|e| {
                 tracing::warn!("features: {e}");

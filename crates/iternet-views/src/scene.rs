@@ -13,7 +13,7 @@
 //! is convincing (fitness ≥ [`Guard::min_fallback_fitness`]); otherwise it is reported as
 //! unplaced with the reason, and left out of the fused cloud.
 
-use crate::place::{PlaceConfig, Placement, ViewImage, place_views};
+use crate::place::{FeaturePlacement, PlaceConfig, Placement, ViewImage, place_views};
 use crate::refine::DepthCorrection;
 use crate::stereo::{StereoConfig, StereoStats, StereoView, refine_depth};
 use iternet_core::{DepthMap, Intrinsics, PointCloud, Pose, luma};
@@ -25,7 +25,10 @@ use iternet_register::fusion::{
     PipelineConfig, PipelineResult, ViewResult, apply_local, fuse, local_refine,
 };
 use iternet_register::global::{global_register, view_gravity};
-use iternet_register::icp::{IcpConfig, RegistrationResult, Target, register_prepared};
+use iternet_register::icp::{
+    IcpConfig, RegistrationResult, Target, register_leashed, register_prepared,
+};
+use rayon::prelude::*;
 use serde::Serialize;
 use std::time::Instant;
 
@@ -147,6 +150,14 @@ pub struct Guard {
     pub min_matches_to_judge: usize,
     pub min_fallback_support: usize,
     pub min_supported_fitness: f64,
+    /// The polish's ICP stops once its pose is this many times beyond a limit (the rotation,
+    /// the translation, or the Mahalanobis distance, i.e. `leash²` times
+    /// [`Guard::max_mahalanobis`]), and so does each label's ICP of the local stage beyond its
+    /// limits: a move out there is refused, and ICP on predicted depth slides on rather than
+    /// coming back (on the generated rooms, the demo and the Redwood
+    /// photos no polish stopped this way would have been kept; the feature poses' covariance
+    /// is so tight that most stop after one or two of their 30–40 iterations).
+    pub leash: f64,
 }
 
 impl Default for Guard {
@@ -163,7 +174,27 @@ impl Default for Guard {
             min_matches_to_judge: 10,
             min_fallback_support: 2,
             min_supported_fitness: 0.2,
+            leash: 4.0,
         }
+    }
+}
+
+impl Guard {
+    /// Whether a polish of the feature placement `fp` (pose `feature_pose`) at `candidate`
+    /// is still within [`Guard::leash`] times every limit of [`judge_polish`].
+    pub fn leash_holds(
+        &self,
+        fp: &FeaturePlacement,
+        feature_pose: &Pose,
+        candidate: &Pose,
+    ) -> bool {
+        let k = self.leash;
+        let (rot, tr) = pose_error(candidate, feature_pose);
+        rot <= k * self.max_rotation_deg
+            && tr <= k * self.max_translation
+            && fp
+                .move_mahalanobis(candidate)
+                .is_none_or(|d| d <= k * k * self.max_mahalanobis)
     }
 }
 
@@ -441,11 +472,12 @@ pub fn place_and_fuse(
             cfg.guard.local_max_rotation_deg,
             cfg.guard.local_max_translation,
         ),
+        local_leash: cfg.guard.leash,
         ..cfg.registration.clone()
     };
     // Each view's corrected depth, made once: its cloud now, the stereo's prior later.
     let corrected: Vec<(DepthMap, Intrinsics)> = views
-        .iter()
+        .par_iter()
         .zip(&placement.views)
         .map(|(v, p)| corrected_depth(v, &p.correction, &cfg.cloud))
         .collect();
@@ -455,7 +487,7 @@ pub fn place_and_fuse(
         None => c,
     };
     let clouds: Vec<Option<PointCloud>> = views
-        .iter()
+        .par_iter()
         .zip(&corrected)
         .map(|(v, (depth, k))| cloud_from_depth(v, depth, k, &cfg.cloud).ok().map(filtered))
         .collect();
@@ -546,11 +578,28 @@ pub fn place_and_fuse(
                     coarse_gates: Vec::new(),
                     ..reg.icp.clone()
                 };
-                match register_prepared(cloud, &target, &feature_pose, &polish_icp, reg.method) {
+                let leash = |p: &Pose| cfg.guard.leash_holds(fp, &feature_pose, p);
+                let polished = register_leashed(
+                    cloud,
+                    &target,
+                    &feature_pose,
+                    &polish_icp,
+                    reg.method,
+                    &leash,
+                );
+                match polished {
                     Ok(r) => {
                         let candidate = r.transformation;
-                        let report =
+                        let mut report =
                             judge_polish(&placement, &poses, v, &candidate, r.fitness, &cfg.guard);
+                        if r.left_leash {
+                            let plural = if r.iterations == 1 { "" } else { "s" };
+                            report.reason += &format!(
+                                "; ICP stopped after {} iteration{plural}, {}× beyond the guard's \
+                                 limits",
+                                r.iterations, cfg.guard.leash
+                            );
+                        }
                         let accepted = report.accepted;
                         polish = Some(report);
                         if accepted {
@@ -655,37 +704,39 @@ pub fn place_and_fuse(
                 }
             })
             .collect();
-        let refined: Vec<(usize, PointCloud, DepthMap)> = placed
-            .iter()
+        // Each view's sweep reads the others' photos and poses only: all views in parallel.
+        type Refined = (usize, PointCloud, DepthMap, Option<StereoStats>);
+        let refined: Vec<Refined> = placed
+            .par_iter()
             .enumerate()
             .map(|(j, &v)| {
                 let (depth, stats) = refine_depth(&stereo_views, j, sc);
                 if stats.accepted_fraction == 0.0 {
                     // Nothing accepted leaves the depth as it was: so is its cloud.
-                    stereo_stats[v] = Some(stats);
                     let cloud = clouds[v].clone().expect("placed views have a cloud");
-                    return (v, cloud, depth);
+                    return (v, cloud, depth, Some(stats));
                 }
                 let refined =
                     cloud_from_depth(&views[v], &depth, &stereo_views[j].intrinsics, &cfg.cloud);
                 match refined {
-                    Ok(c) => {
-                        stereo_stats[v] = Some(stats);
-                        (v, filtered(c), depth)
-                    }
+                    Ok(c) => (v, filtered(c), depth, Some(stats)),
                     // A refined depth that leaves no usable cloud keeps the corrected one.
                     Err(_) => (
                         v,
                         clouds[v].clone().expect("placed views have a cloud"),
                         stereo_views[j].depth.clone(),
+                        None,
                     ),
                 }
             })
             .collect();
-        if refined.first().is_some_and(|(v, _, _)| *v == 0) {
+        for (v, .., stats) in &refined {
+            stereo_stats[*v] = *stats;
+        }
+        if refined.first().is_some_and(|(v, ..)| *v == 0) {
             let mut fused_again = PointCloud::with_capacity(0);
             let mut weights_again = Vec::new();
-            for (v, cloud, depth) in refined {
+            for (v, cloud, depth, _) in refined {
                 let local = &results[v].as_ref().expect("visited").local_labels;
                 let mut registered = apply_local(&cloud, &poses[v].expect("placed"), local);
                 registered.set_view(v as u8);
@@ -793,6 +844,49 @@ mod tests {
             "{}",
             report.reason
         );
+    }
+
+    /// The leash holds wherever the guard could still keep a move and lets go only well
+    /// beyond it: every move the guard keeps is inside, and so is one 3.9× its Mahalanobis
+    /// distance; at 4.1× (or 4.1× a hard limit) it has let go.
+    #[test]
+    fn the_polish_leash_lets_go_only_far_beyond_what_the_guard_keeps() {
+        let (placement, truth) = placement();
+        let poses: Vec<Option<Pose>> = placement.views.iter().map(|v| v.pose).collect();
+        let guard = Guard::default();
+        let (fp, feature_pose) = (&placement.views[2], poses[2].unwrap());
+        assert!(judge_polish(&placement, &poses, 2, &truth[2], 0.9, &guard).accepted);
+        assert!(guard.leash_holds(fp, &feature_pose, &truth[2]));
+        // A move along one axis, scaled to a given Mahalanobis distance (it grows as the
+        // square of the step for a small step).
+        let along = |metres: f64| feature_pose * Pose::translation(metres, 0.0, 0.0);
+        let unit = fp.move_mahalanobis(&along(1e-3)).unwrap().sqrt();
+        let at_distance = |sigmas: f64| along(1e-3 * sigmas / unit);
+        let limit = guard.max_mahalanobis.sqrt();
+        let kept = at_distance(0.9 * limit);
+        assert!(
+            judge_polish(&placement, &poses, 2, &kept, 0.9, &guard)
+                .mahalanobis
+                .unwrap()
+                < 25.0
+        );
+        assert!(guard.leash_holds(fp, &feature_pose, &kept));
+        assert!(guard.leash_holds(fp, &feature_pose, &at_distance(3.9 * limit)));
+        assert!(!guard.leash_holds(fp, &feature_pose, &at_distance(4.1 * limit)));
+        // The hard limits: 4 × 20 cm and 4 × 5°, whatever the covariance says.
+        let loose = FeaturePlacement {
+            pose_covariance: None,
+            ..fp.clone()
+        };
+        let shifted = |m: f64| feature_pose * Pose::translation(0.0, m, 0.0);
+        assert!(guard.leash_holds(&loose, &feature_pose, &shifted(0.79)));
+        assert!(!guard.leash_holds(&loose, &feature_pose, &shifted(0.81)));
+        let turned = |deg: f64| {
+            feature_pose
+                * Isometry3::new(Vector3::zeros(), Vector3::new(0.0, deg.to_radians(), 0.0))
+        };
+        assert!(guard.leash_holds(&loose, &feature_pose, &turned(19.9)));
+        assert!(!guard.leash_holds(&loose, &feature_pose, &turned(20.1)));
     }
 
     #[test]
