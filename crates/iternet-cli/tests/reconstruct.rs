@@ -211,6 +211,14 @@ fn bad_inputs_fail_clearly_and_write_nothing() {
         "notes.jpg",
     );
     assert!(!out.exists());
+    // A photo cut short (an interrupted copy): the JPEG decoder alone would grey its rest.
+    let cut = dir.path().join("cut.jpg");
+    let bytes = std::fs::read(redwood(2)).unwrap();
+    std::fs::write(&cut, &bytes[..bytes.len() / 3]).unwrap();
+    let o = iternet(&["reconstruct", &redwood(0), s(&cut), "--out", s(&out)]);
+    assert_fails(&o, "cut.jpg");
+    assert!(String::from_utf8_lossy(&o.stderr).contains("truncated JPEG"));
+    assert!(!out.exists());
     // Missing file.
     assert_fails(
         &iternet(&["reconstruct", "/nonexistent/a.jpg", "--out", s(&out)]),

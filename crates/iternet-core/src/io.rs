@@ -56,14 +56,78 @@ impl FromStr for DepthEncoding {
 }
 
 fn decode(path: &Path) -> Result<DynamicImage> {
-    let reader = image::ImageReader::open(path).map_err(|e| CoreError::io(path, e))?;
-    let reader = reader
+    let bytes = std::fs::read(path).map_err(|e| CoreError::io(path, e))?;
+    let reader = image::ImageReader::new(std::io::Cursor::new(&bytes))
         .with_guessed_format()
         .map_err(|e| CoreError::io(path, e))?;
+    check_complete(path, &bytes, reader.format())?;
     reader.decode().map_err(|e| CoreError::Image {
         path: path.to_path_buf(),
         cause: e,
     })
+}
+
+/// Refuses a JPEG that ends before its image data does. The JPEG decoder is lenient: a file
+/// cut short (an interrupted copy or download) decodes without an error, its missing rows
+/// filled with grey, and would be reconstructed as a room with a grey band. PNG's decoder
+/// reports truncation itself.
+fn check_complete(path: &Path, bytes: &[u8], format: Option<image::ImageFormat>) -> Result<()> {
+    if format == Some(image::ImageFormat::Jpeg) && jpeg_is_truncated(bytes) {
+        return Err(CoreError::format(
+            path,
+            format!(
+                "truncated JPEG: its {} bytes end before the image data does (no end-of-image marker)",
+                bytes.len()
+            ),
+        ));
+    }
+    Ok(())
+}
+
+/// Whether a JPEG ends before its end-of-image marker (FF D9): the marker segments before
+/// the first scan are skipped by their lengths (an EXIF thumbnail in APP1 has an end marker of
+/// its own), then the marker is looked for in the rest — entropy-coded data cannot contain it
+/// (every FF byte there is followed by 00 or a restart marker). Bytes after the marker (the
+/// video some phones append) are allowed; a file whose marker structure is broken otherwise
+/// is left to the decoder (`false`).
+pub fn jpeg_is_truncated(bytes: &[u8]) -> bool {
+    if bytes.len() < 2 || bytes[0] != 0xFF || bytes[1] != 0xD8 {
+        return false;
+    }
+    let mut i = 2;
+    // Marker segments up to and including the first start-of-scan header.
+    loop {
+        match bytes.get(i) {
+            None => return true,
+            Some(0xFF) => {}
+            Some(_) => return false, // not a marker: broken structure, not truncation
+        }
+        while bytes.get(i) == Some(&0xFF) {
+            i += 1; // the marker's FF and any fill bytes
+        }
+        let Some(&code) = bytes.get(i) else {
+            return true;
+        };
+        i += 1;
+        match code {
+            0xD9 => return false,
+            0x01 | 0xD0..=0xD7 => continue, // markers without a length
+            _ => {}
+        }
+        let Some(len) = bytes
+            .get(i..i + 2)
+            .map(|b| u16::from_be_bytes([b[0], b[1]]) as usize)
+        else {
+            return true;
+        };
+        i += len;
+        if code == 0xDA {
+            break;
+        }
+    }
+    !bytes
+        .get(i..)
+        .is_some_and(|rest| rest.windows(2).any(|w| w == [0xFF, 0xD9]))
 }
 
 fn check_nonempty(path: &Path, w: u32, h: u32) -> Result<()> {
@@ -334,6 +398,60 @@ pub fn check_same_size<A, B>(
 mod tests {
     use super::*;
 
+    /// A textured 64×48 JPEG with an APP1 segment that holds an end-of-image marker of its
+    /// own (as an EXIF thumbnail does) right after the start-of-image marker.
+    fn jpeg_with_thumbnail_marker() -> Vec<u8> {
+        let img = image::RgbImage::from_fn(64, 48, |x, y| {
+            image::Rgb([(x * 4) as u8, (y * 5) as u8, ((x * y) % 251) as u8])
+        });
+        let mut plain = Vec::new();
+        image::codecs::jpeg::JpegEncoder::new_with_quality(&mut plain, 90)
+            .encode_image(&img)
+            .unwrap();
+        let payload = [b"Exif\0\0".as_slice(), &[0xFF, 0xD8, 0x00, 0xFF, 0xD9]].concat();
+        let len = (payload.len() + 2) as u16;
+        let mut out = vec![0xFF, 0xD8, 0xFF, 0xE1];
+        out.extend(len.to_be_bytes());
+        out.extend(payload);
+        out.extend(&plain[2..]);
+        out
+    }
+
+    /// A JPEG cut short anywhere — in its headers or in its image data, past the thumbnail's
+    /// end marker — is refused with the file named; the whole file, and the whole file with
+    /// bytes appended after its end (a phone's motion-photo video), read as before.
+    #[test]
+    fn a_truncated_jpeg_is_refused_and_a_complete_one_reads() {
+        let bytes = jpeg_with_thumbnail_marker();
+        let dir = tempfile::tempdir().unwrap();
+        let whole = dir.path().join("whole.jpg");
+        std::fs::write(&whole, &bytes).unwrap();
+        let expected = read_rgb(&whole).unwrap();
+        assert_eq!(expected.size(), (64, 48));
+        assert_eq!(read_photo(&whole).unwrap().rgb.data, expected.data);
+        let trailer = dir.path().join("trailer.jpg");
+        std::fs::write(&trailer, [bytes.as_slice(), b"\0\0\0\x18ftypmp42"].concat()).unwrap();
+        assert_eq!(read_rgb(&trailer).unwrap().data, expected.data);
+        assert!(!jpeg_is_truncated(&bytes));
+        let cut = dir.path().join("cut.jpg");
+        for at in (4..bytes.len() - 1).step_by(37) {
+            assert!(
+                jpeg_is_truncated(&bytes[..at]),
+                "cut at {at} of {}",
+                bytes.len()
+            );
+            std::fs::write(&cut, &bytes[..at]).unwrap();
+            let e = read_photo(&cut).expect_err("a truncated JPEG").to_string();
+            assert!(e.contains("cut.jpg"), "{e}");
+            assert!(read_rgb(&cut).is_err(), "cut at {at}");
+        }
+        let e = read_photo(&cut).unwrap_err().to_string();
+        assert!(e.contains("truncated JPEG"), "{e}");
+        // Not a JPEG, or a broken marker structure: left to the decoder.
+        assert!(!jpeg_is_truncated(b"\x89PNG"));
+        assert!(!jpeg_is_truncated(&[0xFF, 0xD8, 0x12, 0x34]));
+    }
+
     #[test]
     fn depth_round_trip_in_millimetres() {
         let dir = tempfile::tempdir().unwrap();
@@ -428,6 +546,7 @@ pub fn read_photo(path: &Path) -> Result<Photo> {
             "not an image file (JPEG, PNG or PPM/PGM expected)",
         ));
     }
+    check_complete(path, &bytes, reader.format())?;
     let mut decoder = reader.into_decoder().map_err(image_err)?;
     let orientation = decoder
         .orientation()

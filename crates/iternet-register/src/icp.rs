@@ -9,6 +9,7 @@ use iternet_geometry::spatial::{LabelIndex, PointIndex};
 use nalgebra::{Isometry3, Matrix6, Point3, Translation3, UnitQuaternion, Vector3, Vector6};
 use rayon::prelude::*;
 use std::collections::VecDeque;
+use std::sync::OnceLock;
 
 /// Registration method.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -108,7 +109,10 @@ pub struct Target<'a> {
     method: Method,
     index: PointIndex,
     labels: Option<LabelIndex>,
-    normals: Option<Vec<Vector3<f32>>>,
+    /// Present when the method needs normals; the cloud's own, or estimated on first use
+    /// (a leashed or converged loop that never reaches its point-to-plane stage never pays
+    /// for them).
+    normals: Option<OnceLock<Vec<Vector3<f32>>>>,
 }
 
 impl<'a> Target<'a> {
@@ -125,29 +129,31 @@ impl<'a> Target<'a> {
             method == Method::PointToPlane || (method == Method::SevenD && cfg.plane_polish);
         let labels =
             matches!(method, Method::SevenD).then(|| LabelIndex::new(&cloud.points, &cloud.labels));
-        let normals = match (with_normals, &cloud.normals) {
-            (true, Some(n)) => Some(n.clone()),
-            (true, None) => {
-                let centroid = cloud
-                    .points
-                    .iter()
-                    .fold(Vector3::zeros(), |a, p| a + p.coords)
-                    / cloud.len().max(1) as f32;
-                Some(iternet_geometry::normals::estimate_normals(
-                    cloud,
-                    16,
-                    Point3::from(centroid),
-                ))
-            }
-            _ => None,
-        };
         Target {
             cloud,
             method,
             index: PointIndex::new(&cloud.points),
             labels,
-            normals,
+            normals: with_normals.then(OnceLock::new),
         }
+    }
+
+    /// The target's normals, when it was prepared for them: the cloud's own, else estimated
+    /// (16 neighbours, oriented towards the cloud's centroid) the first time they are asked for.
+    fn normals(&self) -> Option<&[Vector3<f32>]> {
+        let cell = self.normals.as_ref()?;
+        if let Some(n) = &self.cloud.normals {
+            return Some(n);
+        }
+        Some(cell.get_or_init(|| {
+            let cloud = self.cloud;
+            let centroid = cloud
+                .points
+                .iter()
+                .fold(Vector3::zeros(), |a, p| a + p.coords)
+                / cloud.len().max(1) as f32;
+            iternet_geometry::normals::estimate_normals(cloud, 16, Point3::from(centroid))
+        }))
     }
 }
 
@@ -448,7 +454,7 @@ fn point_to_plane_step(
     pose: &Pose,
     pairs: &[(usize, usize)],
 ) -> Result<Pose, RegisterError> {
-    let normals = t.normals.as_ref().ok_or(RegisterError::TargetMethod {
+    let normals = t.normals().ok_or(RegisterError::TargetMethod {
         prepared: t.method,
         requested: Method::PointToPlane,
     })?;
