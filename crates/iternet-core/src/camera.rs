@@ -105,13 +105,24 @@ impl Intrinsics {
         k.validate().map(|_| k)
     }
 
-    /// Checks that the focal lengths are positive and every value finite.
+    /// Checks that the focal lengths are positive, every value finite and the principal point
+    /// inside the image (`[-0.5, width - 0.5] × [-0.5, height - 0.5]`, pixel centres at
+    /// integers; not checked for an image of unknown size). A principal point outside is the
+    /// mark of intrinsics for another resolution or a typo: every ray would be bent.
     pub fn validate(&self) -> std::result::Result<(), String> {
         let all = [self.fx, self.fy, self.cx, self.cy];
         if all.iter().any(|v| !v.is_finite()) || self.fx <= 0.0 || self.fy <= 0.0 {
             return Err(format!(
                 "intrinsics fx={} fy={} cx={} cy={}: focal lengths must be positive and all values finite",
                 self.fx, self.fy, self.cx, self.cy
+            ));
+        }
+        let inside = |c: f64, size: usize| size == 0 || (-0.5..=size as f64 - 0.5).contains(&c);
+        if !inside(self.cx, self.width) || !inside(self.cy, self.height) {
+            return Err(format!(
+                "intrinsics fx={} fy={} cx={} cy={}: the principal point lies outside the {}×{} image \
+                 (intrinsics of another resolution? cx, cy are pixels of this photo)",
+                self.fx, self.fy, self.cx, self.cy, self.width, self.height
             ));
         }
         Ok(())
@@ -392,6 +403,33 @@ mod tests {
         assert!((q[0] - 100.0).abs() < 1e-12 && (q[1] - 400.0).abs() < 1e-12);
         assert!(Intrinsics::parse("1,2,3", 1, 1).is_err());
         assert!(Intrinsics::parse("-1,2,3,4", 1, 1).is_err());
+    }
+
+    /// A principal point outside the photo (intrinsics of the full-size photo given for a
+    /// smaller one, a typo) is refused; anywhere inside, edges included, is accepted.
+    #[test]
+    fn a_principal_point_outside_the_image_is_refused() {
+        for ok in [
+            "525,525,319.5,239.5",
+            "525,525,-0.5,-0.5",
+            "525,525,639.5,479.5",
+            "500,500,10,470",
+        ] {
+            assert!(Intrinsics::parse(ok, 640, 480).is_ok(), "{ok}");
+        }
+        for bad in [
+            "525,525,5000,239.5",
+            "525,525,319.5,-3",
+            "525,525,640,239.5",
+            "1500,1500,959.5,539.5",
+        ] {
+            let e = Intrinsics::parse(bad, 640, 480).unwrap_err();
+            assert!(e.contains("outside the 640×480 image"), "{bad}: {e}");
+        }
+        // The full-size camera, correct for its own photo, is refused for a half-size copy.
+        let full = "1500,1500,959.5,539.5";
+        assert!(Intrinsics::parse(full, 1920, 1080).is_ok());
+        assert!(Intrinsics::parse(full, 640, 480).is_err());
     }
 
     #[test]
