@@ -159,6 +159,9 @@ pub enum IntrinsicsSource {
     FovFlag,
     Exif,
     DefaultFov,
+    /// The default 60° because the EXIF focal length gives a field of view outside
+    /// [`MIN_FOV_DEG`]–[`MAX_FOV_DEG`] (a corrupt or placeholder tag).
+    DefaultFovExifImplausible,
 }
 
 impl IntrinsicsSource {
@@ -169,6 +172,10 @@ impl IntrinsicsSource {
             IntrinsicsSource::Exif => "EXIF 35 mm focal length",
             IntrinsicsSource::DefaultFov => {
                 "default 60° horizontal field of view (no EXIF focal length)"
+            }
+            IntrinsicsSource::DefaultFovExifImplausible => {
+                "default 60° horizontal field of view (the EXIF 35 mm focal length gives a field \
+                 of view outside 10–170°: ignored)"
             }
         }
     }
@@ -203,15 +210,23 @@ pub fn choose_intrinsics(
             IntrinsicsSource::FovFlag,
         ));
     }
+    let mut source = IntrinsicsSource::DefaultFov;
     if let Some(f35) = photo.focal_35mm {
-        return Ok((
-            Intrinsics::from_focal_35mm(w, h, f35),
-            IntrinsicsSource::Exif,
-        ));
+        let k = Intrinsics::from_focal_35mm(w, h, f35);
+        let fov = k.horizontal_fov().to_degrees();
+        if fov > MIN_FOV_DEG && fov < MAX_FOV_DEG {
+            return Ok((k, IntrinsicsSource::Exif));
+        }
+        // Written by the camera, not typed by the user: a logged default, not an error.
+        tracing::warn!(
+            "EXIF 35 mm focal length {f35} mm means a {fov:.1}° field of view: ignored, 60° \
+             assumed (pass --fov or --intrinsics if you know the camera)"
+        );
+        source = IntrinsicsSource::DefaultFovExifImplausible;
     }
     Ok((
         Intrinsics::from_horizontal_fov(w, h, 60f64.to_radians()),
-        IntrinsicsSource::DefaultFov,
+        source,
     ))
 }
 
@@ -671,5 +686,22 @@ mod tests {
         let (k, source) = choose_intrinsics(&photo(None), None, None).unwrap();
         assert_eq!(source, IntrinsicsSource::DefaultFov);
         assert!((k.horizontal_fov().to_degrees() - 60.0).abs() < 1e-9);
+        // A placeholder or corrupt EXIF focal length (1 mm: 173°; 5000 mm: 0.4°) is not
+        // believed: the logged default, named as such.
+        for f35 in [1.0, 5000.0] {
+            let (k, source) = choose_intrinsics(&photo(Some(f35)), None, None).unwrap();
+            assert_eq!(
+                source,
+                IntrinsicsSource::DefaultFovExifImplausible,
+                "{f35} mm"
+            );
+            assert!((k.horizontal_fov().to_degrees() - 60.0).abs() < 1e-9);
+            assert!(source.describe().contains("EXIF"));
+        }
+        // A real telephoto (200 mm: 10.3°) and ultra-wide (13 mm: 108°) are believed.
+        for f35 in [13.0, 200.0] {
+            let (_, source) = choose_intrinsics(&photo(Some(f35)), None, None).unwrap();
+            assert_eq!(source, IntrinsicsSource::Exif, "{f35} mm");
+        }
     }
 }
