@@ -445,6 +445,18 @@ impl Reconstructor {
         if views.len() == 1 {
             notices.push("one photo: single-view reconstruction (no registration)".to_string());
         }
+        for (j, v) in views.iter().enumerate() {
+            if let Some(u) = views[..j]
+                .iter()
+                .find(|u| u.rgb.size() == v.rgb.size() && u.rgb.data == v.rgb.data)
+            {
+                notices.push(format!(
+                    "photo {} has the same pixels as {}: a copy shows nothing new of the room \
+                     (no baseline to triangulate over)",
+                    v.name, u.name
+                ));
+            }
+        }
         let mut timings = Timings {
             model_load: self.load_seconds,
             ..Timings::default()

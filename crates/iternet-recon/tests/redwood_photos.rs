@@ -109,7 +109,15 @@ fn bad_photos_get_a_verdict_and_the_others_are_placed() {
             rec.notices
         );
     }
-    // The copy lands on the first photo; the real photos are placed by their features.
+    // The copy is named as such, lands on the first photo; the real photos are placed by their
+    // features.
+    assert!(
+        rec.notices
+            .iter()
+            .any(|n| n.contains("copy-of-0 has the same pixels as")),
+        "no notice for the copy: {:?}",
+        rec.notices
+    );
     let (rot, t) = pose_error(
         &rec.poses()[3].expect("copy placed"),
         &iternet_core::Pose::identity(),
