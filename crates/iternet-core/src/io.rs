@@ -56,23 +56,19 @@ impl FromStr for DepthEncoding {
 }
 
 fn decode(path: &Path) -> Result<DynamicImage> {
-    let bytes = std::fs::read(path).map_err(|e| CoreError::io(path, e))?;
-    let reader = image::ImageReader::new(std::io::Cursor::new(&bytes))
-        .with_guessed_format()
-        .map_err(|e| CoreError::io(path, e))?;
-    check_complete(path, &bytes, reader.format())?;
-    reader.decode().map_err(|e| CoreError::Image {
+    open_image(path)?.decode().map_err(|e| CoreError::Image {
         path: path.to_path_buf(),
         cause: e,
     })
 }
 
-/// Refuses a JPEG that ends before its image data does. The JPEG decoder is lenient: a file
-/// cut short (an interrupted copy or download) decodes without an error, its missing rows
-/// filled with grey, and would be reconstructed as a room with a grey band. PNG's decoder
-/// reports truncation itself.
-fn check_complete(path: &Path, bytes: &[u8], format: Option<image::ImageFormat>) -> Result<()> {
-    if format == Some(image::ImageFormat::Jpeg) && jpeg_is_truncated(bytes) {
+/// The file at `path` as an image reader, its format guessed from its content. A JPEG that
+/// ends before its image data does is refused here: the JPEG decoder is lenient, and a file cut
+/// short (an interrupted copy or download) would decode without an error, its missing rows
+/// filled with grey — a room with a grey band. PNG's decoder reports truncation itself.
+fn open_image(path: &Path) -> Result<image::ImageReader<std::io::Cursor<Vec<u8>>>> {
+    let bytes = std::fs::read(path).map_err(|e| CoreError::io(path, e))?;
+    if jpeg_is_truncated(&bytes) {
         return Err(CoreError::format(
             path,
             format!(
@@ -81,7 +77,9 @@ fn check_complete(path: &Path, bytes: &[u8], format: Option<image::ImageFormat>)
             ),
         ));
     }
-    Ok(())
+    image::ImageReader::new(std::io::Cursor::new(bytes))
+        .with_guessed_format()
+        .map_err(|e| CoreError::io(path, e))
 }
 
 /// Whether a JPEG ends before its end-of-image marker (FF D9): the marker segments before
@@ -532,21 +530,17 @@ pub struct Photo {
 /// mirroring it as its EXIF orientation says, and reads its 35 mm-equivalent focal length.
 pub fn read_photo(path: &Path) -> Result<Photo> {
     use image::ImageDecoder;
-    let bytes = std::fs::read(path).map_err(|e| CoreError::io(path, e))?;
     let image_err = |e| CoreError::Image {
         path: path.to_path_buf(),
         cause: e,
     };
-    let reader = image::ImageReader::new(std::io::Cursor::new(&bytes))
-        .with_guessed_format()
-        .map_err(|e| CoreError::io(path, e))?;
+    let reader = open_image(path)?;
     if reader.format().is_none() {
         return Err(CoreError::invalid(
             path,
             "not an image file (JPEG, PNG or PPM/PGM expected)",
         ));
     }
-    check_complete(path, &bytes, reader.format())?;
     let mut decoder = reader.into_decoder().map_err(image_err)?;
     let orientation = decoder
         .orientation()

@@ -185,6 +185,12 @@ impl IntrinsicsSource {
 pub const MIN_FOV_DEG: f64 = 10.0;
 pub const MAX_FOV_DEG: f64 = 170.0;
 
+/// Whether a horizontal field of view (degrees) lies in the open range a pinhole photo can
+/// have (false for NaN).
+fn plausible_fov(deg: f64) -> bool {
+    deg > MIN_FOV_DEG && deg < MAX_FOV_DEG
+}
+
 /// DESIGN §1: `given` intrinsics, else a horizontal field of view `fov_deg`, else the photo's
 /// EXIF 35 mm focal length, else 60°.
 pub fn choose_intrinsics(
@@ -199,7 +205,7 @@ pub fn choose_intrinsics(
     if let Some(f) = fov_deg {
         // Beyond these a pinhole model of a photo is meaningless (telephoto lenses reach ~10°,
         // fisheyes are not pinhole); a typo here would silently give the wrong metric scale.
-        if !(f > MIN_FOV_DEG && f < MAX_FOV_DEG) {
+        if !plausible_fov(f) {
             return Err(ReconError::Input(format!(
                 "--fov {f}: a photo's horizontal field of view must be between {MIN_FOV_DEG}° \
                  and {MAX_FOV_DEG}° (phone cameras: 60–80°)"
@@ -214,7 +220,7 @@ pub fn choose_intrinsics(
     if let Some(f35) = photo.focal_35mm {
         let k = Intrinsics::from_focal_35mm(w, h, f35);
         let fov = k.horizontal_fov().to_degrees();
-        if fov > MIN_FOV_DEG && fov < MAX_FOV_DEG {
+        if plausible_fov(fov) {
             return Ok((k, IntrinsicsSource::Exif));
         }
         // Written by the camera, not typed by the user: a logged default, not an error.

@@ -376,39 +376,34 @@ pub fn register_leashed(
                 }
             };
             let small = step.rotation.angle() < eps && step.translation.vector.norm() < eps;
-            if small || cycle.closes(&pairs) {
-                pose = step * pose;
-                converged = true;
-                if !leash(&pose) {
-                    left_leash = true;
-                    break 'stages;
-                }
-                break;
-            }
-            // Point-to-point updates creep along planes in ever smaller, aligned steps; when two
-            // successive steps point the same way, take the step twice (the line extrapolation
-            // of Besl & McKay 1992, §IV-C, in its simplest form). The next correspondence pass
-            // corrects any overshoot.
-            let v = Vector6::new(
-                step.rotation.scaled_axis().x,
-                step.rotation.scaled_axis().y,
-                step.rotation.scaled_axis().z,
-                step.translation.vector.x,
-                step.translation.vector.y,
-                step.translation.vector.z,
-            );
-            let aligned = !plane_step
-                && previous_step
-                    .is_some_and(|u: Vector6<f64>| u.dot(&v) > 0.95 * u.norm() * v.norm());
-            pose = if aligned {
-                step * step * pose
-            } else {
+            let converging = small || cycle.closes(&pairs);
+            pose = if converging {
                 step * pose
+            } else {
+                // Point-to-point updates creep along planes in ever smaller, aligned steps; when
+                // two successive steps point the same way, take the step twice (the line
+                // extrapolation of Besl & McKay 1992, §IV-C, in its simplest form). The next
+                // correspondence pass corrects any overshoot.
+                let v = Vector6::new(
+                    step.rotation.scaled_axis().x,
+                    step.rotation.scaled_axis().y,
+                    step.rotation.scaled_axis().z,
+                    step.translation.vector.x,
+                    step.translation.vector.y,
+                    step.translation.vector.z,
+                );
+                let aligned = !plane_step
+                    && previous_step
+                        .is_some_and(|u: Vector6<f64>| u.dot(&v) > 0.95 * u.norm() * v.norm());
+                previous_step = Some(v);
+                if aligned {
+                    step * step * pose
+                } else {
+                    step * pose
+                }
             };
-            previous_step = Some(v);
             if !leash(&pose) {
                 left_leash = true;
-                converged = false;
                 tracing::debug!(
                     "ICP {} stage gate {:?} stride {stride}: left the leash after {} iterations",
                     method.name(),
@@ -416,6 +411,10 @@ pub fn register_leashed(
                     iterations - stage_iter0
                 );
                 break 'stages;
+            }
+            if converging {
+                converged = true;
+                break;
             }
         }
         tracing::debug!(
