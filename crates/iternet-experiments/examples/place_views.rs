@@ -4,7 +4,8 @@
 //!
 //! `cargo run --release -p iternet-experiments --example place_views -- DATASET pred:DIR`
 //! (or `gt` / `corrupt` for the depth). Settings from the environment: `DEPTH_SIGMA`, `ADAPT`,
-//! `REFINE_ITERS` (0: the spanning tree's poses unrefined), `CONTRAST`, `RATIO`, `MIN_INLIERS`,
+//! `DEPTH_PRIORS` (0: one σ for every prior), `POSES_OUT` (a directory: each scene's placed
+//! poses as JSON), `REFINE_ITERS` (0: the spanning tree's poses unrefined), `CONTRAST`, `RATIO`, `MIN_INLIERS`,
 //! `UPSAMPLE_BELOW`, `PNP_PX`, `MAX_FEATURES`, `ROT_DIS`; the Manhattan-frame parts:
 //! `NO_STRUCTURE=1` (no structure path), `STRUCT_MIN`, `STRUCT_LOOSE`, `STRUCT_MARGIN`,
 //! `STRUCT_SIGMA`, `STRUCT_EDIS`, `NO_PRIOR=1` (no rotation priors), `PRIOR_SIGMA`,
@@ -40,6 +41,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     };
     cfg.refine.depth_sigma = env("DEPTH_SIGMA", cfg.refine.depth_sigma);
     cfg.refine.adapt_depth_sigma = env("ADAPT", cfg.refine.adapt_depth_sigma);
+    let cap = env(
+        "DEPTH_PRIORS",
+        cfg.refine.depth_prior_observations.unwrap_or(0.0),
+    );
+    cfg.refine.depth_prior_observations = (cap > 0.0).then_some(cap);
     cfg.refine.max_iterations = env("REFINE_ITERS", cfg.refine.max_iterations);
     cfg.features.contrast_threshold = env("CONTRAST", cfg.features.contrast_threshold);
     cfg.features.ratio = env("RATIO", cfg.features.ratio);
@@ -139,6 +145,26 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 },
                 err
             );
+        }
+        if let Ok(dir) = std::env::var("POSES_OUT") {
+            let poses: Vec<Option<[[f64; 4]; 4]>> = p
+                .views
+                .iter()
+                .map(|fp| {
+                    fp.pose.map(|q| {
+                        let m = q.to_homogeneous();
+                        std::array::from_fn(|r| std::array::from_fn(|c| m[(r, c)]))
+                    })
+                })
+                .collect();
+            std::fs::create_dir_all(&dir)?;
+            std::fs::write(
+                format!("{dir}/{scene}.json"),
+                format!("{poses:?}")
+                    .replace("None", "null")
+                    .replace("Some(", "")
+                    .replace(")", ""),
+            )?;
         }
         for (v, fp) in p.views.iter().enumerate().skip(1) {
             total += 1;

@@ -10,8 +10,8 @@ use crate::lines::{LineConfig, detect_segments, vanishing_frame};
 use crate::manhattan::{ManhattanConfig, ManhattanFrame, depth_down, relative_rotations};
 use crate::refine::{
     DepthCorrection, Observation, RefineConfig, RotationPrior, Track, depth_residual_spread,
-    pose_covariance, project, ray_point, refine_with_rotation_priors, reprojection_errors,
-    view_reprojection_errors,
+    pose_covariance, project, ray_point, refine_corrections, refine_with_rotation_priors,
+    reprojection_errors, view_reprojection_errors,
 };
 use crate::twoview::{
     PairGeometry, PairReport, TwoViewConfig, add_guided, add_structure, sample_depth, two_view,
@@ -667,6 +667,26 @@ pub fn place_views(views: &[ViewImage<'_>], cfg: &PlaceConfig) -> Placement {
         },
     );
     tracing::debug!("depth prior σ {depth_sigma:.3} (log depth)");
+    // The corrections fusion applies: refitted with the poses held, every prior at σ (the
+    // solve above loosened the priors of views with many tracks so they do not bend the poses).
+    if cfg.refine.depth_prior_observations.is_some() {
+        let refit = refine_corrections(
+            &tracks,
+            &sub_k,
+            &result.poses,
+            &RefineConfig {
+                depth_sigma,
+                depth_prior_observations: None,
+                ..cfg.refine.clone()
+            },
+        );
+        tracing::debug!(
+            "corrections refitted with the poses held: {:?} -> {:?}",
+            result.corrections,
+            refit.corrections
+        );
+        result.corrections = refit.corrections;
+    }
     let errors = reprojection_errors(&tracks, &result.track_depths, &result.poses, &sub_k);
     // Views placed by structure edges: their tree pose relative to their parent, chained onto
     // the parent's refined pose (parents first).

@@ -75,6 +75,17 @@ pub struct RefineConfig {
     pub depth_sigma: f64,
     /// Huber threshold of the normalised depth residual (in σ units).
     pub depth_huber: f64,
+    /// A view's depth priors together weigh at most as much as this many independent ones:
+    /// view v's σ is `depth_sigma · max(1, √(n_v / this))` for its `n_v` depth priors
+    /// (`None`: `depth_sigma` for every prior). The network's depth error is a warp
+    /// correlated over the photo, not independent per pixel, so a view with 2000 tracks does
+    /// not know its depth better than one with 200 does — but at one σ for all, its priors
+    /// outweigh the reprojections ten times as much and bend its pose to the warp. Measured
+    /// with `examples/place_views` (bundled model's depth): the five Redwood photos 00000–00004
+    /// (about 2000 priors per view) place 00004 0.58° / 4.7 cm off at σ = 1 for every prior and
+    /// 0.20° / 2.7 cm at σ = 3, while the generated wide rooms RW (25–190 priors per view)
+    /// drop from 9/18 to 6/18 views within 5° / 10 cm at σ = 5 for every prior.
+    pub depth_prior_observations: Option<f64>,
     /// Prior standard deviation of each view's depth shift, as a fraction of the view's median
     /// depth.
     pub shift_sigma: f64,
@@ -103,6 +114,9 @@ pub struct RefineConfig {
     pub max_iterations: usize,
 }
 
+/// The default of [`RefineConfig::depth_prior_observations`].
+pub const DEPTH_PRIOR_OBSERVATIONS: f64 = 200.0;
+
 impl Default for RefineConfig {
     fn default() -> Self {
         RefineConfig {
@@ -110,6 +124,7 @@ impl Default for RefineConfig {
             pixel_huber: 3.0,
             depth_sigma: 1.0,
             depth_huber: 2.0,
+            depth_prior_observations: Some(DEPTH_PRIOR_OBSERVATIONS),
             shift_sigma: 0.1,
             log_scale_sigma: 0.5,
             estimate_correction: true,
@@ -274,19 +289,28 @@ pub fn move_mahalanobis(pose: &Pose, covariance: &Matrix6<f64>, candidate: &Pose
 
 struct Layout {
     n: usize,
+    /// The poses are given, not unknowns ([`refine_corrections`]).
+    poses_fixed: bool,
 }
 
 impl Layout {
-    /// Offset of view v's 6 pose parameters (views 1..n).
+    /// Offset of view v's 6 pose parameters (views 1..n), unless the poses are fixed.
     fn pose(&self, v: usize) -> Option<usize> {
-        (v > 0).then(|| 6 * (v - 1))
+        (v > 0 && !self.poses_fixed).then(|| 6 * (v - 1))
+    }
+    fn pose_parameters(&self) -> usize {
+        if self.poses_fixed {
+            0
+        } else {
+            6 * (self.n - 1)
+        }
     }
     /// Offset of view v's (ln a, b).
     fn correction(&self, v: usize) -> usize {
-        6 * (self.n - 1) + 2 * v
+        self.pose_parameters() + 2 * v
     }
     fn cameras(&self) -> usize {
-        6 * (self.n - 1) + 2 * self.n
+        self.pose_parameters() + 2 * self.n
     }
 }
 
@@ -299,6 +323,8 @@ struct State {
     /// Median predicted depth of each view's observations (m): the scale of its shift
     /// prior and of the gauge.
     median_depth: Vec<f64>,
+    /// σ of each view's depth priors (log depth; [`RefineConfig::depth_prior_observations`]).
+    depth_sigma: Vec<f64>,
     /// Per view, an optional prior on its rotation `R_first_from_view` ([`RotationPrior`]).
     rotation_priors: Vec<Option<RotationPrior>>,
 }
@@ -351,8 +377,7 @@ fn obs_residuals(
     k: &[Intrinsics],
     pose_r: &Pose,
     pose_j: &Pose,
-    log_a_j: f64,
-    b_j: f64,
+    (log_a_j, b_j, sigma_j): (f64, f64, f64),
     rho: f64,
     cfg: &RefineConfig,
 ) -> [f64; 3] {
@@ -364,7 +389,7 @@ fn obs_residuals(
     let z = p.z.max(1e-3);
     let q = [kj.fx * p.x / z + kj.cx, kj.fy * p.y / z + kj.cy];
     let e_depth = match o.depth {
-        Some(d) if d > 0.0 => (z.ln() - log_depth(log_a_j, b_j, d)) / cfg.depth_sigma,
+        Some(d) if d > 0.0 => (z.ln() - log_depth(log_a_j, b_j, d)) / sigma_j,
         _ => 0.0,
     };
     [
@@ -403,7 +428,7 @@ fn total_cost(tracks: &[Track], k: &[Intrinsics], s: &State, cfg: &RefineConfig)
     for (t, track) in tracks.iter().enumerate() {
         let r = &track.reference;
         let d = r.depth.expect("reference depth checked in refine");
-        let e = (s.rho[t] - log_depth(s.log_a[r.view], s.b[r.view], d)) / cfg.depth_sigma;
+        let e = (s.rho[t] - log_depth(s.log_a[r.view], s.b[r.view], d)) / s.depth_sigma[r.view];
         c += huber_cost(e.abs(), cfg.depth_huber);
         for o in &track.others {
             let res = obs_residuals(
@@ -412,8 +437,7 @@ fn total_cost(tracks: &[Track], k: &[Intrinsics], s: &State, cfg: &RefineConfig)
                 k,
                 &s.poses[r.view],
                 &s.poses[o.view],
-                s.log_a[o.view],
-                s.b[o.view],
+                (s.log_a[o.view], s.b[o.view], s.depth_sigma[o.view]),
                 s.rho[t],
                 cfg,
             );
@@ -462,7 +486,8 @@ fn linearise(
         let d = r.depth.expect("reference depth checked in refine");
         // Reference depth prior: depends on (ln a_r, b_r) and ρ.
         {
-            let f = |la: f64, b: f64, rho: f64| (rho - log_depth(la, b, d)) / cfg.depth_sigma;
+            let sigma = s.depth_sigma[r.view];
+            let f = |la: f64, b: f64, rho: f64| (rho - log_depth(la, b, d)) / sigma;
             let (la, b, rho) = (s.log_a[r.view], s.b[r.view], s.rho[t]);
             let e = f(la, b, rho);
             let c0 = lay.correction(r.view);
@@ -484,15 +509,16 @@ fn linearise(
                     w: vec![huber_weight(e.abs(), cfg.depth_huber)],
                     cams,
                     jc,
-                    jp: vec![1.0 / cfg.depth_sigma],
+                    jp: vec![1.0 / sigma],
                 },
             ));
         }
         for o in &track.others {
             let (pr, pj) = (s.poses[r.view], s.poses[o.view]);
             let (la, b, rho) = (s.log_a[o.view], s.b[o.view], s.rho[t]);
+            let sigma_j = s.depth_sigma[o.view];
             let eval = |pr: &Pose, pj: &Pose, la: f64, b: f64, rho: f64| {
-                obs_residuals(track, o, k, pr, pj, la, b, rho, cfg)
+                obs_residuals(track, o, k, pr, pj, (la, b, sigma_j), rho, cfg)
             };
             let r0 = eval(&pr, &pj, la, b, rho);
             let mut cams = Vec::new();
@@ -709,6 +735,28 @@ fn median_depths(tracks: &[Track], n: usize) -> Vec<f64> {
         .collect()
 }
 
+/// σ of each view's depth priors: [`RefineConfig::depth_sigma`], loosened for a view with more
+/// than [`RefineConfig::depth_prior_observations`] priors so that together they weigh as much
+/// as that many.
+fn view_depth_sigmas(tracks: &[Track], n: usize, cfg: &RefineConfig) -> Vec<f64> {
+    let mut count = vec![0usize; n];
+    for o in tracks
+        .iter()
+        .flat_map(|t| std::iter::once(&t.reference).chain(&t.others))
+    {
+        if o.depth.is_some_and(|d| d > 0.0) && o.view < n {
+            count[o.view] += 1;
+        }
+    }
+    count
+        .iter()
+        .map(|&c| match cfg.depth_prior_observations {
+            Some(cap) if cap > 0.0 => cfg.depth_sigma * (c as f64 / cap).sqrt().max(1.0),
+            _ => cfg.depth_sigma,
+        })
+        .collect()
+}
+
 /// The marginal covariance of each view's pose update `T · Iso(τ, ω)` (τ in m, ω in rad) at
 /// the solution `result` of [`refine`] on the same `tracks` and `cfg`: the inverse of the Schur
 /// complement of the normal equations on the track depths (Gauss–Newton, Huber weights,
@@ -722,13 +770,17 @@ pub fn pose_covariance(
 ) -> Vec<Option<Matrix6<f64>>> {
     let tracks = usable_tracks(tracks);
     let n = result.poses.len();
-    let lay = Layout { n };
+    let lay = Layout {
+        n,
+        poses_fixed: false,
+    };
     let s = State {
         poses: result.poses.clone(),
         log_a: result.corrections.iter().map(|c| c.scale.ln()).collect(),
         b: result.corrections.iter().map(|c| c.shift).collect(),
         rho: result.track_depths.iter().map(|d| d.ln()).collect(),
         median_depth: median_depths(&tracks, n),
+        depth_sigma: view_depth_sigmas(&tracks, n, cfg),
         rotation_priors: vec![None; n],
     };
     let ne = normal_equations(&tracks, intrinsics, &s, &lay, cfg);
@@ -760,6 +812,20 @@ pub fn refine(
     refine_with_rotation_priors(tracks, intrinsics, initial_poses, &[], cfg)
 }
 
+/// The per-view depth corrections and track depths that agree best with `tracks` seen from
+/// the given `poses`, which stay as they are (the same residuals and priors as [`refine`]).
+/// Issue #10's per-view depth alignment: the poses come from a solve whose depth priors are
+/// loosened where they are many ([`RefineConfig::depth_prior_observations`]), the correction
+/// that fusion applies from this one, at `depth_sigma` for every prior.
+pub fn refine_corrections(
+    tracks: &[Track],
+    intrinsics: &[Intrinsics],
+    poses: &[Pose],
+    cfg: &RefineConfig,
+) -> RefineResult {
+    solve(tracks, intrinsics, poses, &[], cfg, true)
+}
+
 /// [`refine`] with a prior on the rotation of some views (`priors[v]`, missing = none).
 pub fn refine_with_rotation_priors(
     tracks: &[Track],
@@ -768,9 +834,20 @@ pub fn refine_with_rotation_priors(
     priors: &[Option<RotationPrior>],
     cfg: &RefineConfig,
 ) -> RefineResult {
+    solve(tracks, intrinsics, initial_poses, priors, cfg, false)
+}
+
+fn solve(
+    tracks: &[Track],
+    intrinsics: &[Intrinsics],
+    initial_poses: &[Pose],
+    priors: &[Option<RotationPrior>],
+    cfg: &RefineConfig,
+    poses_fixed: bool,
+) -> RefineResult {
     let n = initial_poses.len();
     let tracks = usable_tracks(tracks);
-    let lay = Layout { n };
+    let lay = Layout { n, poses_fixed };
     let nc = lay.cameras();
     let mut s = State {
         poses: initial_poses.to_vec(),
@@ -781,6 +858,7 @@ pub fn refine_with_rotation_priors(
             .map(|t| t.reference.depth.unwrap_or(1.0).ln())
             .collect(),
         median_depth: median_depths(&tracks, n),
+        depth_sigma: view_depth_sigmas(&tracks, n, cfg),
         rotation_priors: (0..n).map(|v| priors.get(v).copied().flatten()).collect(),
     };
     let initial_cost = total_cost(&tracks, intrinsics, &s, cfg);
@@ -818,9 +896,10 @@ pub fn refine_with_rotation_priors(
             let dc = chol.solve(&rhs);
             let mut trial = s.clone();
             for v in 1..n {
-                let off = lay.pose(v).expect("v > 0");
-                let d: Vec<f64> = (0..6).map(|q| dc[off + q]).collect();
-                trial.poses[v] = perturb(&s.poses[v], &d);
+                if let Some(off) = lay.pose(v) {
+                    let d: Vec<f64> = (0..6).map(|q| dc[off + q]).collect();
+                    trial.poses[v] = perturb(&s.poses[v], &d);
+                }
             }
             if cfg.estimate_correction {
                 for v in 0..n {
@@ -963,6 +1042,116 @@ mod tests {
             assert!(rot < 0.3 && tr < 0.02, "view {v}: {rot}° {tr} m");
         }
         for (v, c) in r.corrections.iter().enumerate() {
+            let (a, b) = corrections[v];
+            assert!(
+                (c.scale - a).abs() < 0.03,
+                "view {v}: scale {} vs {a}",
+                c.scale
+            );
+            assert!(
+                (c.shift - b).abs() < 0.1,
+                "view {v}: shift {} vs {b}",
+                c.shift
+            );
+        }
+    }
+
+    /// Photos a few centimetres apart (the Redwood photos: 5–10 cm), 2000 tracks each, and a
+    /// predicted depth tilted across the photo, which no affine correction absorbs. At one σ
+    /// for every prior the 2000 priors turn the views towards the tilt (0.03°; measured with
+    /// a depth ±30 % at the edges); weighed as 200, the reprojections hold them (0.002°).
+    #[test]
+    fn many_depth_priors_of_a_warped_depth_do_not_bend_the_poses() {
+        use super::testing::uniform;
+        use nalgebra::Translation3;
+        let k = Intrinsics::from_horizontal_fov(640, 480, 60f64.to_radians());
+        let truth = [
+            Pose::identity(),
+            Isometry3::from_parts(
+                Translation3::new(0.05, 0.0, 0.01),
+                UnitQuaternion::from_euler_angles(0.0, -0.015, 0.0),
+            ),
+            Isometry3::from_parts(
+                Translation3::new(0.10, 0.01, 0.02),
+                UnitQuaternion::from_euler_angles(0.005, -0.03, 0.0),
+            ),
+        ];
+        // The predicted depth 30 % too near at the left edge and 30 % too far at the right.
+        let warp = |q: [f64; 2]| 1.0 + 0.3 * (q[0] / 320.0 - 1.0);
+        let mut rng = iternet_geometry::SplitMix64::new(11);
+        let mut tracks = Vec::new();
+        while tracks.len() < 2000 {
+            let x = Point3::new(
+                uniform(&mut rng, -1.5, 1.5),
+                uniform(&mut rng, -1.0, 1.0),
+                uniform(&mut rng, 1.5, 4.0),
+            );
+            let obs: Vec<Observation> = truth
+                .iter()
+                .enumerate()
+                .filter_map(|(v, pose)| {
+                    let p = pose.inverse() * x;
+                    let q = project(&k, &p)?;
+                    let inside = (0.0..639.0).contains(&q[0]) && (0.0..479.0).contains(&q[1]);
+                    inside.then(|| Observation {
+                        view: v,
+                        pixel: [
+                            q[0] + 0.3 * uniform(&mut rng, -1.0, 1.0),
+                            q[1] + 0.3 * uniform(&mut rng, -1.0, 1.0),
+                        ],
+                        depth: Some(p.z * warp(q)),
+                    })
+                })
+                .collect();
+            if obs.len() == truth.len() {
+                tracks.push(Track {
+                    reference: obs[0],
+                    others: obs[1..].to_vec(),
+                });
+            }
+        }
+        let ks = vec![k; 3];
+        let solve = |cap: Option<f64>| {
+            let cfg = RefineConfig {
+                depth_prior_observations: cap,
+                ..RefineConfig::default()
+            };
+            let r = refine(&tracks, &ks, &truth, &cfg);
+            pose_error(&r.poses[2], &truth[2])
+        };
+        let (rot_all, tr_all) = solve(None);
+        let (rot_capped, tr_capped) = solve(Some(DEPTH_PRIOR_OBSERVATIONS));
+        eprintln!(
+            "one σ for all: {rot_all:.3}° {:.2} cm; capped: {rot_capped:.3}° {:.2} cm",
+            tr_all * 100.0,
+            tr_capped * 100.0
+        );
+        assert!(
+            rot_capped < 0.3 * rot_all && tr_capped < 1.1 * tr_all,
+            "capped {rot_capped}° {tr_capped} m vs one σ for all {rot_all}° {tr_all} m"
+        );
+    }
+
+    #[test]
+    fn corrections_refitted_with_the_poses_held_recover_scale_and_shift() {
+        let corrections = [(1.1, 0.0), (0.95, 0.1), (1.0 / (1.1 * 0.95), -0.1)];
+        let (tracks, k, truth) = scene(&corrections, 0.02);
+        // The poses 1° / 3 cm off: they must come back exactly as given.
+        let held: Vec<Pose> = truth
+            .iter()
+            .enumerate()
+            .map(|(i, p)| {
+                if i == 0 {
+                    *p
+                } else {
+                    p * Isometry3::new(Vector3::new(0.03, 0.0, 0.0), Vector3::new(0.0, 0.017, 0.0))
+                }
+            })
+            .collect();
+        let r = refine_corrections(&tracks, &k, &held, &RefineConfig::default());
+        assert_eq!(r.poses, held);
+        let at_truth = refine_corrections(&tracks, &k, &truth, &RefineConfig::default());
+        for (v, c) in at_truth.corrections.iter().enumerate() {
             let (a, b) = corrections[v];
             assert!(
                 (c.scale - a).abs() < 0.03,
