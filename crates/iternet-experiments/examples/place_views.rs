@@ -158,13 +158,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 })
                 .collect();
             std::fs::create_dir_all(&dir)?;
-            std::fs::write(
-                format!("{dir}/{scene}.json"),
-                format!("{poses:?}")
-                    .replace("None", "null")
-                    .replace("Some(", "")
-                    .replace(")", ""),
-            )?;
+            let path = std::path::Path::new(&dir).join(format!("{scene}.json"));
+            iternet_core::atomic::write_json_atomic(&path, &poses)?;
         }
         for (v, fp) in p.views.iter().enumerate().skip(1) {
             total += 1;

@@ -669,7 +669,7 @@ pub fn place_views(views: &[ViewImage<'_>], cfg: &PlaceConfig) -> Placement {
     tracing::debug!("depth prior σ {depth_sigma:.3} (log depth)");
     // The corrections fusion applies: refitted with the poses held, every prior at σ (the
     // solve above loosened the priors of views with many tracks so they do not bend the poses).
-    if cfg.refine.depth_prior_observations.is_some() {
+    if cfg.refine.estimate_correction && cfg.refine.depth_prior_observations.is_some() {
         let refit = refine_corrections(
             &tracks,
             &sub_k,

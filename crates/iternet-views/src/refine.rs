@@ -955,6 +955,31 @@ pub(crate) mod testing {
         lo + (hi - lo) * (rng.next_u64() as f64 / u64::MAX as f64)
     }
 
+    /// `truth` with every view but the first moved by `offset` (in its own frame).
+    pub(crate) fn offset_poses(truth: &[Pose], offset: Isometry3<f64>) -> Vec<Pose> {
+        truth
+            .iter()
+            .enumerate()
+            .map(|(i, p)| if i == 0 { *p } else { p * offset })
+            .collect()
+    }
+
+    /// Each recovered correction within 0.03 of its scale and 0.1 m of its shift.
+    pub(crate) fn assert_corrections(found: &[DepthCorrection], expected: &[(f64, f64)]) {
+        for (v, (c, &(a, b))) in found.iter().zip(expected).enumerate() {
+            assert!(
+                (c.scale - a).abs() < 0.03,
+                "view {v}: scale {} vs {a}",
+                c.scale
+            );
+            assert!(
+                (c.shift - b).abs() < 0.1,
+                "view {v}: shift {} vs {b}",
+                c.shift
+            );
+        }
+    }
+
     /// Three views of a random room-sized point set; each view's "predicted" depth is the
     /// true depth under its own affine error (scales with geometric mean 1), times
     /// `1 + noise · U(−1, 1)`.
@@ -1011,7 +1036,7 @@ pub(crate) mod testing {
 
 #[cfg(test)]
 mod tests {
-    use super::testing::scene;
+    use super::testing::{assert_corrections, offset_poses, scene};
     use super::*;
     use iternet_geometry::rigid::pose_error;
     use nalgebra::UnitQuaternion;
@@ -1021,39 +1046,20 @@ mod tests {
         let corrections = [(1.1, 0.0), (0.95, 0.1), (1.0 / (1.1 * 0.95), -0.1)];
         let (tracks, k, truth) = scene(&corrections, 0.02);
         // Start from poses 3° / 15 cm off.
-        let start: Vec<Pose> = truth
-            .iter()
-            .enumerate()
-            .map(|(i, p)| {
-                if i == 0 {
-                    *p
-                } else {
-                    p * Isometry3::new(
-                        Vector3::new(0.1, -0.05, 0.1),
-                        Vector3::new(0.03, 0.04, -0.02),
-                    )
-                }
-            })
-            .collect();
+        let start = offset_poses(
+            &truth,
+            Isometry3::new(
+                Vector3::new(0.1, -0.05, 0.1),
+                Vector3::new(0.03, 0.04, -0.02),
+            ),
+        );
         let r = refine(&tracks, &k, &start, &RefineConfig::default());
         assert!(r.final_cost < r.initial_cost);
         for (v, truth) in truth.iter().enumerate().skip(1) {
             let (rot, tr) = pose_error(&r.poses[v], truth);
             assert!(rot < 0.3 && tr < 0.02, "view {v}: {rot}° {tr} m");
         }
-        for (v, c) in r.corrections.iter().enumerate() {
-            let (a, b) = corrections[v];
-            assert!(
-                (c.scale - a).abs() < 0.03,
-                "view {v}: scale {} vs {a}",
-                c.scale
-            );
-            assert!(
-                (c.shift - b).abs() < 0.1,
-                "view {v}: shift {} vs {b}",
-                c.shift
-            );
-        }
+        assert_corrections(&r.corrections, &corrections);
     }
 
     /// Photos a few centimetres apart (the Redwood photos: 5–10 cm), 2000 tracks each, and a
@@ -1137,33 +1143,14 @@ mod tests {
         let corrections = [(1.1, 0.0), (0.95, 0.1), (1.0 / (1.1 * 0.95), -0.1)];
         let (tracks, k, truth) = scene(&corrections, 0.02);
         // The poses 1° / 3 cm off: they must come back exactly as given.
-        let held: Vec<Pose> = truth
-            .iter()
-            .enumerate()
-            .map(|(i, p)| {
-                if i == 0 {
-                    *p
-                } else {
-                    p * Isometry3::new(Vector3::new(0.03, 0.0, 0.0), Vector3::new(0.0, 0.017, 0.0))
-                }
-            })
-            .collect();
+        let held = offset_poses(
+            &truth,
+            Isometry3::new(Vector3::new(0.03, 0.0, 0.0), Vector3::new(0.0, 0.017, 0.0)),
+        );
         let r = refine_corrections(&tracks, &k, &held, &RefineConfig::default());
         assert_eq!(r.poses, held);
         let at_truth = refine_corrections(&tracks, &k, &truth, &RefineConfig::default());
-        for (v, c) in at_truth.corrections.iter().enumerate() {
-            let (a, b) = corrections[v];
-            assert!(
-                (c.scale - a).abs() < 0.03,
-                "view {v}: scale {} vs {a}",
-                c.scale
-            );
-            assert!(
-                (c.shift - b).abs() < 0.1,
-                "view {v}: shift {} vs {b}",
-                c.shift
-            );
-        }
+        assert_corrections(&at_truth.corrections, &corrections);
     }
 
     #[test]
