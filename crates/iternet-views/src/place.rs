@@ -43,7 +43,10 @@ pub struct PlaceConfig {
     /// frames of its photo and the first one; `None`: no prior.
     pub rotation_prior_sigma_deg: Option<f64>,
     /// A frame's rotation becomes a prior only within this angle (degrees) of the view's pose
-    /// from the view graph.
+    /// from the view graph. 12°: on the generated wide rooms RW the spanning tree put two
+    /// views of one room 11–12° off their frames' candidate (1.0–1.5° from the truth); with
+    /// the gate at 8° they stayed 11–12° / 50–63 cm off, at 12° the prior brings them to
+    /// 1.1° / 4.5–10 cm (`place_views PRIOR_GATE=…`: 12–25° all alike, RN 17 → 18 of 18).
     pub rotation_prior_gate_deg: f64,
     pub two_view: TwoViewConfig,
     pub refine: RefineConfig,
@@ -82,7 +85,7 @@ impl Default for PlaceConfig {
             lines: LineConfig::default(),
             manhattan: ManhattanConfig::default(),
             rotation_prior_sigma_deg: Some(0.5),
-            rotation_prior_gate_deg: 8.0,
+            rotation_prior_gate_deg: 12.0,
             two_view: TwoViewConfig::default(),
             refine: RefineConfig::default(),
             dense: Some(DenseConfig::default()),
@@ -374,6 +377,30 @@ fn drop_unanchored_guided(pairs: &mut [PairGeometry], by_features: &[Option<Pose
     }
 }
 
+/// The prior on the rotation `T_first_from_view` of a view from its photo's Manhattan frame
+/// and the first photo's: of the four candidates ([`relative_rotations`]), the one nearest the
+/// view's spanning-tree pose `tree`, if within `gate_deg` of it (else the frame or the pose is
+/// wrong), with σ `sigma_deg`.
+fn manhattan_prior(
+    view: &ManhattanFrame,
+    first: &ManhattanFrame,
+    tree: &Pose,
+    sigma_deg: f64,
+    gate_deg: f64,
+) -> Option<RotationPrior> {
+    let best = relative_rotations(view, first)
+        .into_iter()
+        .map(|r| nalgebra::UnitQuaternion::from_rotation_matrix(&r))
+        .min_by(|a, b| {
+            a.angle_to(&tree.rotation)
+                .total_cmp(&b.angle_to(&tree.rotation))
+        })?;
+    (best.angle_to(&tree.rotation).to_degrees() <= gate_deg).then_some(RotationPrior {
+        rotation: best,
+        sigma: sigma_deg.to_radians(),
+    })
+}
+
 /// Places `views` (see the module doc). View 0 defines the frame.
 pub fn place_views(views: &[ViewImage<'_>], cfg: &PlaceConfig) -> Placement {
     let n = views.len();
@@ -537,26 +564,15 @@ pub fn place_views(views: &[ViewImage<'_>], cfg: &PlaceConfig) -> Placement {
         .iter()
         .map(|&v| {
             let sigma = cfg.rotation_prior_sigma_deg?;
-            let (Some(fv), Some(f0), Some(init)) =
-                (frames[v].as_ref(), frames[0].as_ref(), initial[v])
-            else {
-                return None;
-            };
             if v == 0 {
                 return None;
             }
-            let best = relative_rotations(fv, f0)
-                .into_iter()
-                .map(|r| nalgebra::UnitQuaternion::from_rotation_matrix(&r))
-                .min_by(|a, b| {
-                    a.angle_to(&init.rotation)
-                        .total_cmp(&b.angle_to(&init.rotation))
-                })?;
-            (best.angle_to(&init.rotation).to_degrees() <= cfg.rotation_prior_gate_deg).then_some(
-                RotationPrior {
-                    rotation: best,
-                    sigma: sigma.to_radians(),
-                },
+            manhattan_prior(
+                frames[v].as_ref()?,
+                frames[0].as_ref()?,
+                &initial[v]?,
+                sigma,
+                cfg.rotation_prior_gate_deg,
             )
         })
         .collect();
@@ -796,6 +812,46 @@ mod tests {
             pnp_poses: None,
             before_guided: Some(Box::new(before)),
         }
+    }
+
+    fn frame(rotation: nalgebra::Rotation3<f64>) -> ManhattanFrame {
+        ManhattanFrame {
+            rotation,
+            wall_support: 0.9,
+            wall_normals: 500,
+        }
+    }
+
+    #[test]
+    fn the_manhattan_prior_is_the_candidate_nearest_the_tree_pose_within_the_gate() {
+        use nalgebra::{Rotation3, UnitQuaternion, Vector3};
+        // The first photo's room frame is its camera's; the view's camera is turned 30° about
+        // gravity and tilted 10° down, so T_first_from_view's rotation is the inverse of that.
+        let camera_from_room = Rotation3::from_axis_angle(&Vector3::x_axis(), 10f64.to_radians())
+            * Rotation3::from_axis_angle(&Vector3::y_axis(), 30f64.to_radians());
+        let (view, first) = (frame(camera_from_room), frame(Rotation3::identity()));
+        let truth = UnitQuaternion::from_rotation_matrix(&camera_from_room.inverse());
+        let off = |deg: f64, base: UnitQuaternion<f64>| {
+            let tilt = UnitQuaternion::from_axis_angle(
+                &nalgebra::Unit::new_normalize(Vector3::new(1.0, 0.3, -0.2)),
+                deg.to_radians(),
+            );
+            Pose::from_parts(Vector3::new(0.5, 0.0, 0.2).into(), tilt * base)
+        };
+        let gate = PlaceConfig::default().rotation_prior_gate_deg;
+        // A tree pose 10° off (the wide rooms' case) is pulled towards the frames' rotation.
+        let prior = manhattan_prior(&view, &first, &off(10.0, truth), 0.5, gate)
+            .expect("10° is within the gate");
+        assert!(prior.rotation.angle_to(&truth).to_degrees() < 1e-9);
+        assert!((prior.sigma - 0.5f64.to_radians()).abs() < 1e-12);
+        // Beyond the gate the frame or the pose is wrong: no prior.
+        assert!(manhattan_prior(&view, &first, &off(gate + 2.0, truth), 0.5, gate).is_none());
+        // Near another of the four candidates (a quarter turn about gravity), that one.
+        let quarter =
+            UnitQuaternion::from_axis_angle(&Vector3::y_axis(), std::f64::consts::FRAC_PI_2);
+        let other = quarter * truth;
+        let prior = manhattan_prior(&view, &first, &off(4.0, other), 0.5, gate).expect("within");
+        assert!(prior.rotation.angle_to(&other).to_degrees() < 1e-9);
     }
 
     #[test]
