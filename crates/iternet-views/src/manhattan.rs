@@ -252,7 +252,12 @@ pub struct StructureConfig {
     pub margin: f64,
     /// ... and a rotation within this angle (degrees) of the candidate.
     pub max_rotation_change_deg: f64,
-    /// The refinement's prior on the rotation: the candidate, with this σ (degrees).
+    /// The refinement's prior on the rotation: the candidate, with this σ (degrees). 0.5°, as
+    /// the joint refinement's prior: on the generated wide rooms the frames' candidates lie
+    /// 0.2–2° from the truth while a structure pair's 8–20 matches on predicted depth bent
+    /// the rotation at σ = 2° (`place_views STRUCT_SIGMA=…`, round 20: RW 9 → 10 of 18,
+    /// median 1.24° / 9.3 cm → 1.21° / 8.0 cm; RW2 16 of 36 at both, median 2.25° / 13.6 cm →
+    /// 1.49° / 12.2 cm; 0.25° and 1° no better).
     pub rotation_sigma_deg: f64,
     /// The essential matrix, when it has at least `min_inliers` inliers and the pair is not
     /// degenerate, vetoes a pose whose rotation it contradicts by more than this (degrees).
@@ -268,7 +273,7 @@ impl Default for StructureConfig {
             min_inliers: 8,
             margin: 1.5,
             max_rotation_change_deg: 5.0,
-            rotation_sigma_deg: 2.0,
+            rotation_sigma_deg: 0.5,
             max_essential_disagreement_deg: 8.0,
             iterations: 500,
             seed: 0,
@@ -769,5 +774,75 @@ mod tests {
         let off = Rotation3::from_axis_angle(&Vector3::x_axis(), 20f64.to_radians()) * mj;
         let wrong = place(off);
         assert!(wrong.is_none(), "{wrong:?}");
+    }
+
+    /// The same kind of pair with 20 correct matches but view i's depth warped as a network's
+    /// is (+15 % at the left edge, −15 % at the right), and frames 0.3° off: the rotation
+    /// prior must hold the rotation near the frames' candidate, which the few matches lifted
+    /// by the warped depth would bend — at σ = 2° (before round 20) the pose comes out
+    /// 3.6° / 16.7 cm off, at the default 0.5° 0.86° / 4.6 cm.
+    #[test]
+    fn structure_pose_holds_the_frames_rotation_against_a_warped_depth() {
+        let k = k();
+        let truth = Isometry3::from_parts(
+            Translation3::new(0.6, 0.0, 0.1),
+            UnitQuaternion::from_euler_angles(0.0, 0.52, 0.0),
+        );
+        let warp = |u: f64| 1.0 + 0.3 * (0.5 - u / 320.0);
+        let mut depth = DepthMap::filled(320, 240, 3.0);
+        for v in 0..240 {
+            for u in 0..320 {
+                *depth.get_mut(u, v) = (3.0 * warp(u as f64)) as f32;
+            }
+        }
+        let mut rng = SplitMix64::new(9);
+        let (mut fi, mut fj) = (Features::default(), Features::default());
+        let mut matches = Vec::new();
+        while matches.len() < 20 {
+            let p = [rng.unit() * 319.0, rng.unit() * 239.0];
+            let x = Vector3::from(k.backproject(p[0], p[1], 3.0));
+            let y = truth * nalgebra::Point3::from(x);
+            let Some(q) = k.project([y.x, y.y, y.z]) else {
+                continue;
+            };
+            if !(0.0..319.0).contains(&q[0]) || !(0.0..239.0).contains(&q[1]) {
+                continue;
+            }
+            matches.push((fi.pixels.len(), fj.pixels.len()));
+            fi.pixels.push(p);
+            fj.pixels.push([q[0], q[1]]);
+        }
+        let frame = |r: Rotation3<f64>| ManhattanFrame {
+            rotation: r,
+            wall_support: 1.0,
+            wall_normals: 1000,
+        };
+        let mi = Rotation3::from_euler_angles(0.05, 0.3, 0.0);
+        let frame_error = Rotation3::from_axis_angle(&Vector3::z_axis(), 0.3f64.to_radians());
+        let mj = frame_error * truth.rotation.to_rotation_matrix() * mi;
+        let place = |sigma: f64| {
+            let cfg = StructureConfig {
+                rotation_sigma_deg: sigma,
+                ..StructureConfig::default()
+            };
+            let got = structure_pose(
+                &matches,
+                (&fi, &fj),
+                (&k, &k),
+                (&depth, &depth),
+                (&frame(mi), &frame(mj)),
+                3.0,
+                &cfg,
+            )
+            .expect("placed");
+            (
+                got.j_from_i.rotation.angle_to(&truth.rotation).to_degrees(),
+                (got.j_from_i.translation.vector - truth.translation.vector).norm(),
+            )
+        };
+        let loose = place(2.0);
+        assert!(loose.0 > 2.0, "the warp bends a loose prior: {loose:?}");
+        let (rot, tr) = place(StructureConfig::default().rotation_sigma_deg);
+        assert!(rot < 1.2 && tr < 0.07, "{rot}° {tr} m (σ = 2°: {loose:?})");
     }
 }
