@@ -690,11 +690,6 @@ mod tests {
     fn relative_rotation_candidates_contain_the_truth() {
         let room_from_i = Rotation3::from_euler_angles(0.1, 0.7, -0.05);
         let turn = Rotation3::from_axis_angle(&Vector3::y_axis(), 0.4);
-        let frame = |r: Rotation3<f64>| ManhattanFrame {
-            rotation: r,
-            wall_support: 1.0,
-            wall_normals: 1000,
-        };
         // Camera i sees the room through room_from_i⁻¹; camera j is turned about gravity,
         // and its frame's wall axis is the room's other wall direction (a quarter turn).
         let quarter = Rotation3::from_axis_angle(&Vector3::y_axis(), std::f64::consts::FRAC_PI_2);
@@ -710,31 +705,46 @@ mod tests {
         assert_eq!(cands.len(), 4);
     }
 
-    /// Two photos of a wall 3 m away, the second turned 30° and moved 0.6 m, 30 matches of
-    /// which 12 are wrong: the structure path recovers the pose from the frames' candidates;
-    /// with a second frame 20° off no candidate verifies.
-    #[test]
-    fn structure_pose_places_a_match_starved_pair() {
-        let k = k();
-        let truth = Isometry3::from_parts(
+    /// A frame of full support with `rotation` (`R_camera_from_room`).
+    fn frame(rotation: Rotation3<f64>) -> ManhattanFrame {
+        ManhattanFrame {
+            rotation,
+            wall_support: 1.0,
+            wall_normals: 1000,
+        }
+    }
+
+    /// `T_j_from_i` of the wall pairs below: turned 30°, moved 0.6 m.
+    fn wall_pair_truth() -> Pose {
+        Isometry3::from_parts(
             Translation3::new(0.6, 0.0, 0.1),
             UnitQuaternion::from_euler_angles(0.0, 0.52, 0.0),
-        );
-        let depth = DepthMap::filled(320, 240, 3.0);
-        let mut rng = SplitMix64::new(4);
+        )
+    }
+
+    /// `n` matches between two photos of a fronto-parallel wall 3 m in front of view i, view j
+    /// at `j_from_i`; the first `outliers` of them go to a random pixel of view j.
+    fn wall_matches(
+        j_from_i: &Pose,
+        n: usize,
+        outliers: usize,
+        seed: u64,
+    ) -> (Features, Features, Vec<(usize, usize)>) {
+        let k = k();
+        let mut rng = SplitMix64::new(seed);
         let (mut fi, mut fj) = (Features::default(), Features::default());
         let mut matches = Vec::new();
-        while matches.len() < 30 {
+        while matches.len() < n {
             let p = [rng.unit() * 319.0, rng.unit() * 239.0];
             let x = Vector3::from(k.backproject(p[0], p[1], 3.0));
-            let y = truth * nalgebra::Point3::from(x);
+            let y = j_from_i * nalgebra::Point3::from(x);
             let Some(q) = k.project([y.x, y.y, y.z]) else {
                 continue;
             };
             if !(0.0..319.0).contains(&q[0]) || !(0.0..239.0).contains(&q[1]) {
                 continue;
             }
-            let q = if matches.len() < 12 {
+            let q = if matches.len() < outliers {
                 [rng.unit() * 319.0, rng.unit() * 239.0]
             } else {
                 [q[0], q[1]]
@@ -743,11 +753,18 @@ mod tests {
             fi.pixels.push(p);
             fj.pixels.push(q);
         }
-        let frame = |r: Rotation3<f64>| ManhattanFrame {
-            rotation: r,
-            wall_support: 1.0,
-            wall_normals: 1000,
-        };
+        (fi, fj, matches)
+    }
+
+    /// Two photos of a wall 3 m away, the second turned 30° and moved 0.6 m, 30 matches of
+    /// which 12 are wrong: the structure path recovers the pose from the frames' candidates;
+    /// with a second frame 20° off no candidate verifies.
+    #[test]
+    fn structure_pose_places_a_match_starved_pair() {
+        let k = k();
+        let truth = wall_pair_truth();
+        let depth = DepthMap::filled(320, 240, 3.0);
+        let (fi, fj, matches) = wall_matches(&truth, 30, 12, 4);
         let mi = Rotation3::from_euler_angles(0.05, 0.3, 0.0);
         let mj = truth.rotation.to_rotation_matrix() * mi;
         let cfg = StructureConfig::default();
@@ -784,10 +801,7 @@ mod tests {
     #[test]
     fn structure_pose_holds_the_frames_rotation_against_a_warped_depth() {
         let k = k();
-        let truth = Isometry3::from_parts(
-            Translation3::new(0.6, 0.0, 0.1),
-            UnitQuaternion::from_euler_angles(0.0, 0.52, 0.0),
-        );
+        let truth = wall_pair_truth();
         let warp = |u: f64| 1.0 + 0.3 * (0.5 - u / 320.0);
         let mut depth = DepthMap::filled(320, 240, 3.0);
         for v in 0..240 {
@@ -795,28 +809,7 @@ mod tests {
                 *depth.get_mut(u, v) = (3.0 * warp(u as f64)) as f32;
             }
         }
-        let mut rng = SplitMix64::new(9);
-        let (mut fi, mut fj) = (Features::default(), Features::default());
-        let mut matches = Vec::new();
-        while matches.len() < 20 {
-            let p = [rng.unit() * 319.0, rng.unit() * 239.0];
-            let x = Vector3::from(k.backproject(p[0], p[1], 3.0));
-            let y = truth * nalgebra::Point3::from(x);
-            let Some(q) = k.project([y.x, y.y, y.z]) else {
-                continue;
-            };
-            if !(0.0..319.0).contains(&q[0]) || !(0.0..239.0).contains(&q[1]) {
-                continue;
-            }
-            matches.push((fi.pixels.len(), fj.pixels.len()));
-            fi.pixels.push(p);
-            fj.pixels.push([q[0], q[1]]);
-        }
-        let frame = |r: Rotation3<f64>| ManhattanFrame {
-            rotation: r,
-            wall_support: 1.0,
-            wall_normals: 1000,
-        };
+        let (fi, fj, matches) = wall_matches(&truth, 20, 0, 9);
         let mi = Rotation3::from_euler_angles(0.05, 0.3, 0.0);
         let frame_error = Rotation3::from_axis_angle(&Vector3::z_axis(), 0.3f64.to_radians());
         let mj = frame_error * truth.rotation.to_rotation_matrix() * mi;
