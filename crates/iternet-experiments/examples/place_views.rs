@@ -150,12 +150,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             let poses: Vec<Option<[[f64; 4]; 4]>> = p
                 .views
                 .iter()
-                .map(|fp| {
-                    fp.pose.map(|q| {
-                        let m = q.to_homogeneous();
-                        std::array::from_fn(|r| std::array::from_fn(|c| m[(r, c)]))
-                    })
-                })
+                .map(|fp| fp.pose.as_ref().map(iternet_core::camera::pose_to_rows))
                 .collect();
             std::fs::create_dir_all(&dir)?;
             let path = std::path::Path::new(&dir).join(format!("{scene}.json"));

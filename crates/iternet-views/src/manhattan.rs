@@ -600,8 +600,24 @@ pub fn known_rotation_translation(
     Some((pose, best))
 }
 
+/// Frames for the tests of this crate.
+#[cfg(test)]
+pub(crate) mod testing {
+    use super::*;
+
+    /// A frame of full support with `rotation` (`R_camera_from_room`).
+    pub(crate) fn frame(rotation: Rotation3<f64>) -> ManhattanFrame {
+        ManhattanFrame {
+            rotation,
+            wall_support: 1.0,
+            wall_normals: 1000,
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
+    use super::testing::frame;
     use super::*;
     use kornia_algebra::{Vec2F32, Vec3AF32};
 
@@ -705,15 +721,6 @@ mod tests {
         assert_eq!(cands.len(), 4);
     }
 
-    /// A frame of full support with `rotation` (`R_camera_from_room`).
-    fn frame(rotation: Rotation3<f64>) -> ManhattanFrame {
-        ManhattanFrame {
-            rotation,
-            wall_support: 1.0,
-            wall_normals: 1000,
-        }
-    }
-
     /// `T_j_from_i` of the wall pairs below: turned 30°, moved 0.6 m.
     fn wall_pair_truth() -> Pose {
         Isometry3::from_parts(
@@ -756,29 +763,40 @@ mod tests {
         (fi, fj, matches)
     }
 
+    /// [`structure_pose`] of a wall pair: both photos at [`k`], both views' depth `depth`, the
+    /// frames `R_camera_from_room` of view i and j, the PnP gate 3 px.
+    fn place_wall_pair(
+        matches: &[(usize, usize)],
+        features: (&Features, &Features),
+        depth: &DepthMap,
+        (mi, mj): (Rotation3<f64>, Rotation3<f64>),
+        cfg: &StructureConfig,
+    ) -> Option<StructurePose> {
+        let k = k();
+        structure_pose(
+            matches,
+            features,
+            (&k, &k),
+            (depth, depth),
+            (&frame(mi), &frame(mj)),
+            3.0,
+            cfg,
+        )
+    }
+
     /// Two photos of a wall 3 m away, the second turned 30° and moved 0.6 m, 30 matches of
     /// which 12 are wrong: the structure path recovers the pose from the frames' candidates;
     /// with a second frame 20° off no candidate verifies.
     #[test]
     fn structure_pose_places_a_match_starved_pair() {
-        let k = k();
         let truth = wall_pair_truth();
         let depth = DepthMap::filled(320, 240, 3.0);
         let (fi, fj, matches) = wall_matches(&truth, 30, 12, 4);
         let mi = Rotation3::from_euler_angles(0.05, 0.3, 0.0);
         let mj = truth.rotation.to_rotation_matrix() * mi;
         let cfg = StructureConfig::default();
-        let place = |mj: Rotation3<f64>| {
-            structure_pose(
-                &matches,
-                (&fi, &fj),
-                (&k, &k),
-                (&depth, &depth),
-                (&frame(mi), &frame(mj)),
-                3.0,
-                &cfg,
-            )
-        };
+        let place =
+            |mj: Rotation3<f64>| place_wall_pair(&matches, (&fi, &fj), &depth, (mi, mj), &cfg);
         let got = place(mj).expect("placed");
         let rot = got.j_from_i.rotation.angle_to(&truth.rotation).to_degrees();
         let tr = (got.j_from_i.translation.vector - truth.translation.vector).norm();
@@ -800,7 +818,6 @@ mod tests {
     /// 3.6° / 16.7 cm off, at the default 0.5° 0.86° / 4.6 cm.
     #[test]
     fn structure_pose_holds_the_frames_rotation_against_a_warped_depth() {
-        let k = k();
         let truth = wall_pair_truth();
         let warp = |u: f64| 1.0 + 0.3 * (0.5 - u / 320.0);
         let mut depth = DepthMap::filled(320, 240, 3.0);
@@ -818,16 +835,8 @@ mod tests {
                 rotation_sigma_deg: sigma,
                 ..StructureConfig::default()
             };
-            let got = structure_pose(
-                &matches,
-                (&fi, &fj),
-                (&k, &k),
-                (&depth, &depth),
-                (&frame(mi), &frame(mj)),
-                3.0,
-                &cfg,
-            )
-            .expect("placed");
+            let got =
+                place_wall_pair(&matches, (&fi, &fj), &depth, (mi, mj), &cfg).expect("placed");
             (
                 got.j_from_i.rotation.angle_to(&truth.rotation).to_degrees(),
                 (got.j_from_i.translation.vector - truth.translation.vector).norm(),

@@ -692,7 +692,6 @@ pub fn place_views(views: &[ViewImage<'_>], cfg: &PlaceConfig) -> Placement {
             &result.poses,
             &RefineConfig {
                 depth_sigma,
-                depth_prior_observations: None,
                 ..cfg.refine.clone()
             },
         );
@@ -814,16 +813,9 @@ mod tests {
         }
     }
 
-    fn frame(rotation: nalgebra::Rotation3<f64>) -> ManhattanFrame {
-        ManhattanFrame {
-            rotation,
-            wall_support: 0.9,
-            wall_normals: 500,
-        }
-    }
-
     #[test]
     fn the_manhattan_prior_is_the_candidate_nearest_the_tree_pose_within_the_gate() {
+        use crate::manhattan::testing::frame;
         use nalgebra::{Rotation3, UnitQuaternion, Vector3};
         // The first photo's room frame is its camera's; the view's camera is turned 30° about
         // gravity and tilted 10° down, so T_first_from_view's rotation is the inverse of that.

@@ -813,17 +813,21 @@ pub fn refine(
 }
 
 /// The per-view depth corrections and track depths that agree best with `tracks` seen from
-/// the given `poses`, which stay as they are (the same residuals and priors as [`refine`]).
-/// Issue #10's per-view depth alignment: the poses come from a solve whose depth priors are
-/// loosened where they are many ([`RefineConfig::depth_prior_observations`]), the correction
-/// that fusion applies from this one, at `depth_sigma` for every prior.
+/// the given `poses`, which stay as they are (the same residuals and priors as [`refine`],
+/// every depth prior at `cfg.depth_sigma`: [`RefineConfig::depth_prior_observations`] is not
+/// applied). Issue #10's per-view depth alignment: the poses come from a solve whose depth
+/// priors are loosened where they are many, the correction that fusion applies from this one.
 pub fn refine_corrections(
     tracks: &[Track],
     intrinsics: &[Intrinsics],
     poses: &[Pose],
     cfg: &RefineConfig,
 ) -> RefineResult {
-    solve(tracks, intrinsics, poses, &[], cfg, true)
+    let one_sigma = RefineConfig {
+        depth_prior_observations: None,
+        ..cfg.clone()
+    };
+    solve(tracks, intrinsics, poses, &[], &one_sigma, true)
 }
 
 /// [`refine`] with a prior on the rotation of some views (`priors[v]`, missing = none).
@@ -1041,9 +1045,13 @@ mod tests {
     use iternet_geometry::rigid::pose_error;
     use nalgebra::UnitQuaternion;
 
+    /// Per-view (scale, shift) errors of the predicted depth in the tests' scenes (scales with
+    /// geometric mean 1).
+    const AFFINE_ERRORS: [(f64, f64); 3] = [(1.1, 0.0), (0.95, 0.1), (1.0 / (1.1 * 0.95), -0.1)];
+
     #[test]
     fn recovers_poses_and_depth_corrections() {
-        let corrections = [(1.1, 0.0), (0.95, 0.1), (1.0 / (1.1 * 0.95), -0.1)];
+        let corrections = AFFINE_ERRORS;
         let (tracks, k, truth) = scene(&corrections, 0.02);
         // Start from poses 3° / 15 cm off.
         let start = offset_poses(
@@ -1140,7 +1148,7 @@ mod tests {
 
     #[test]
     fn corrections_refitted_with_the_poses_held_recover_scale_and_shift() {
-        let corrections = [(1.1, 0.0), (0.95, 0.1), (1.0 / (1.1 * 0.95), -0.1)];
+        let corrections = AFFINE_ERRORS;
         let (tracks, k, truth) = scene(&corrections, 0.02);
         // The poses 1° / 3 cm off: they must come back exactly as given.
         let held = offset_poses(
@@ -1155,7 +1163,7 @@ mod tests {
 
     #[test]
     fn depth_spread_measures_the_depth_error() {
-        let corrections = [(1.1, 0.0), (0.95, 0.1), (1.0 / (1.1 * 0.95), -0.1)];
+        let corrections = AFFINE_ERRORS;
         // U(−e, e) has a standard deviation of e / √3.
         for noise in [0.0, 0.03, 0.1] {
             let (tracks, k, truth) = scene(&corrections, noise);
@@ -1172,7 +1180,7 @@ mod tests {
 
     #[test]
     fn covariance_admits_the_truth_and_refuses_a_slide() {
-        let corrections = [(1.1, 0.0), (0.95, 0.1), (1.0 / (1.1 * 0.95), -0.1)];
+        let corrections = AFFINE_ERRORS;
         let (tracks, k, truth) = scene(&corrections, 0.02);
         let r = refine(&tracks, &k, &truth, &RefineConfig::default());
         let covariance = pose_covariance(&tracks, &k, &r, &RefineConfig::default());
