@@ -16,10 +16,14 @@
 //! `FULL=1` runs the whole pipeline (placement, guarded polish, fusion) and prints each view's
 //! feature pose, ICP candidate and guard decision; `INIT_GLOBAL=1` adds the FPFH initialiser;
 //! `PLANE=true|false` switches the 7D point-to-plane polish.
+//! Each placed view's line ends with `frame Δ`: the angle from its rotation to the nearest
+//! rotation its photo's Manhattan frame and view 0's allow (`None` without both frames).
 
 use iternet_core::dataset::Dataset;
 use iternet_experiments::scene::{DepthSource, LabelSource, load_scene};
 use iternet_geometry::rigid::pose_error;
+use iternet_views::lines::{detect_segments, vanishing_frame};
+use iternet_views::manhattan::{depth_down, relative_rotations};
 use iternet_views::place::{PlaceConfig, place_views};
 
 fn env<T: std::str::FromStr>(name: &str, default: T) -> T {
@@ -93,7 +97,29 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             full(&loaded, &cfg, &truth, &scene, &mut ok, &mut total)?;
             continue;
         }
-        let p = place_views(&loaded.images(), &cfg);
+        let images = loaded.images();
+        let p = place_views(&images, &cfg);
+        // Each photo's Manhattan frame, as `place_views` finds it: how far a placed view's
+        // rotation lies from its frame's nearest candidate relative to view 0's.
+        let frames: Vec<_> = images
+            .iter()
+            .map(|v| {
+                let segments = detect_segments(v.rgb, &cfg.lines);
+                let down = depth_down(v.depth, &v.intrinsics, &cfg.manhattan);
+                vanishing_frame(&segments, &v.intrinsics, down, &cfg.lines)
+            })
+            .collect();
+        let frame_gap = |v: usize, pose: &iternet_core::Pose| -> Option<f64> {
+            let (fv, f0) = (frames[v].as_ref()?, frames[0].as_ref()?);
+            relative_rotations(fv, f0)
+                .into_iter()
+                .map(|r| {
+                    nalgebra::UnitQuaternion::from_rotation_matrix(&r)
+                        .angle_to(&pose.rotation)
+                        .to_degrees()
+                })
+                .min_by(f64::total_cmp)
+        };
         // The scene's translations scaled by the factor that fits them best to the truth: how
         // many views the network's global depth scale alone costs.
         let placed: Vec<(usize, iternet_core::Pose)> = p
@@ -156,6 +182,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             let path = std::path::Path::new(&dir).join(format!("{scene}.json"));
             iternet_core::atomic::write_json_atomic(&path, &poses)?;
         }
+        let final_poses: Vec<Option<iternet_core::Pose>> =
+            p.views.iter().map(|fp| fp.pose).collect();
         for (v, fp) in p.views.iter().enumerate().skip(1) {
             total += 1;
             let (rot0, t0) = pose_error(&iternet_core::Pose::identity(), &truth[v]);
@@ -164,14 +192,16 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                     let (rot, tr) = pose_error(&pose, &truth[v]);
                     ok += usize::from(rot < 5.0 && tr < 0.1);
                     println!(
-                        "{scene} view {v}: {rot:.2}° {:.1} cm (motion {rot0:.1}° {:.1} cm) kp {} obs {} reproj {:.2?} corr {:.3}/{:.3}",
+                        "{scene} view {v}: {rot:.2}° {:.1} cm (motion {rot0:.1}° {:.1} cm) kp {} obs {} reproj {:.2?} corr {:.3}/{:.3} frame Δ {:.1?}° support {:?}",
                         tr * 100.0,
                         t0 * 100.0,
                         fp.keypoints,
                         fp.observations,
                         fp.median_reprojection_px,
                         fp.correction.scale,
-                        fp.correction.shift
+                        fp.correction.shift,
+                        frame_gap(v, &pose),
+                        p.match_support(&images, &final_poses, v, &pose)
                     );
                 }
                 None => println!(

@@ -122,7 +122,8 @@ pub struct ViewOutcome {
     /// registration's rotation and translation error (how much the refusal cost, or saved).
     pub refused_rotation_deg: Option<f64>,
     pub refused_translation_m: Option<f64>,
-    /// What placed the view (`iternet` method: `features`, `structure`, `depth-registration`,
+    /// What placed the view (`iternet` method: `features`, `structure`, `depth-registration`
+    /// with how many of its descriptor matches agree, e.g. `depth-registration (2/50 agree)`,
     /// `unplaced`, with `+polish` where the guarded ICP polish moved it); `None` for the
     /// depth-only methods.
     pub placed_by: Option<String>,
@@ -132,11 +133,15 @@ pub struct ViewOutcome {
 fn placed_by_name(view: &iternet_views::scene::ViewPlacement) -> String {
     use iternet_views::scene::PlacedBy;
     let path = match view.placed_by {
-        PlacedBy::Reference => "reference",
-        PlacedBy::Features { .. } => "features",
-        PlacedBy::Structure { .. } => "structure",
-        PlacedBy::DepthRegistration { .. } => "depth-registration",
-        PlacedBy::Unplaced { .. } => "unplaced",
+        PlacedBy::Reference => "reference".to_string(),
+        PlacedBy::Features { .. } => "features".to_string(),
+        PlacedBy::Structure { .. } => "structure".to_string(),
+        PlacedBy::DepthRegistration {
+            matches_agreeing,
+            matches,
+            ..
+        } => format!("depth-registration ({matches_agreeing}/{matches} agree)"),
+        PlacedBy::Unplaced { .. } => "unplaced".to_string(),
     };
     let polished = view.polish.as_ref().is_some_and(|p| p.accepted);
     format!("{path}{}", if polished { "+polish" } else { "" })

@@ -671,7 +671,13 @@ fn render_html(r: &Reconstruction, summary: &Summary, opts: &WriteOptions) -> St
              <th>depth correction</th><th>stereo depth</th><th>room frame (vanishing points)</th><th>ICP polish</th></tr>",
         );
         for (index, (v, pv)) in summary.views.iter().zip(&p.views).enumerate() {
-            let by = placed_by_text(&pv.placed_by, index, &p.pairs);
+            let mut by = placed_by_text(&pv.placed_by, index, &p.pairs);
+            // An unplaced view's reason says it already; a depth-only one tells it here.
+            if let (Some(why), PlacedBy::DepthRegistration { .. }) =
+                (&pv.feature_pose_refused, &pv.placed_by)
+            {
+                by += &format!("; {why}");
+            }
             h.push_str(&format!(
                 "<tr><td>{}</td><td style=\"text-align:left\">{}</td><td>{}</td><td>{}</td><td>{}</td>\
                  <td>d′ = {:.3}·d {:+.3} m</td><td>{}</td><td style=\"text-align:left\">{}</td>\

@@ -32,6 +32,54 @@ pub struct ViewImage<'a> {
     pub labels: Option<&'a LabelMap>,
 }
 
+/// When a view's descriptor matches support a pose ([`Placement::match_support`]): a view
+/// with at least `min_matches` matches to the placed views needs `min_agreeing` of them, and
+/// the fraction `min_fraction` of them, to agree with it; one with fewer cannot be judged.
+///
+/// A fraction, not only a count, because a pose that is wrong but not far off gathers chance
+/// agreements in proportion to the matches. Measured on the generated wide rooms RW / RW2
+/// (`eval registration --per-view` and `place_views`, which print the counts; round 12
+/// model): the wrong poses — from the depth-only path 7.8–29° / 0.5–0.9 m off, from a guided
+/// pair 15° / 75 cm off — had 2 of 78, 4 of 86, 3 of 95 and 6 of 103 agreeing (2.6–5.8 %);
+/// the far-off depth-only poses that the count alone refused 4 of 877 (0.5 %); every right
+/// feature pose of RN / RN2 / RW / RW2 13–57 %, and the right depth-only poses with exact
+/// depth 7 of 100 to 12 of 23 (7–52 %) but for one (2 of 59: a pair whose matches are almost
+/// all wrong). 6.5 % lies between the two.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SupportRule {
+    pub min_matches: usize,
+    pub min_agreeing: usize,
+    pub min_fraction: f64,
+}
+
+impl Default for SupportRule {
+    fn default() -> Self {
+        SupportRule {
+            min_matches: 10,
+            min_agreeing: 2,
+            min_fraction: 0.065,
+        }
+    }
+}
+
+impl SupportRule {
+    /// Whether `total` matches are enough to judge a pose by.
+    pub fn judges(&self, total: usize) -> bool {
+        total >= self.min_matches
+    }
+
+    /// How many of `total` matches must agree with a pose.
+    pub fn required(&self, total: usize) -> usize {
+        let share = (self.min_fraction * total as f64 - 1e-9).ceil().max(0.0) as usize;
+        self.min_agreeing.max(share)
+    }
+
+    /// Whether `agreeing` of `total` matches support a pose.
+    pub fn holds(&self, agreeing: usize, total: usize) -> bool {
+        agreeing >= self.required(total)
+    }
+}
+
 /// Settings of [`place_views`].
 #[derive(Debug, Clone, PartialEq)]
 pub struct PlaceConfig {
@@ -53,6 +101,9 @@ pub struct PlaceConfig {
     /// Dense correspondences between the placed photos for a second refinement pass
     /// ([`crate::dense`]); `None`: the feature tracks only.
     pub dense: Option<DenseConfig>,
+    /// A placed view whose descriptor matches do not support its final pose loses it
+    /// ([`FeaturePlacement::unsupported`]); `None`: every pose stands.
+    pub support: Option<SupportRule>,
 }
 
 impl PlaceConfig {
@@ -89,6 +140,7 @@ impl Default for PlaceConfig {
             two_view: TwoViewConfig::default(),
             refine: RefineConfig::default(),
             dense: Some(DenseConfig::default()),
+            support: Some(SupportRule::default()),
         }
     }
 }
@@ -130,6 +182,9 @@ pub struct FeaturePlacement {
     /// Covariance of the pose from the refinement ([`crate::refine::pose_covariance`]).
     #[serde(skip)]
     pub pose_covariance: Option<Matrix6<f64>>,
+    /// Why the feature geometry's pose was dropped: the view's descriptor matches do not
+    /// support it ([`PlaceConfig::support`]).
+    pub unsupported: Option<String>,
 }
 
 impl FeaturePlacement {
@@ -249,6 +304,32 @@ impl Placement {
             }
         }
         (agree, total)
+    }
+}
+
+impl Placement {
+    /// Drops the pose of every view but the first whose descriptor matches to the other
+    /// placed views do not support it (`rule`), with the reason in
+    /// [`FeaturePlacement::unsupported`]: a wrong pose that the feature geometry verified
+    /// (a guided or structure pair whose few matches fit it by chance) is then left to the
+    /// depth-only path, which must pass the same rule.
+    fn drop_unsupported(&mut self, views: &[ViewImage<'_>], rule: &SupportRule) {
+        let poses: Vec<Option<Pose>> = self.views.iter().map(|v| v.pose).collect();
+        for (v, pose) in poses.iter().enumerate().skip(1) {
+            let Some(pose) = pose else { continue };
+            let (agreeing, total) = self.match_support(views, &poses, v, pose);
+            if rule.judges(total) && !rule.holds(agreeing, total) {
+                let fp = &mut self.views[v];
+                fp.unsupported = Some(format!(
+                    "its feature pose is not supported by the photo: {agreeing} of its {total} \
+                     descriptor matches agree (need {})",
+                    rule.required(total)
+                ));
+                fp.pose = None;
+                fp.by_structure = false;
+                fp.pose_covariance = None;
+            }
+        }
     }
 }
 
@@ -751,6 +832,7 @@ pub fn place_views(views: &[ViewImage<'_>], cfg: &PlaceConfig) -> Placement {
                 median_reprojection_px: if placed { median(&errors[k]) } else { None },
                 keypoints: features[v].len(),
                 pose_covariance: if placed { covariance[k] } else { None },
+                unsupported: None,
             }
         })
         .collect();
@@ -768,7 +850,7 @@ pub fn place_views(views: &[ViewImage<'_>], cfg: &PlaceConfig) -> Placement {
             }
         })
         .collect();
-    Placement {
+    let mut placement = Placement {
         views: views_out,
         pairs: pairs.into_iter().map(|p| p.report).collect(),
         matches: raw,
@@ -780,13 +862,144 @@ pub fn place_views(views: &[ViewImage<'_>], cfg: &PlaceConfig) -> Placement {
         intrinsics,
         depth_sigma,
         seconds_features,
-        seconds_geometry: t.elapsed().as_secs_f64(),
+        seconds_geometry: 0.0,
+    };
+    if let Some(rule) = &cfg.support {
+        placement.drop_unsupported(views, rule);
     }
+    placement.seconds_geometry = t.elapsed().as_secs_f64();
+    placement
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use nalgebra::{Translation3, UnitQuaternion};
+
+    /// Views 1 and 2 of a wall 3 m in front of view 0, each with 40 descriptor matches to
+    /// view 0 of which 12 are right; view 1 placed at its true pose, view 2 at one 8° / 30 cm
+    /// off. The support rule drops view 2's pose and keeps view 1's.
+    #[test]
+    fn a_pose_that_its_descriptor_matches_refute_is_dropped() {
+        let k = Intrinsics {
+            fx: 300.0,
+            fy: 300.0,
+            cx: 160.0,
+            cy: 120.0,
+            width: 320,
+            height: 240,
+        };
+        let turn = |yaw_deg: f64, x: f64| {
+            Pose::from_parts(
+                Translation3::new(x, 0.0, 0.0),
+                UnitQuaternion::from_euler_angles(0.0, yaw_deg.to_radians(), 0.0),
+            )
+        };
+        let truth = [Pose::identity(), turn(5.0, 0.3), turn(-6.0, -0.4)];
+        let depth = DepthMap::filled(320, 240, 3.0);
+        let rgb = RgbImage::filled(320, 240, [128, 128, 128]);
+        let views: Vec<ViewImage<'_>> = (0..3)
+            .map(|_| ViewImage {
+                rgb: &rgb,
+                intrinsics: k,
+                depth: &depth,
+                labels: None,
+            })
+            .collect();
+        // View 0's keypoints on a grid; the others' where those points truly land.
+        let first: Vec<[f64; 2]> = (0..40)
+            .map(|q| [60.0 + 25.0 * (q % 8) as f64, 50.0 + 35.0 * (q / 8) as f64])
+            .collect();
+        let seen_from = |v: usize| -> Vec<[f64; 2]> {
+            first
+                .iter()
+                .map(|&px| {
+                    let x = truth[v].inverse() * ray_point(&k, px, 3.0);
+                    project(&k, &x).expect("in front")
+                })
+                .collect()
+        };
+        // 12 right matches, 28 to another keypoint 9 grid cells on.
+        let matches: Vec<(usize, usize)> = (0..40)
+            .map(|q| (q, if q < 12 { q } else { (q + 9) % 40 }))
+            .collect();
+        let placed = |pose: Pose| FeaturePlacement {
+            pose: Some(pose),
+            by_structure: true,
+            room_frame: None,
+            correction: DepthCorrection::IDENTITY,
+            parent: Some(0),
+            parent_inliers: 20,
+            observations: 0,
+            median_reprojection_px: None,
+            keypoints: 40,
+            pose_covariance: None,
+            unsupported: None,
+        };
+        let mut placement = Placement {
+            views: vec![
+                placed(truth[0]),
+                placed(truth[1]),
+                placed(truth[2] * turn(8.0, 0.3)),
+            ],
+            pairs: Vec::new(),
+            matches: [1, 2]
+                .map(|j| PairMatches {
+                    i: 0,
+                    j,
+                    matches: matches.clone(),
+                })
+                .to_vec(),
+            keypoints: vec![first.clone(), seen_from(1), seen_from(2)],
+            support_threshold_px: 3.0,
+            tracks: Vec::new(),
+            track_depths: Vec::new(),
+            intrinsics: vec![k; 3],
+            depth_sigma: 1.0,
+            seconds_features: 0.0,
+            seconds_geometry: 0.0,
+        };
+        let poses: Vec<Option<Pose>> = placement.views.iter().map(|v| v.pose).collect();
+        let (right, total) = placement.match_support(&views, &poses, 1, &truth[1]);
+        assert_eq!((right, total), (12, 40));
+        let (wrong, _) = placement.match_support(&views, &poses, 2, &poses[2].unwrap());
+        assert!(wrong < 3, "{wrong} of 40 agree with the wrong pose");
+        placement.drop_unsupported(&views, &SupportRule::default());
+        assert!(placement.views[1].pose.is_some() && placement.views[1].unsupported.is_none());
+        let dropped = &placement.views[2];
+        assert!(dropped.pose.is_none() && !dropped.by_structure);
+        let why = dropped.unsupported.as_deref().unwrap();
+        assert!(
+            why.contains(&format!(
+                "{wrong} of its 40 descriptor matches agree (need 3)"
+            )),
+            "{why}"
+        );
+        // The count alone (2 agreeing, no share) would not have told.
+        let count_only = SupportRule {
+            min_fraction: 0.0,
+            ..SupportRule::default()
+        };
+        assert_eq!(count_only.required(40), 2);
+        assert_eq!(SupportRule::default().required(40), 3);
+    }
+
+    #[test]
+    fn the_support_rule_needs_a_share_of_the_matches() {
+        let rule = SupportRule::default();
+        // The wrong poses of the generated wide rooms (`SupportRule`'s doc) ...
+        for (agreeing, total) in [(2, 78), (4, 86), (3, 95), (6, 103)] {
+            assert!(!rule.holds(agreeing, total), "{agreeing} of {total}");
+        }
+        // ... and right ones.
+        for (agreeing, total) in [(7, 100), (10, 86), (3, 22), (4, 26), (5, 31), (22, 167)] {
+            assert!(rule.holds(agreeing, total), "{agreeing} of {total}");
+        }
+        // Few matches: the count rules; fewer than 10 cannot judge.
+        assert_eq!(rule.required(10), 2);
+        assert!(rule.judges(10) && !rule.judges(9));
+        assert_eq!(rule.required(200), 13);
+    }
 
     fn guided(i: usize, j: usize) -> PairGeometry {
         let before = PairReport {

@@ -13,7 +13,7 @@
 //! is convincing (fitness ≥ [`Guard::min_fallback_fitness`]); otherwise it is reported as
 //! unplaced with the reason, and left out of the fused cloud.
 
-use crate::place::{FeaturePlacement, PlaceConfig, Placement, ViewImage, place_views};
+use crate::place::{FeaturePlacement, PlaceConfig, Placement, SupportRule, ViewImage, place_views};
 use crate::refine::DepthCorrection;
 use crate::stereo::{StereoConfig, StereoStats, StereoView, refine_depth};
 use iternet_core::{DepthMap, Intrinsics, PointCloud, Pose, luma};
@@ -142,13 +142,10 @@ pub struct Guard {
     pub reprojection_slack_px: f64,
     /// A depth-only placement of a view without descriptor matches needs this fitness ...
     pub min_fallback_fitness: f64,
-    /// ... one with at least `min_matches_to_judge` descriptor matches to the placed views
-    /// needs `min_fallback_support` of them to agree with it (a wrong pose makes a match agree
-    /// within a few pixels by chance with probability ~10⁻⁴; at wide baselines a correct one
-    /// had 2–63 of 22–165 agreeing on the generated rooms with exact depth), and
-    /// [`Guard::min_supported_fitness`].
-    pub min_matches_to_judge: usize,
-    pub min_fallback_support: usize,
+    /// ... one with at least [`SupportRule::min_matches`] descriptor matches to the placed
+    /// views needs them to support it ([`SupportRule`], the rule the feature poses pass too)
+    /// and [`Guard::min_supported_fitness`].
+    pub support: SupportRule,
     pub min_supported_fitness: f64,
     /// The polish's ICP stops once its pose is this many times beyond a limit (the rotation,
     /// the translation, or the Mahalanobis distance, i.e. `leash²` times
@@ -171,8 +168,7 @@ impl Default for Guard {
             max_reprojection_growth: 1.0,
             reprojection_slack_px: 0.25,
             min_fallback_fitness: 0.6,
-            min_matches_to_judge: 10,
-            min_fallback_support: 2,
+            support: SupportRule::default(),
             min_supported_fitness: 0.2,
             leash: 4.0,
         }
@@ -288,6 +284,9 @@ pub struct ViewPlacement {
     pub polish: Option<PolishReport>,
     /// The photo's Manhattan frame from its vanishing points, when it has one.
     pub room_frame: Option<crate::place::RoomFrameReport>,
+    /// Why the feature geometry's pose was dropped, when it was (its descriptor matches did
+    /// not support it: [`crate::place::FeaturePlacement::unsupported`]).
+    pub feature_pose_refused: Option<String>,
     /// What the multi-view stereo refinement did to the view's depth (`None`: not refined).
     pub stereo: Option<StereoStats>,
 }
@@ -415,7 +414,7 @@ fn depth_only_placement(
         .collect();
     // A view with descriptor matches is judged by them, a textureless one by fitness.
     let matched = candidates.first().map_or(0, |(_, (_, total))| *total);
-    let textured = matched >= cfg.guard.min_matches_to_judge;
+    let textured = cfg.guard.support.judges(matched);
     let best = candidates.into_iter().max_by(|(a, (sa, _)), (b, (sb, _))| {
         if textured {
             sa.cmp(sb).then(a.fitness.total_cmp(&b.fitness))
@@ -428,7 +427,7 @@ fn depth_only_placement(
         return (None, None, PlacedBy::Unplaced { reason }, "none");
     };
     let convincing = if textured {
-        agreeing >= cfg.guard.min_fallback_support && r.fitness >= cfg.guard.min_supported_fitness
+        cfg.guard.support.holds(agreeing, total) && r.fitness >= cfg.guard.min_supported_fitness
     } else {
         r.fitness >= cfg.guard.min_fallback_fitness
     };
@@ -440,11 +439,24 @@ fn depth_only_placement(
         };
         return (Some(r.transformation), Some(r), placed_by, "low");
     }
-    let reason = if textured {
+    // The feature geometry either verified nothing for the view or gave it a pose its
+    // matches refuted (`Placement::drop_unsupported`).
+    let features = placement.views[v]
+        .unsupported
+        .as_deref()
+        .unwrap_or("no verified feature geometry");
+    let reason = if textured && cfg.guard.support.holds(agreeing, total) {
         format!(
-            "no verified feature geometry, and depth-only registration (fitness {:.2}) is not \
-             supported by the photo: {agreeing} of its {total} descriptor matches agree (need {})",
-            r.fitness, cfg.guard.min_fallback_support
+            "{features}, and depth-only registration is not convincing: {agreeing} of its \
+             {total} descriptor matches agree, but its fitness is {:.2} < {}",
+            r.fitness, cfg.guard.min_supported_fitness
+        )
+    } else if textured {
+        format!(
+            "{features}, and depth-only registration (fitness {:.2}) is not supported by the \
+             photo: {agreeing} of its {total} descriptor matches agree (need {})",
+            r.fitness,
+            cfg.guard.support.required(total)
         )
     } else {
         format!(
@@ -523,6 +535,7 @@ pub fn place_and_fuse(
         median_reprojection_px: placement.views[0].median_reprojection_px,
         polish: None,
         room_frame: placement.views[0].room_frame,
+        feature_pose_refused: None,
         stereo: None,
     });
     // Feature-placed views first (their poses are the evidence), then the rest.
@@ -550,6 +563,7 @@ pub fn place_and_fuse(
                 median_reprojection_px: None,
                 polish: None,
                 room_frame: fp.room_frame,
+                feature_pose_refused: fp.unsupported.clone(),
                 stereo: None,
             });
             continue;
@@ -675,6 +689,7 @@ pub fn place_and_fuse(
             median_reprojection_px: fp.median_reprojection_px,
             polish,
             room_frame: fp.room_frame,
+            feature_pose_refused: fp.unsupported.clone(),
             stereo: None,
         });
     }
@@ -811,6 +826,7 @@ mod tests {
                 median_reprojection_px: None,
                 keypoints: 150,
                 pose_covariance: covariance[v],
+                unsupported: None,
             })
             .collect();
         let placement = Placement {
