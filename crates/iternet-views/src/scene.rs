@@ -10,8 +10,10 @@
 //! hard limits [`Guard::max_rotation_deg`] / [`Guard::max_translation`], and it does not raise
 //! the median reprojection error of the view's verified matches. A view without feature evidence is placed by the depth-only path (FPFH +
 //! RANSAC initialiser and 7D ICP against the views placed so far) only when that registration
-//! is convincing (fitness ≥ [`Guard::min_fallback_fitness`]); otherwise it is reported as
-//! unplaced with the reason, and left out of the fused cloud.
+//! is convincing — supported by the view's descriptor matches ([`Guard::support`], the rule
+//! every feature pose passes too) or, for a view with too few matches to judge by, fitness ≥
+//! [`Guard::min_fallback_fitness`]; otherwise it is reported as unplaced with the reason, and
+//! left out of the fused cloud.
 
 use crate::place::{FeaturePlacement, PlaceConfig, Placement, SupportRule, ViewImage, place_views};
 use crate::refine::DepthCorrection;
