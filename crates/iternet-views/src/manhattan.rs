@@ -246,7 +246,10 @@ pub struct StructureConfig {
     /// The translation search admits matches within this angle of the candidate rotation's
     /// prediction (degrees; the frames' error), before the full pose is refined.
     pub loose_deg: f64,
-    /// After refinement: at least this many matches within the PnP gate ...
+    /// After refinement: at least this many matches within the PnP gate ... (7, round 21;
+    /// 8 before: at 7 two more RW2 pairs are verified, 0.6° / 6 cm and 0.7° / 7 cm off, and
+    /// nothing else changes on RN / RN2 / RW / RW2 with `place_views STRUCT_MIN=…`; 6 the
+    /// same; every pose must then pass [`crate::place::SupportRule`] as well)
     pub min_inliers: usize,
     /// ... this many times the best other rotation candidate's ...
     pub margin: f64,
@@ -270,7 +273,7 @@ impl Default for StructureConfig {
     fn default() -> Self {
         StructureConfig {
             loose_deg: 3.5,
-            min_inliers: 8,
+            min_inliers: 7,
             margin: 1.5,
             max_rotation_change_deg: 5.0,
             rotation_sigma_deg: 0.5,
