@@ -22,8 +22,7 @@
 use iternet_core::dataset::Dataset;
 use iternet_experiments::scene::{DepthSource, LabelSource, load_scene};
 use iternet_geometry::rigid::pose_error;
-use iternet_views::lines::{detect_segments, vanishing_frame};
-use iternet_views::manhattan::{depth_down, relative_rotations};
+use iternet_views::manhattan::nearest_relative_rotation;
 use iternet_views::place::{PlaceConfig, place_views};
 
 fn env<T: std::str::FromStr>(name: &str, default: T) -> T {
@@ -99,26 +98,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         }
         let images = loaded.images();
         let p = place_views(&images, &cfg);
-        // Each photo's Manhattan frame, as `place_views` finds it: how far a placed view's
-        // rotation lies from its frame's nearest candidate relative to view 0's.
-        let frames: Vec<_> = images
-            .iter()
-            .map(|v| {
-                let segments = detect_segments(v.rgb, &cfg.lines);
-                let down = depth_down(v.depth, &v.intrinsics, &cfg.manhattan);
-                vanishing_frame(&segments, &v.intrinsics, down, &cfg.lines)
-            })
-            .collect();
+        // How far a placed view's rotation lies from its frame's nearest candidate relative
+        // to view 0's.
         let frame_gap = |v: usize, pose: &iternet_core::Pose| -> Option<f64> {
-            let (fv, f0) = (frames[v].as_ref()?, frames[0].as_ref()?);
-            relative_rotations(fv, f0)
-                .into_iter()
-                .map(|r| {
-                    nalgebra::UnitQuaternion::from_rotation_matrix(&r)
-                        .angle_to(&pose.rotation)
-                        .to_degrees()
-                })
-                .min_by(f64::total_cmp)
+            let (fv, f0) = (p.frames[v].as_ref()?, p.frames[0].as_ref()?);
+            let nearest = nearest_relative_rotation(fv, f0, &pose.rotation)?;
+            Some(nearest.angle_to(&pose.rotation).to_degrees())
         };
         // The scene's translations scaled by the factor that fits them best to the truth: how
         // many views the network's global depth scale alone costs.
@@ -182,8 +167,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             let path = std::path::Path::new(&dir).join(format!("{scene}.json"));
             iternet_core::atomic::write_json_atomic(&path, &poses)?;
         }
-        let final_poses: Vec<Option<iternet_core::Pose>> =
-            p.views.iter().map(|fp| fp.pose).collect();
+        let final_poses = p.poses();
         for (v, fp) in p.views.iter().enumerate().skip(1) {
             total += 1;
             let (rot0, t0) = pose_error(&iternet_core::Pose::identity(), &truth[v]);

@@ -235,6 +235,19 @@ pub fn relative_rotations(i: &ManhattanFrame, j: &ManhattanFrame) -> Vec<Rotatio
     out
 }
 
+/// Of the candidates for `T_first_from_view`'s rotation that the view's frame and the first
+/// photo's allow ([`relative_rotations`]), the one nearest `rotation`.
+pub fn nearest_relative_rotation(
+    view: &ManhattanFrame,
+    first: &ManhattanFrame,
+    rotation: &UnitQuaternion<f64>,
+) -> Option<UnitQuaternion<f64>> {
+    relative_rotations(view, first)
+        .into_iter()
+        .map(|r| UnitQuaternion::from_rotation_matrix(&r))
+        .min_by(|a, b| a.angle_to(rotation).total_cmp(&b.angle_to(rotation)))
+}
+
 /// The angle of a rotation (radians), robust next to the identity.
 pub fn rotation_angle(r: &Rotation3<f64>) -> f64 {
     UnitQuaternion::from_rotation_matrix(r).angle()

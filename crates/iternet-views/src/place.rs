@@ -7,7 +7,7 @@ use crate::dense::{DenseConfig, dense_tracks};
 use crate::features::{FeatureConfig, Features, extract, match_features};
 use crate::graph::{Edge, spanning_tree_poses};
 use crate::lines::{LineConfig, detect_segments, vanishing_frame};
-use crate::manhattan::{ManhattanConfig, ManhattanFrame, depth_down, relative_rotations};
+use crate::manhattan::{ManhattanConfig, ManhattanFrame, depth_down, nearest_relative_rotation};
 use crate::refine::{
     DepthCorrection, Observation, RefineConfig, RotationPrior, Track, depth_residual_spread,
     pose_covariance, project, ray_point, refine_corrections, refine_with_rotation_priors,
@@ -101,9 +101,10 @@ pub struct PlaceConfig {
     /// Dense correspondences between the placed photos for a second refinement pass
     /// ([`crate::dense`]); `None`: the feature tracks only.
     pub dense: Option<DenseConfig>,
-    /// A placed view whose descriptor matches do not support its final pose loses it
-    /// ([`FeaturePlacement::unsupported`]); `None`: every pose stands.
-    pub support: Option<SupportRule>,
+    /// When a view's descriptor matches support a pose: a placed view whose final pose fails
+    /// it loses the pose ([`FeaturePlacement::unsupported`]), and a depth-only pose must pass
+    /// it too ([`crate::scene`]).
+    pub support: SupportRule,
 }
 
 impl PlaceConfig {
@@ -140,7 +141,7 @@ impl Default for PlaceConfig {
             two_view: TwoViewConfig::default(),
             refine: RefineConfig::default(),
             dense: Some(DenseConfig::default()),
-            support: Some(SupportRule::default()),
+            support: SupportRule::default(),
         }
     }
 }
@@ -225,6 +226,9 @@ pub struct Placement {
     /// poses that the feature geometry did not produce ([`Placement::match_support`]).
     pub matches: Vec<PairMatches>,
     pub keypoints: Vec<Vec<[f64; 2]>>,
+    /// Each photo's Manhattan frame from its vanishing points (`None`: none found, or the
+    /// Manhattan parts are off).
+    pub frames: Vec<Option<ManhattanFrame>>,
     /// The pixel distance under which a match supports a pose (the PnP gate at this width, at
     /// least 3 px).
     pub support_threshold_px: f64,
@@ -305,16 +309,19 @@ impl Placement {
         }
         (agree, total)
     }
-}
 
-impl Placement {
+    /// Every view's pose (`None`: unplaced).
+    pub fn poses(&self) -> Vec<Option<Pose>> {
+        self.views.iter().map(|v| v.pose).collect()
+    }
+
     /// Drops the pose of every view but the first whose descriptor matches to the other
     /// placed views do not support it (`rule`), with the reason in
     /// [`FeaturePlacement::unsupported`]: a wrong pose that the feature geometry verified
     /// (a guided or structure pair whose few matches fit it by chance) is then left to the
     /// depth-only path, which must pass the same rule.
     fn drop_unsupported(&mut self, views: &[ViewImage<'_>], rule: &SupportRule) {
-        let poses: Vec<Option<Pose>> = self.views.iter().map(|v| v.pose).collect();
+        let poses = self.poses();
         for (v, pose) in poses.iter().enumerate().skip(1) {
             let Some(pose) = pose else { continue };
             let (agreeing, total) = self.match_support(views, &poses, v, pose);
@@ -459,7 +466,7 @@ fn drop_unanchored_guided(pairs: &mut [PairGeometry], by_features: &[Option<Pose
 }
 
 /// The prior on the rotation `T_first_from_view` of a view from its photo's Manhattan frame
-/// and the first photo's: of the four candidates ([`relative_rotations`]), the one nearest the
+/// and the first photo's: of the four candidates ([`nearest_relative_rotation`]), the one nearest the
 /// view's spanning-tree pose `tree`, if within `gate_deg` of it (else the frame or the pose is
 /// wrong), with σ `sigma_deg`.
 fn manhattan_prior(
@@ -469,13 +476,7 @@ fn manhattan_prior(
     sigma_deg: f64,
     gate_deg: f64,
 ) -> Option<RotationPrior> {
-    let best = relative_rotations(view, first)
-        .into_iter()
-        .map(|r| nalgebra::UnitQuaternion::from_rotation_matrix(&r))
-        .min_by(|a, b| {
-            a.angle_to(&tree.rotation)
-                .total_cmp(&b.angle_to(&tree.rotation))
-        })?;
+    let best = nearest_relative_rotation(view, first, &tree.rotation)?;
     (best.angle_to(&tree.rotation).to_degrees() <= gate_deg).then_some(RotationPrior {
         rotation: best,
         sigma: sigma_deg.to_radians(),
@@ -855,6 +856,7 @@ pub fn place_views(views: &[ViewImage<'_>], cfg: &PlaceConfig) -> Placement {
         pairs: pairs.into_iter().map(|p| p.report).collect(),
         matches: raw,
         keypoints: features.into_iter().map(|f| f.pixels).collect(),
+        frames,
         // At least 3 px: keypoints and sampled depth err by about a pixel at any image size.
         support_threshold_px: (cfg.two_view.pnp_threshold_px * width_scale).max(3.0),
         tracks: tracks_full,
@@ -864,9 +866,7 @@ pub fn place_views(views: &[ViewImage<'_>], cfg: &PlaceConfig) -> Placement {
         seconds_features,
         seconds_geometry: 0.0,
     };
-    if let Some(rule) = &cfg.support {
-        placement.drop_unsupported(views, rule);
-    }
+    placement.drop_unsupported(views, &cfg.support);
     placement.seconds_geometry = t.elapsed().as_secs_f64();
     placement
 }
@@ -951,6 +951,7 @@ mod tests {
                 })
                 .to_vec(),
             keypoints: vec![first.clone(), seen_from(1), seen_from(2)],
+            frames: vec![None; 3],
             support_threshold_px: 3.0,
             tracks: Vec::new(),
             track_depths: Vec::new(),
@@ -959,7 +960,7 @@ mod tests {
             seconds_features: 0.0,
             seconds_geometry: 0.0,
         };
-        let poses: Vec<Option<Pose>> = placement.views.iter().map(|v| v.pose).collect();
+        let poses = placement.poses();
         let (right, total) = placement.match_support(&views, &poses, 1, &truth[1]);
         assert_eq!((right, total), (12, 40));
         let (wrong, _) = placement.match_support(&views, &poses, 2, &poses[2].unwrap());

@@ -1051,8 +1051,7 @@ mod tests {
 
     #[test]
     fn recovers_poses_and_depth_corrections() {
-        let corrections = AFFINE_ERRORS;
-        let (tracks, k, truth) = scene(&corrections, 0.02);
+        let (tracks, k, truth) = scene(&AFFINE_ERRORS, 0.02);
         // Start from poses 3° / 15 cm off.
         let start = offset_poses(
             &truth,
@@ -1067,7 +1066,7 @@ mod tests {
             let (rot, tr) = pose_error(&r.poses[v], truth);
             assert!(rot < 0.3 && tr < 0.02, "view {v}: {rot}° {tr} m");
         }
-        assert_corrections(&r.corrections, &corrections);
+        assert_corrections(&r.corrections, &AFFINE_ERRORS);
     }
 
     /// Photos a few centimetres apart (the Redwood photos: 5–10 cm), 2000 tracks each, and a
@@ -1148,8 +1147,7 @@ mod tests {
 
     #[test]
     fn corrections_refitted_with_the_poses_held_recover_scale_and_shift() {
-        let corrections = AFFINE_ERRORS;
-        let (tracks, k, truth) = scene(&corrections, 0.02);
+        let (tracks, k, truth) = scene(&AFFINE_ERRORS, 0.02);
         // The poses 1° / 3 cm off: they must come back exactly as given.
         let held = offset_poses(
             &truth,
@@ -1158,15 +1156,14 @@ mod tests {
         let r = refine_corrections(&tracks, &k, &held, &RefineConfig::default());
         assert_eq!(r.poses, held);
         let at_truth = refine_corrections(&tracks, &k, &truth, &RefineConfig::default());
-        assert_corrections(&at_truth.corrections, &corrections);
+        assert_corrections(&at_truth.corrections, &AFFINE_ERRORS);
     }
 
     #[test]
     fn depth_spread_measures_the_depth_error() {
-        let corrections = AFFINE_ERRORS;
         // U(−e, e) has a standard deviation of e / √3.
         for noise in [0.0, 0.03, 0.1] {
-            let (tracks, k, truth) = scene(&corrections, noise);
+            let (tracks, k, truth) = scene(&AFFINE_ERRORS, noise);
             let r = refine(&tracks, &k, &truth, &RefineConfig::default());
             let spread =
                 depth_residual_spread(&tracks, &r, &k, &RefineConfig::default()).expect("depths");
@@ -1180,8 +1177,7 @@ mod tests {
 
     #[test]
     fn covariance_admits_the_truth_and_refuses_a_slide() {
-        let corrections = AFFINE_ERRORS;
-        let (tracks, k, truth) = scene(&corrections, 0.02);
+        let (tracks, k, truth) = scene(&AFFINE_ERRORS, 0.02);
         let r = refine(&tracks, &k, &truth, &RefineConfig::default());
         let covariance = pose_covariance(&tracks, &k, &r, &RefineConfig::default());
         assert!(covariance[0].is_none(), "view 0 fixes the frame");

@@ -10,12 +10,12 @@
 //! hard limits [`Guard::max_rotation_deg`] / [`Guard::max_translation`], and it does not raise
 //! the median reprojection error of the view's verified matches. A view without feature evidence is placed by the depth-only path (FPFH +
 //! RANSAC initialiser and 7D ICP against the views placed so far) only when that registration
-//! is convincing — supported by the view's descriptor matches ([`Guard::support`], the rule
+//! is convincing — supported by the view's descriptor matches ([`PlaceConfig::support`], the rule
 //! every feature pose passes too) or, for a view with too few matches to judge by, fitness ≥
 //! [`Guard::min_fallback_fitness`]; otherwise it is reported as unplaced with the reason, and
 //! left out of the fused cloud.
 
-use crate::place::{FeaturePlacement, PlaceConfig, Placement, SupportRule, ViewImage, place_views};
+use crate::place::{FeaturePlacement, PlaceConfig, Placement, ViewImage, place_views};
 use crate::refine::DepthCorrection;
 use crate::stereo::{StereoConfig, StereoStats, StereoView, refine_depth};
 use iternet_core::{DepthMap, Intrinsics, PointCloud, Pose, luma};
@@ -144,10 +144,9 @@ pub struct Guard {
     pub reprojection_slack_px: f64,
     /// A depth-only placement of a view without descriptor matches needs this fitness ...
     pub min_fallback_fitness: f64,
-    /// ... one with at least [`SupportRule::min_matches`] descriptor matches to the placed
-    /// views needs them to support it ([`SupportRule`], the rule the feature poses pass too)
-    /// and [`Guard::min_supported_fitness`].
-    pub support: SupportRule,
+    /// ... one with enough descriptor matches to the placed views to judge by needs them to
+    /// support it ([`PlaceConfig::support`], the rule the feature poses pass too) and this
+    /// fitness.
     pub min_supported_fitness: f64,
     /// The polish's ICP stops once its pose is this many times beyond a limit (the rotation,
     /// the translation, or the Mahalanobis distance, i.e. `leash²` times
@@ -170,7 +169,6 @@ impl Default for Guard {
             max_reprojection_growth: 1.0,
             reprojection_slack_px: 0.25,
             min_fallback_fitness: 0.6,
-            support: SupportRule::default(),
             min_supported_fitness: 0.2,
             leash: 4.0,
         }
@@ -416,7 +414,7 @@ fn depth_only_placement(
         .collect();
     // A view with descriptor matches is judged by them, a textureless one by fitness.
     let matched = candidates.first().map_or(0, |(_, (_, total))| *total);
-    let textured = cfg.guard.support.judges(matched);
+    let textured = cfg.place.support.judges(matched);
     let best = candidates.into_iter().max_by(|(a, (sa, _)), (b, (sb, _))| {
         if textured {
             sa.cmp(sb).then(a.fitness.total_cmp(&b.fitness))
@@ -429,7 +427,7 @@ fn depth_only_placement(
         return (None, None, PlacedBy::Unplaced { reason }, "none");
     };
     let convincing = if textured {
-        cfg.guard.support.holds(agreeing, total) && r.fitness >= cfg.guard.min_supported_fitness
+        cfg.place.support.holds(agreeing, total) && r.fitness >= cfg.guard.min_supported_fitness
     } else {
         r.fitness >= cfg.guard.min_fallback_fitness
     };
@@ -447,7 +445,7 @@ fn depth_only_placement(
         .unsupported
         .as_deref()
         .unwrap_or("no verified feature geometry");
-    let reason = if textured && cfg.guard.support.holds(agreeing, total) {
+    let reason = if textured && cfg.place.support.holds(agreeing, total) {
         format!(
             "{features}, and depth-only registration is not convincing: {agreeing} of its \
              {total} descriptor matches agree, but its fitness is {:.2} < {}",
@@ -458,7 +456,7 @@ fn depth_only_placement(
             "{features}, and depth-only registration (fitness {:.2}) is not supported by the \
              photo: {agreeing} of its {total} descriptor matches agree (need {})",
             r.fitness,
-            cfg.guard.support.required(total)
+            cfg.place.support.required(total)
         )
     } else {
         format!(
@@ -520,7 +518,7 @@ pub fn place_and_fuse(
     fused.set_view(0);
     let mut weights = vec![1u32; fused.len()];
     let n = views.len();
-    let mut poses: Vec<Option<Pose>> = placement.views.iter().map(|p| p.pose).collect();
+    let mut poses = placement.poses();
     let mut results: Vec<Option<ViewResult>> = vec![None; n];
     let mut reports: Vec<Option<ViewPlacement>> = vec![None; n];
     results[0] = Some(ViewResult {
@@ -836,6 +834,7 @@ mod tests {
             pairs: vec![],
             matches: vec![],
             keypoints: vec![vec![]; 3],
+            frames: vec![None; 3],
             support_threshold_px: 3.0,
             tracks,
             track_depths: r.track_depths.clone(),
@@ -850,7 +849,7 @@ mod tests {
     #[test]
     fn guard_keeps_the_feature_pose_when_icp_would_slide() {
         let (placement, _) = placement();
-        let poses: Vec<Option<Pose>> = placement.views.iter().map(|v| v.pose).collect();
+        let poses = placement.poses();
         let guard = Guard::default();
         // ICP on warped depth slides 1.5° / 4 cm — inside the hard limits.
         let slide = poses[1].unwrap()
@@ -870,7 +869,7 @@ mod tests {
     #[test]
     fn the_polish_leash_lets_go_only_far_beyond_what_the_guard_keeps() {
         let (placement, truth) = placement();
-        let poses: Vec<Option<Pose>> = placement.views.iter().map(|v| v.pose).collect();
+        let poses = placement.poses();
         let guard = Guard::default();
         let (fp, feature_pose) = (&placement.views[2], poses[2].unwrap());
         assert!(judge_polish(&placement, &poses, 2, &truth[2], 0.9, &guard).accepted);
@@ -910,7 +909,7 @@ mod tests {
     #[test]
     fn guard_takes_a_move_the_features_allow() {
         let (placement, truth) = placement();
-        let poses: Vec<Option<Pose>> = placement.views.iter().map(|v| v.pose).collect();
+        let poses = placement.poses();
         // The truth is within the features' uncertainty of their pose.
         let report = judge_polish(&placement, &poses, 2, &truth[2], 0.9, &Guard::default());
         assert!(report.accepted, "{report:?}");
