@@ -2,7 +2,8 @@
 //! `DEPTH_FRAMES=1` its depth normals) against the frame from the exact depth, and of every
 //! pair's best relative-rotation candidate against the truth:
 //! `cargo run --release -p iternet-experiments --example manhattan_probe -- DATASET pred:DIR`
-//! (`MIN_LEN`, `MIN_GRAD`, `BLUR`, `INLIER_DEG`, `ELONG` override the line settings).
+//! (`MIN_LEN`, `MIN_GRAD`, `BLUR`, `INLIER_DEG`, `ELONG` override the line settings;
+//! `DUMP=DIR` writes each photo's segments and frame to `DIR/SCENE_VIEW.json`).
 
 use iternet_core::dataset::Dataset;
 use iternet_experiments::scene::{DepthSource, LabelSource, load_scene};
@@ -40,12 +41,29 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         } else {
             images
                 .iter()
-                .map(|v| {
+                .enumerate()
+                .map(|(vi, v)| {
                     let segs = iternet_views::lines::detect_segments(v.rgb, &lcfg);
                     let down = iternet_views::manhattan::depth_down(v.depth, &v.intrinsics, &mcfg);
                     let f =
                         iternet_views::lines::vanishing_frame(&segs, &v.intrinsics, down, &lcfg);
                     println!("{} segments", segs.len());
+                    if let Ok(dir) = std::env::var("DUMP") {
+                        // JSON: the segments' end points and the frame's R_camera_from_room
+                        // (column-major), for a look at what the frame explains.
+                        let segs: Vec<_> = segs
+                            .iter()
+                            .map(|l| [l.a[0], l.a[1], l.b[0], l.b[1]])
+                            .collect();
+                        let rot = f.map_or("null".to_string(), |f| {
+                            format!("{:?}", f.rotation.matrix().as_slice())
+                        });
+                        let path = format!("{dir}/{scene}_{vi}.json");
+                        let json = format!("{{\"segments\": {segs:?}, \"frame\": {rot}}}");
+                        if let Err(e) = std::fs::write(&path, json) {
+                            eprintln!("{path}: {e}");
+                        }
+                    }
                     f
                 })
                 .collect()

@@ -12,15 +12,15 @@
 //!   from `kornia-imgproc`.
 //! - [`vanishing_frame`]: three orthogonal vanishing directions by RANSAC over hypotheses from
 //!   two segments of one direction and one of another (the 2-line minimal solver of Lu et al.,
-//!   WACV 2017), refined by least squares on each direction's segments and
-//!   re-orthogonalised; the direction nearest the (rough) gravity of the depth becomes "down".
+//!   WACV 2017), refined as one rotation by Gauss–Newton on the segments' residuals; the
+//!   direction nearest the (rough) gravity of the depth becomes "down".
 
 use crate::manhattan::ManhattanFrame;
 use iternet_core::{Intrinsics, RgbImage};
 use iternet_geometry::SplitMix64;
 use kornia_image::{Image, ImageSize};
 use kornia_imgproc::filter::{gaussian_blur, spatial_gradient_float};
-use nalgebra::{Matrix3, Rotation3, SymmetricEigen, Vector3};
+use nalgebra::{Matrix3, Rotation3, Vector3};
 
 /// A straight segment between two pixel positions.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -100,24 +100,10 @@ pub fn detect_segments(rgb: &RgbImage, cfg: &LineConfig) -> Vec<LineSegment> {
         .iter()
         .map(|p| iternet_core::luma(p) / 255.0)
         .collect();
-    let size = ImageSize {
-        width: w,
-        height: h,
-    };
-    let (Ok(src), Ok(mut blurred), Ok(mut gx), Ok(mut gy)) = (
-        Image::<f32, 1>::new(size, gray),
-        Image::<f32, 1>::from_size_val(size, 0.0),
-        Image::<f32, 1>::from_size_val(size, 0.0),
-        Image::<f32, 1>::from_size_val(size, 0.0),
-    ) else {
-        return Vec::new();
-    };
     let sigma = (cfg.blur_sigma * w as f64 / 640.0).max(0.6) as f32;
-    if gaussian_blur(&src, &mut blurred, (0, 0), (sigma, sigma)).is_err()
-        || spatial_gradient_float(&blurred, &mut gx, &mut gy).is_err()
-    {
+    let Some((gx, gy)) = gradients_replicating_the_border(&gray, w, h, sigma) else {
         return Vec::new();
-    }
+    };
     let (gx, gy) = (gx.as_slice(), gy.as_slice());
     // kornia's Sobel is normalised (1/8): luminance change per pixel.
     let magnitude: Vec<f32> = gx.iter().zip(gy).map(|(x, y)| x.hypot(*y)).collect();
@@ -188,6 +174,49 @@ pub fn detect_segments(rgb: &RgbImage, cfg: &LineConfig) -> Vec<LineSegment> {
     segments
 }
 
+/// Sobel gradients of the Gaussian-blurred luminance `gray` (`w × h`), computed on a copy
+/// padded by replicating its border. kornia's filters treat pixels outside the image as zero,
+/// which darkens the blurred image along its border: the gradient there is a straight edge
+/// along every image row and column near the border (15 % of the segments, a fifth of their
+/// length, on the generated wide rooms), and those edges vote for the camera's own axes as
+/// vanishing directions. With the border replicated the gradient across it is zero.
+fn gradients_replicating_the_border(
+    gray: &[f32],
+    w: usize,
+    h: usize,
+    sigma: f32,
+) -> Option<(Vec<f32>, Vec<f32>)> {
+    // The blur's kernel radius (kornia's size for sigma: 2 · round(4σ) + 1) and the Sobel's.
+    let pad = (4.0 * sigma).round() as usize + 1;
+    let (pw, ph) = (w + 2 * pad, h + 2 * pad);
+    let padded: Vec<f32> = (0..ph)
+        .flat_map(|y| {
+            let sy = y.saturating_sub(pad).min(h - 1);
+            (0..pw).map(move |x| gray[sy * w + x.saturating_sub(pad).min(w - 1)])
+        })
+        .collect();
+    let size = ImageSize {
+        width: pw,
+        height: ph,
+    };
+    let src = Image::<f32, 1>::new(size, padded).ok()?;
+    let mut blurred = Image::<f32, 1>::from_size_val(size, 0.0).ok()?;
+    let mut gx = Image::<f32, 1>::from_size_val(size, 0.0).ok()?;
+    let mut gy = Image::<f32, 1>::from_size_val(size, 0.0).ok()?;
+    gaussian_blur(&src, &mut blurred, (0, 0), (sigma, sigma)).ok()?;
+    spatial_gradient_float(&blurred, &mut gx, &mut gy).ok()?;
+    let crop = |g: &[f32]| -> Vec<f32> {
+        (0..h)
+            .flat_map(|y| {
+                g[(y + pad) * pw + pad..(y + pad) * pw + pad + w]
+                    .iter()
+                    .copied()
+            })
+            .collect()
+    };
+    Some((crop(gx.as_slice()), crop(gy.as_slice())))
+}
+
 /// Weighted PCA of a region's pixels: the principal axis, its extent and the width across it.
 fn fit_segment(
     region: &[usize],
@@ -236,11 +265,14 @@ fn plane_normal(s: &LineSegment, k: &Intrinsics) -> Vector3<f64> {
     ray(s.a).cross(&ray(s.b)).normalize()
 }
 
-/// The nearest rotation to three roughly orthogonal columns (polar decomposition).
-fn orthogonalise(m: &Matrix3<f64>) -> Option<Matrix3<f64>> {
-    let svd = m.svd(true, true);
-    let r = svd.u? * svd.v_t?;
-    (r.determinant() > 0.0).then_some(r)
+/// The refined frame replaces the RANSAC hypothesis unless it explains less than this share
+/// of the segment length the hypothesis did (the refinement trades a few segments at the
+/// inlier angle's edge for a better fit of the others, so "no less" would undo it).
+const REFINED_KEEPS: f64 = 0.5;
+/// The columns of a rotation.
+fn columns(r: &Rotation3<f64>) -> [Vector3<f64>; 3] {
+    let m = r.matrix();
+    [m.column(0).into(), m.column(1).into(), m.column(2).into()]
 }
 
 /// The Manhattan frame of a photo from its segments (see the module doc); `rough_down` picks
@@ -287,36 +319,56 @@ pub fn vanishing_frame(
             best = Some((d, s));
         }
     }
-    let (mut d, _) = best?;
-    // Refine: each direction is the vector most orthogonal to its segments' plane normals.
-    let mut support = [0usize; 3];
-    for _ in 0..3 {
-        let mut m = [Matrix3::<f64>::zeros(); 3];
-        support = [0; 3];
+    let (found, found_score) = best?;
+    // Refine the three directions together, as one rotation: Gauss–Newton on SO(3) over the
+    // residuals nᵢ · d_k(i) of the segments within the inlier angle of a direction. Refining
+    // each direction on its own (the vector most orthogonal to its segments' normals) fails
+    // when a direction's few segments lie on one image line: their normals span one plane,
+    // any vector in it fits, and the re-orthogonalised frame lost every segment (measured on
+    // the generated wide rooms: a frame of 44 true segments refined to 5).
+    let nearest = |d: &[Vector3<f64>; 3], nv: &Vector3<f64>| {
+        (0..3)
+            .map(|q| (q, nv.dot(&d[q])))
+            .fold(
+                (0, f64::MAX),
+                |b, x| if x.1.abs() < b.1.abs() { x } else { b },
+            )
+    };
+    let mut rot = Rotation3::from_matrix_unchecked(Matrix3::from_columns(&found));
+    for _ in 0..5 {
+        let d = columns(&rot);
+        let (mut h, mut g) = (Matrix3::<f64>::zeros(), Vector3::<f64>::zeros());
         for (nv, w) in normals.iter().zip(&weights) {
-            let (kbest, e) = (0..3)
-                .map(|q| (q, nv.dot(&d[q]).abs()))
-                .fold((0, f64::MAX), |b, x| if x.1 < b.1 { x } else { b });
-            if e < sin_tol {
-                m[kbest] += *w * nv * nv.transpose();
-                support[kbest] += 1;
+            let (q, e) = nearest(&d, nv);
+            if e.abs() < sin_tol {
+                // d/dδ of nᵀ (exp([δ]×) d) at δ = 0 is (d × n)ᵀ.
+                let j = d[q].cross(nv);
+                h += *w * j * j.transpose();
+                g += *w * e * j;
             }
         }
-        let mut cols = d;
-        for q in 0..3 {
-            if support[q] >= 2 {
-                let eig = SymmetricEigen::new(m[q]);
-                let imin = eig.eigenvalues.imin();
-                let v: Vector3<f64> = eig.eigenvectors.column(imin).into_owned();
-                cols[q] = if v.dot(&d[q]) < 0.0 { -v } else { v };
-            }
+        let damped = h + Matrix3::identity() * (1e-9 * h.trace()).max(1e-12);
+        let Some(step) = damped.cholesky().map(|c| c.solve(&(-g))) else {
+            break;
+        };
+        rot = Rotation3::new(step) * rot;
+        if step.norm() < 1e-9 {
+            break;
         }
-        let r = orthogonalise(&Matrix3::from_columns(&cols))?;
-        d = [
-            r.column(0).into_owned(),
-            r.column(1).into_owned(),
-            r.column(2).into_owned(),
-        ];
+    }
+    let refined = columns(&rot);
+    // The refinement may not lose most of what the hypothesis explained.
+    let d = if score(&refined) >= REFINED_KEEPS * found_score {
+        refined
+    } else {
+        found
+    };
+    let mut support = [0usize; 3];
+    for nv in &normals {
+        let (q, e) = nearest(&d, nv);
+        if e.abs() < sin_tol {
+            support[q] += 1;
+        }
     }
     let rough = rough_down.unwrap_or_else(Vector3::y).normalize();
     let (down_idx, _) = (0..3)
@@ -392,6 +444,93 @@ mod tests {
             ];
         }
         img
+    }
+
+    #[test]
+    fn the_image_border_is_not_a_line() {
+        // A plain photo has no straight edges; with kornia's zero padding the blurred border
+        // darkened and every side of the photo came out as a segment.
+        for w in [320, 640, 1280] {
+            let plain = RgbImage::filled(w, w * 3 / 4, [200, 190, 180]);
+            let segments = detect_segments(&plain, &LineConfig::default());
+            assert!(segments.is_empty(), "{w} px: {segments:?}");
+        }
+        // An edge that reaches the border keeps its length.
+        let mut img = RgbImage::filled(320, 240, [200, 200, 200]);
+        for v in 0..240 {
+            for u in 160..320 {
+                *img.get_mut(u, v) = [60, 60, 60];
+            }
+        }
+        let segments = detect_segments(&img, &LineConfig::default());
+        assert_eq!(segments.len(), 1, "{segments:?}");
+        assert!(segments[0].length() > 230.0, "{segments:?}");
+    }
+
+    /// The image segments of 3-D lines along `axis` of the room (`camera_from_room`), each
+    /// through a point `c` and `half` metres to either side of it.
+    fn room_segments(
+        k: &Intrinsics,
+        camera_from_room: &Rotation3<f64>,
+        lines: &[(usize, Vector3<f64>, f64)],
+    ) -> Vec<LineSegment> {
+        lines
+            .iter()
+            .filter_map(|&(axis, c, half)| {
+                let d = camera_from_room * Vector3::ith(axis, 1.0);
+                let a = k.project([c.x - d.x * half, c.y - d.y * half, c.z - d.z * half])?;
+                let b = k.project([c.x + d.x * half, c.y + d.y * half, c.z + d.z * half])?;
+                Some(LineSegment {
+                    a: [a[0], a[1]],
+                    b: [b[0], b[1]],
+                })
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_direction_seen_along_one_image_line_does_not_break_the_frame() {
+        let k = Intrinsics::from_horizontal_fov(320, 240, 60f64.to_radians());
+        let camera_from_room = Rotation3::from_axis_angle(&Vector3::x_axis(), -20f64.to_radians())
+            * Rotation3::from_axis_angle(&Vector3::y_axis(), 35f64.to_radians());
+        let mut rng = SplitMix64::new(5);
+        let mut lines = Vec::new();
+        // Many segments along gravity and one wall direction, spread over the photo ...
+        for axis in [0, 1] {
+            for _ in 0..15 {
+                let c = Vector3::new(
+                    -1.5 + 3.0 * rng.unit(),
+                    -1.0 + 2.0 * rng.unit(),
+                    3.0 + 2.0 * rng.unit(),
+                );
+                lines.push((axis, c, 0.4));
+            }
+        }
+        // ... and the other wall direction only on one 3-D line (a shelf edge, split in
+        // pieces by the objects on it), so its segments' interpretation planes coincide.
+        let shelf = Vector3::new(0.2, 0.3, 3.5);
+        let along = camera_from_room * Vector3::z();
+        for s in [-0.6, -0.2, 0.2, 0.6] {
+            lines.push((2, shelf + along * s, 0.15));
+        }
+        let mut segments = room_segments(&k, &camera_from_room, &lines);
+        // Half a pixel of noise on every end point.
+        for seg in &mut segments {
+            for p in [&mut seg.a, &mut seg.b] {
+                p[0] += rng.unit() - 0.5;
+                p[1] += rng.unit() - 0.5;
+            }
+        }
+        segments.sort_by(|a, b| b.length().total_cmp(&a.length()));
+        let truth = ManhattanFrame {
+            rotation: camera_from_room,
+            wall_support: 1.0,
+            wall_normals: 0,
+        };
+        let frame = vanishing_frame(&segments, &k, None, &LineConfig::default()).expect("frame");
+        let err = rotation_angle(&relative_rotations(&frame, &truth)[0]).to_degrees();
+        assert!(err < 1.5, "frame {err}° off");
+        assert!(frame.wall_support > 0.9, "{frame:?}");
     }
 
     #[test]

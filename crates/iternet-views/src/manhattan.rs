@@ -277,6 +277,12 @@ pub struct StructureConfig {
     pub rotation_sigma_deg: f64,
     /// The essential matrix, when it has at least `min_inliers` inliers and the pair is not
     /// degenerate, vetoes a pose whose rotation it contradicts by more than this (degrees).
+    /// 6° (round 22; 8° before), since the frames come within 2° of the truth on 71 of the 72
+    /// wide views of RW / RW2 (`manhattan_probe`; 60 of 72 before the border and refinement
+    /// fixes of [`crate::lines`]): a frame 11.6° off then no longer passes as a structure
+    /// pose 11° / 54 cm off. `place_views STRUCT_EDIS=…` on RW / RW2, views within 5° / 10 cm:
+    /// 8° 13 / 20, 7° 13 / 20, **6° 12 / 24**, 5° 11 / 24, 4° 11 / 23; one view more than 10°
+    /// off at 7–8°, none at ≤ 6°; RN / RN2 unchanged.
     pub max_essential_disagreement_deg: f64,
     pub iterations: usize,
     pub seed: u64,
@@ -290,7 +296,7 @@ impl Default for StructureConfig {
             margin: 1.5,
             max_rotation_change_deg: 5.0,
             rotation_sigma_deg: 0.5,
-            max_essential_disagreement_deg: 8.0,
+            max_essential_disagreement_deg: 6.0,
             iterations: 500,
             seed: 0,
         }

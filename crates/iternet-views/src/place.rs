@@ -575,9 +575,15 @@ pub fn place_views(views: &[ViewImage<'_>], cfg: &PlaceConfig) -> Placement {
         });
         (initial, links) = spanning_tree_poses(n, &edges_of(&pairs));
     }
-    // Guided matching for the pairs of views still unplaced (match-starved wide pairs).
-    if cfg.two_view.guided.is_some() && initial.iter().any(Option::is_none) {
-        retry_unreached(&mut pairs, &raw, &initial, |g, m| {
+    // Guided matching for the pairs of views that feature pairs leave unplaced (match-starved
+    // wide pairs), including views placed only by a structure pair: a guided pair can link
+    // them to the views the joint refinement moves (round 22: RW scene 2 hung on one
+    // structure pair and two unrefined essential-matrix pairs, 3.6–4.4° / 24–33 cm off; with
+    // a guided pair to view 0 the refinement places them 0.6–1.2° / 4–9 cm off).
+    let non_structure = |pairs: &[PairGeometry]| edges_where(pairs, &|r| !r.from_structure);
+    let (by_features, _) = spanning_tree_poses(n, &non_structure(&pairs));
+    if cfg.two_view.guided.is_some() && by_features.iter().any(Option::is_none) {
+        retry_unreached(&mut pairs, &raw, &by_features, |g, m| {
             let (i, j) = (m.i, m.j);
             add_guided(
                 g,
@@ -595,8 +601,7 @@ pub fn place_views(views: &[ViewImage<'_>], cfg: &PlaceConfig) -> Placement {
         // 5° / 10 cm with them in the refinement, 12 with their pairs' poses kept, 11 without
         // guided matching. A guided pair that the tree without structure edges does not reach
         // is dropped: chains of such unrefined poses put RW's scene 1 views 8–10° off.
-        let non_structure = edges_where(&pairs, &|r| !r.from_structure);
-        let (by_features, _) = spanning_tree_poses(n, &non_structure);
+        let (by_features, _) = spanning_tree_poses(n, &non_structure(&pairs));
         drop_unanchored_guided(&mut pairs, &by_features);
         for (reached, pose) in refined.iter_mut().zip(&by_features) {
             *reached |= pose.is_some();
