@@ -9,7 +9,7 @@
 //! `UPSAMPLE_BELOW`, `PNP_PX`, `MAX_FEATURES`, `ROT_DIS`; the Manhattan-frame parts:
 //! `NO_STRUCTURE=1` (no structure path), `STRUCT_MIN`, `STRUCT_LOOSE`, `STRUCT_MARGIN`,
 //! `STRUCT_SIGMA`, `STRUCT_EDIS`, `NO_PRIOR=1` (no rotation priors), `PRIOR_SIGMA`,
-//! `PRIOR_GATE`; `SENSOR=1` starts from `PlaceConfig::sensor_depth()` as `eval registration`
+//! `PRIOR_GATE`, `LINE_BLUR` (the line detector's blur); `SENSOR=1` starts from `PlaceConfig::sensor_depth()` as `eval registration`
 //! does for exact depth. The last line also counts the views within 5° / 10 cm after scaling each
 //! scene's translations by the factor that fits them best to the truth (what the network's
 //! global depth scale costs).
@@ -65,6 +65,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         st.rotation_sigma_deg = env("STRUCT_SIGMA", st.rotation_sigma_deg);
         st.max_essential_disagreement_deg = env("STRUCT_EDIS", st.max_essential_disagreement_deg);
     }
+    cfg.lines.blur_sigma = env("LINE_BLUR", cfg.lines.blur_sigma);
     if std::env::var("NO_GUIDED").is_ok() {
         cfg.two_view.guided = None;
     }

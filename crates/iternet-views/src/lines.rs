@@ -269,6 +269,9 @@ fn plane_normal(s: &LineSegment, k: &Intrinsics) -> Vector3<f64> {
 /// of the segment length the hypothesis did (the refinement trades a few segments at the
 /// inlier angle's edge for a better fit of the others, so "no less" would undo it).
 const REFINED_KEEPS: f64 = 0.5;
+/// The most the depth's rough gravity may lie from the image's down axis to pick "down".
+const MAX_ROUGH_DOWN_TILT_DEG: f64 = 45.0;
+
 /// The columns of a rotation.
 fn columns(r: &Rotation3<f64>) -> [Vector3<f64>; 3] {
     let m = r.matrix();
@@ -370,7 +373,16 @@ pub fn vanishing_frame(
             support[q] += 1;
         }
     }
-    let rough = rough_down.unwrap_or_else(Vector3::y).normalize();
+    // The depth's gravity decides only if it is one a handheld photo can have: within
+    // `MAX_ROUGH_DOWN_TILT_DEG` of the image's down axis (pitch −35° … +10° and a little
+    // roll). On predicted depth it is sometimes a wall's normal, and a horizontal vanishing
+    // direction became "down" (RN2: 3 of 48 photos, 90° off with the true vertical among
+    // their directions to 0.1°).
+    let image_down = Vector3::y();
+    let rough = rough_down
+        .and_then(|r| r.try_normalize(1e-9))
+        .filter(|r| r.dot(&image_down) >= MAX_ROUGH_DOWN_TILT_DEG.to_radians().cos())
+        .unwrap_or(image_down);
     let (down_idx, _) = (0..3)
         .map(|q| (q, d[q].dot(&rough).abs()))
         .fold((0, -1.0), |b, x| if x.1 > b.1 { x } else { b });
@@ -531,6 +543,47 @@ mod tests {
         let err = rotation_angle(&relative_rotations(&frame, &truth)[0]).to_degrees();
         assert!(err < 1.5, "frame {err}° off");
         assert!(frame.wall_support > 0.9, "{frame:?}");
+    }
+
+    #[test]
+    fn a_sideways_depth_gravity_does_not_pick_a_wall_direction_as_down() {
+        let k = Intrinsics::from_horizontal_fov(320, 240, 60f64.to_radians());
+        // Room axes: x, z walls, y down; the camera pitched 14° down, turned 30°.
+        let camera_from_room = Rotation3::from_axis_angle(&Vector3::x_axis(), -14f64.to_radians())
+            * Rotation3::from_axis_angle(&Vector3::y_axis(), 30f64.to_radians());
+        let mut rng = SplitMix64::new(8);
+        let lines: Vec<_> = (0..36)
+            .map(|i| {
+                let c = Vector3::new(
+                    -1.5 + 3.0 * rng.unit(),
+                    -1.0 + 2.0 * rng.unit(),
+                    3.0 + 2.0 * rng.unit(),
+                );
+                (i % 3, c, 0.4)
+            })
+            .collect();
+        let mut segments = room_segments(&k, &camera_from_room, &lines);
+        segments.sort_by(|a, b| b.length().total_cmp(&a.length()));
+        let true_down = camera_from_room * Vector3::y();
+        let cfg = LineConfig::default();
+        // A rough gravity near the truth picks the true vertical.
+        let near = vanishing_frame(
+            &segments,
+            &k,
+            Some(true_down + Vector3::new(0.2, 0.0, 0.1)),
+            &cfg,
+        )
+        .expect("frame");
+        assert!(near.rotation.matrix().column(1).dot(&true_down) > 0.999);
+        // One along a wall's normal (what predicted depth sometimes gives) is not a handheld
+        // photo's gravity: the image's down axis decides instead.
+        let sideways = camera_from_room * Vector3::x();
+        let frame = vanishing_frame(&segments, &k, Some(sideways), &cfg).expect("frame");
+        let down = frame.rotation.matrix().column(1).into_owned();
+        assert!(
+            down.dot(&true_down) > 0.999,
+            "down {down:?}, truth {true_down:?}"
+        );
     }
 
     #[test]
