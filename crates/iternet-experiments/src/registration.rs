@@ -24,7 +24,7 @@ use crate::ExperimentError;
 use crate::scene::{DepthSource, LabelSource, SceneViews, gt_points_in_frame, load_frames};
 use iternet_register::RegisterError;
 use iternet_register::fusion::{PipelineResult, ViewResult};
-use iternet_views::scene::{CloudConfig, SceneConfig, place_and_fuse};
+use iternet_views::scene::{CloudConfig, SceneConfig, place_and_fuse_from_best_reference};
 
 /// The full `iternet` pipeline on a loaded scene: feature placement on the photos with the
 /// scene's depth and labels, depth correction, guarded polish with `polish` (the paper's
@@ -43,7 +43,7 @@ fn place_scene(
     sensor_depth: bool,
     stereo: bool,
     dense: bool,
-) -> Result<(PipelineResult, Vec<String>), RegisterError> {
+) -> Result<(PipelineResult, Vec<String>, Vec<usize>), RegisterError> {
     let images = loaded.images();
     let width = images.iter().map(|v| v.rgb.width).max().unwrap_or(0);
     let mut place = if sensor_depth {
@@ -65,10 +65,10 @@ fn place_scene(
         stereo: (stereo && !sensor_depth).then(iternet_views::stereo::StereoConfig::default),
         ..SceneConfig::default()
     };
-    place_and_fuse(&images, &cfg)
-        .map(|s| {
+    place_and_fuse_from_best_reference(&images, &cfg)
+        .map(|(s, order)| {
             let placed_by = s.views.iter().map(placed_by_name).collect();
-            (s.registration, placed_by)
+            (s.registration, placed_by, order)
         })
         .map_err(|e| RegisterError::Degenerate(e.to_string()))
 }
@@ -127,6 +127,11 @@ pub struct ViewOutcome {
     /// `unplaced`, with `+polish` where the guarded ICP polish moved it); `None` for the
     /// depth-only methods.
     pub placed_by: Option<String>,
+    /// The view whose camera frame the pose is in and against which it is scored: 0, or the
+    /// view the `iternet` method chose because the first one linked to fewer views
+    /// ([`iternet_views::graph::reference_view`]).
+    #[serde(default)]
+    pub reference_view: usize,
 }
 
 /// The name of what placed a view, as [`ViewOutcome::placed_by`] gives it.
@@ -197,6 +202,7 @@ impl ViewOutcome {
             refused_rotation_deg: refused.map(|e| e.rotation_deg),
             refused_translation_m: refused.map(|e| e.translation_m),
             placed_by: None,
+            reference_view: 0,
         }
     }
 }
@@ -308,10 +314,10 @@ pub fn evaluate(
                     exp.dense,
                 )
             } else {
-                register_views(&clouds, &cfg).map(|r| (r, Vec::new()))
+                register_views(&clouds, &cfg).map(|r| (r, Vec::new(), (0..clouds.len()).collect()))
             };
             seconds[mi] += t.elapsed().as_secs_f64();
-            let (result, placed_by) = match result {
+            let (result, placed_by, order) = match result {
                 Ok(r) => r,
                 Err(e) => {
                     stats[mi].add_failed_views(clouds.len() - 1);
@@ -332,11 +338,28 @@ pub fn evaluate(
                     continue;
                 }
             };
-            for (vi, v) in result.views.iter().enumerate().skip(1) {
-                stats[mi].add(v.pose.as_ref(), &truth[vi]);
+            // The result's k-th view is the scene's view order[k], in the frame of order[0]:
+            // the truth and the surface samples are taken in that frame too.
+            let reference = order[0];
+            let in_reference_frame;
+            let (truth, gt) = if reference == 0 {
+                (&truth, &gt)
+            } else {
+                let world = loaded.world_poses();
+                let inv = world[reference].inverse();
+                let t: Vec<Pose> = order.iter().map(|&v| inv * world[v]).collect();
+                in_reference_frame = (
+                    t,
+                    gt_points_in_frame(ds, scene, &world[reference], false, false)?,
+                );
+                (&in_reference_frame.0, &in_reference_frame.1)
+            };
+            for (k, v) in result.views.iter().enumerate().skip(1) {
+                stats[mi].add(v.pose.as_ref(), &truth[k]);
                 per_view[mi].push(ViewOutcome {
-                    placed_by: placed_by.get(vi).cloned(),
-                    ..ViewOutcome::new(scene, vi, v, &truth[vi])
+                    placed_by: placed_by.get(k).cloned(),
+                    reference_view: reference,
+                    ..ViewOutcome::new(scene, order[k], v, &truth[k])
                 });
             }
             scene_recon.push(

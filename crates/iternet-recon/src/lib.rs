@@ -33,7 +33,8 @@ use iternet_register::fusion::{PipelineConfig, PipelineResult, register_views};
 use iternet_views::place::ViewImage;
 use iternet_views::refine::DepthCorrection;
 use iternet_views::scene::{
-    CloudConfig, SceneConfig, SceneError, ViewPlacement, place_and_fuse, view_cloud,
+    CloudConfig, SceneConfig, SceneError, ViewPlacement, place_and_fuse_from_best_reference,
+    view_cloud,
 };
 use iternet_views::twoview::PairReport;
 use serde::Serialize;
@@ -531,13 +532,30 @@ impl Reconstructor {
                     .then(iternet_views::stereo::StereoConfig::default),
                 ..SceneConfig::default()
             };
-            let scene = place_and_fuse(&images, &scene_cfg).map_err(|e| match e {
-                SceneError::View { view, cause } => ReconError::View {
-                    view: views[view].name.clone(),
-                    cause,
-                },
-                SceneError::Empty => ReconError::Input("no image given".into()),
-            })?;
+            let (scene, order) =
+                place_and_fuse_from_best_reference(&images, &scene_cfg).map_err(|e| match e {
+                    SceneError::View { view, cause } => ReconError::View {
+                        view: views[view].name.clone(),
+                        cause,
+                    },
+                    SceneError::Empty => ReconError::Input("no image given".into()),
+                })?;
+            if order[0] != 0 {
+                // Another photo defines the frame: every per-view output follows its order.
+                notices.push(format!(
+                    "photo {} links to fewer of the other photos than {} does, so the scene is in the \
+                     frame of {} (listed first)",
+                    views[0].name, views[order[0]].name, views[order[0]].name
+                ));
+                let mut slots: Vec<Option<ViewOutput>> = outputs.drain(..).map(Some).collect();
+                outputs = order
+                    .iter()
+                    .map(|&v| slots[v].take().expect("order is a permutation"))
+                    .collect();
+                let reorder = |t: &[f64]| order.iter().map(|&v| t[v]).collect::<Vec<f64>>();
+                timings.predict_per_view = reorder(&timings.predict_per_view);
+                timings.cloud_per_view = reorder(&timings.cloud_per_view);
+            }
             timings.features = scene.seconds_features;
             timings.view_geometry = scene.seconds_geometry;
             timings.stereo = scene.seconds_stereo;

@@ -153,3 +153,53 @@ fn bad_photos_get_a_verdict_and_the_others_are_placed() {
         assert!(rot < 5.0 && t < 0.2, "view {v}: {rot}° / {t} m");
     }
 }
+
+/// A photo of another room given first (SUN) links to none of the Redwood photos: the scene is
+/// placed in the frame of the first Redwood photo instead, listed first with a notice, and the
+/// other two land near their trajectory; the stray photo gets a verdict of its own.
+#[test]
+fn a_first_photo_of_another_room_does_not_take_the_others_with_it() {
+    use iternet_views::scene::PlacedBy;
+    let data = iternet_core::reference::shared_data_dir().unwrap();
+    let r = data.join("rgbd-frames/redwood");
+    let k = Intrinsics::parse("525,525,319.5,239.5", 640, 480).unwrap();
+    let other_room =
+        ViewInput::from_photo(&data.join("rgbd-frames/single/SUN_color.jpg"), None).unwrap();
+    let mut views = vec![other_room];
+    views.extend(
+        [0, 2, 4].iter().map(|i| {
+            ViewInput::from_photo(&r.join(format!("color/0000{i}.jpg")), Some(k)).unwrap()
+        }),
+    );
+    let rec = Reconstructor::new(ReconstructConfig::default())
+        .unwrap()
+        .run(&views, &mut |_| {})
+        .unwrap();
+    let names: Vec<&str> = rec.views.iter().map(|o| o.input.name.as_str()).collect();
+    assert_eq!(names[0], views[1].name, "{names:?}");
+    assert!(names.contains(&views[0].name.as_str()), "{names:?}");
+    assert!(
+        rec.notices
+            .iter()
+            .any(|n| n.contains(&views[0].name) && n.contains("in the frame of")),
+        "{:?}",
+        rec.notices
+    );
+    let placement = rec.placement.as_ref().unwrap();
+    let traj = read_trajectory_log(&r.join("trajectory.log")).unwrap();
+    for (name, frame) in [(&views[2].name, 2), (&views[3].name, 4)] {
+        let v = names.iter().position(|n| n == name).unwrap();
+        assert!(
+            matches!(placement.views[v].placed_by, PlacedBy::Features { .. }),
+            "{name}: {:?}",
+            placement.views[v].placed_by
+        );
+        let (rot, t) = pose_error(&rec.poses()[v].unwrap(), &(traj[0].inverse() * traj[frame]));
+        assert!(rot < 2.0 && t < 0.05, "{name}: {rot}° / {t} m");
+    }
+    let stray = names.iter().position(|n| *n == views[0].name).unwrap();
+    match &placement.views[stray].placed_by {
+        PlacedBy::Unplaced { reason } => assert!(!reason.is_empty()),
+        other => assert_eq!(placement.views[stray].confidence, "low", "{other:?}"),
+    }
+}

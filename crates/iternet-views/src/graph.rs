@@ -53,6 +53,38 @@ pub fn spanning_tree_poses(n: usize, edges: &[Edge]) -> (Vec<Option<Pose>>, Vec<
     (poses, links)
 }
 
+/// Another view to define the frame, when the verified pairs `links` connect a larger group of
+/// views without view 0 than with it: the lowest-numbered view of the largest group (ties: the
+/// lower-numbered group) and the group's size. A first photo that links to none of the others
+/// would otherwise leave every view unplaced, however well the others agree among themselves.
+pub fn larger_group_without_view_0(n: usize, links: &[(usize, usize)]) -> Option<(usize, usize)> {
+    let mut group: Vec<usize> = (0..n).collect();
+    fn root(group: &mut [usize], mut x: usize) -> usize {
+        while group[x] != x {
+            group[x] = group[group[x]];
+            x = group[x];
+        }
+        x
+    }
+    for &(i, j) in links.iter().filter(|(i, j)| *i < n && *j < n) {
+        let (a, b) = (root(&mut group, i), root(&mut group, j));
+        // The lower index stays the root, so a group's root is its lowest-numbered view.
+        group[a.max(b)] = a.min(b);
+    }
+    let mut size = vec![0usize; n];
+    for v in 0..n {
+        size[root(&mut group, v)] += 1;
+    }
+    let first = if n == 0 { 0 } else { size[root(&mut group, 0)] };
+    // The largest group; among equals the one with the lowest root (max_by_key keeps the last).
+    (0..n)
+        .filter(|&r| size[r] > 0)
+        .rev()
+        .max_by_key(|&r| size[r])
+        .filter(|&r| size[r] > first)
+        .map(|r| (r, size[r]))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -93,5 +125,22 @@ mod tests {
         );
         assert_eq!(links[2].unwrap().parent, 1);
         assert!(poses[3].is_none() && links[3].is_none());
+    }
+
+    #[test]
+    fn a_larger_group_without_view_0_is_found() {
+        let g = larger_group_without_view_0;
+        // View 0 linked to one view: no other group is larger, not even an equal one.
+        assert_eq!(g(4, &[(0, 1), (2, 3)]), None);
+        // View 0 linked to nothing, views 1–3 to each other: view 1's group of three.
+        assert_eq!(g(4, &[(1, 2), (2, 3)]), Some((1, 3)));
+        assert_eq!(g(4, &[(3, 2), (2, 1)]), Some((1, 3)));
+        // Two groups without view 0: the larger, then the lower-numbered.
+        assert_eq!(g(6, &[(1, 2), (3, 4), (4, 5)]), Some((3, 3)));
+        assert_eq!(g(5, &[(1, 2), (3, 4)]), Some((1, 2)));
+        // No links, one view, none.
+        assert_eq!(g(3, &[]), None);
+        assert_eq!(g(1, &[]), None);
+        assert_eq!(g(0, &[]), None);
     }
 }

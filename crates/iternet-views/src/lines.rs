@@ -458,6 +458,17 @@ mod tests {
         img
     }
 
+    /// How far `frame` lies from the room frame `camera_from_room`, up to the quarter turns
+    /// about gravity (degrees).
+    fn frame_error_deg(frame: &ManhattanFrame, camera_from_room: &Rotation3<f64>) -> f64 {
+        let truth = ManhattanFrame {
+            rotation: *camera_from_room,
+            wall_support: 1.0,
+            wall_normals: 0,
+        };
+        rotation_angle(&relative_rotations(frame, &truth)[0]).to_degrees()
+    }
+
     #[test]
     fn the_image_border_is_not_a_line() {
         // A plain photo has no straight edges; with kornia's zero padding the blurred border
@@ -534,13 +545,8 @@ mod tests {
             }
         }
         segments.sort_by(|a, b| b.length().total_cmp(&a.length()));
-        let truth = ManhattanFrame {
-            rotation: camera_from_room,
-            wall_support: 1.0,
-            wall_normals: 0,
-        };
         let frame = vanishing_frame(&segments, &k, None, &LineConfig::default()).expect("frame");
-        let err = rotation_angle(&relative_rotations(&frame, &truth)[0]).to_degrees();
+        let err = frame_error_deg(&frame, &camera_from_room);
         assert!(err < 1.5, "frame {err}° off");
         assert!(frame.wall_support > 0.9, "{frame:?}");
     }
@@ -595,14 +601,9 @@ mod tests {
         let img = manhattan_photo(&k, &camera_from_room);
         let segments = detect_segments(&img, &LineConfig::default());
         assert!(segments.len() >= 20, "{} segments", segments.len());
-        let truth = ManhattanFrame {
-            rotation: camera_from_room,
-            wall_support: 1.0,
-            wall_normals: 0,
-        };
         let frame = vanishing_frame(&segments, &k, None, &LineConfig::default()).expect("frame");
         // Equal up to the quarter turns about gravity.
-        let err = rotation_angle(&relative_rotations(&frame, &truth)[0]).to_degrees();
+        let err = frame_error_deg(&frame, &camera_from_room);
         assert!(err < 0.5, "frame {err}° off");
         // Gravity points down the image (its sign from the camera's image-down axis).
         assert!(frame.rotation.matrix().column(1).dot(&Vector3::y()) > 0.9);
@@ -617,7 +618,7 @@ mod tests {
             &LineConfig::default(),
         )
         .expect("frame of the large photo");
-        let err4 = rotation_angle(&relative_rotations(&frame4, &truth)[0]).to_degrees();
+        let err4 = frame_error_deg(&frame4, &camera_from_room);
         assert!(err4 < 0.5, "large photo's frame {err4}° off");
         // A photo without straight edges has no frame.
         let mut rng = SplitMix64::new(1);

@@ -15,6 +15,7 @@
 //! [`Guard::min_fallback_fitness`]; otherwise it is reported as unplaced with the reason, and
 //! left out of the fused cloud.
 
+use crate::graph::larger_group_without_view_0;
 use crate::place::{FeaturePlacement, PlaceConfig, Placement, ViewImage, place_views};
 use crate::refine::DepthCorrection;
 use crate::stereo::{StereoConfig, StereoStats, StereoView, refine_depth};
@@ -468,7 +469,7 @@ fn depth_only_placement(
     (None, Some(r), PlacedBy::Unplaced { reason }, "none")
 }
 
-/// Places, corrects, polishes and fuses `views` (see the module doc).
+/// Places, corrects, polishes and fuses `views` (see the module doc), in the frame of view 0.
 pub fn place_and_fuse(
     views: &[ViewImage<'_>],
     cfg: &SceneConfig,
@@ -476,7 +477,76 @@ pub fn place_and_fuse(
     if views.is_empty() {
         return Err(SceneError::Empty);
     }
+    fuse_placement(views, place_views(views, &cfg.place), cfg)
+}
+
+/// [`place_and_fuse`], from another view when the first photo links to fewer of the others
+/// than another group of them does ([`larger_group_without_view_0`]) and view 0's frame
+/// places fewer views than that group holds: the views are then placed again with
+/// that group's first view as the reference, and that result is kept if it places more
+/// views. (With sensor depth the depth-only path usually joins the groups from view 0, and
+/// the first result stands.) Returns the result for the views in the order `order` (the
+/// reference first, the others in their given order; `0..n` for view 0): `result.views[k]`,
+/// `result.registration.views[k]`, its poses and its clouds belong to `views[order[k]]`.
+pub fn place_and_fuse_from_best_reference(
+    views: &[ViewImage<'_>],
+    cfg: &SceneConfig,
+) -> Result<(SceneResult, Vec<usize>), SceneError> {
+    if views.is_empty() {
+        return Err(SceneError::Empty);
+    }
+    let n = views.len();
     let placement = place_views(views, &cfg.place);
+    let links: Vec<(usize, usize)> = placement
+        .pairs
+        .iter()
+        .filter(|p| p.accepted)
+        .map(|p| (p.i, p.j))
+        .collect();
+    let group = larger_group_without_view_0(n, &links);
+    let first = fuse_placement(views, placement, cfg)?;
+    let placed = |r: &SceneResult| {
+        r.registration
+            .views
+            .iter()
+            .filter(|v| v.pose.is_some())
+            .count()
+    };
+    let identity: Vec<usize> = (0..n).collect();
+    let Some((reference, _)) = group.filter(|&(_, size)| placed(&first) < size) else {
+        return Ok((first, identity));
+    };
+    let order: Vec<usize> = std::iter::once(reference)
+        .chain((0..n).filter(|&v| v != reference))
+        .collect();
+    let reordered: Vec<ViewImage<'_>> = order.iter().map(|&v| views[v]).collect();
+    let second = place_and_fuse(&reordered, cfg).map_err(|e| match e {
+        SceneError::View { view, cause } => SceneError::View {
+            view: order[view],
+            cause,
+        },
+        e => e,
+    })?;
+    if placed(&second) > placed(&first) {
+        tracing::info!(
+            "photo 1 links to fewer photos than photo {} does: that one defines the frame \
+             ({} of {n} views placed, {} from photo 1)",
+            reference + 1,
+            placed(&second),
+            placed(&first)
+        );
+        Ok((second, order))
+    } else {
+        Ok((first, identity))
+    }
+}
+
+/// Corrects, polishes and fuses `views` as `placement` (of the same views) placed them.
+fn fuse_placement(
+    views: &[ViewImage<'_>],
+    placement: Placement,
+    cfg: &SceneConfig,
+) -> Result<SceneResult, SceneError> {
     let t = Instant::now();
     // The local per-label stage obeys the guard's limits too.
     let reg = &PipelineConfig {

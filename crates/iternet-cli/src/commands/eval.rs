@@ -160,7 +160,11 @@ fn print_per_view(report: &iternet_experiments::registration::RegistrationReport
                         (Some(r), Some(t)) => format!("{r:.1} / {:.1}", 100.0 * t),
                         _ => "—".into(),
                     },
-                    v.placed_by.clone().unwrap_or_else(|| "—".into()),
+                    match (&v.placed_by, v.reference_view) {
+                        (Some(p), 0) => p.clone(),
+                        (Some(p), r) => format!("{p} (frame of view {r})"),
+                        (None, _) => "—".into(),
+                    },
                     outcome,
                 ]
             })
