@@ -504,7 +504,8 @@ pub fn place_and_fuse_from_best_reference(
         .map(|p| (p.i, p.j))
         .collect();
     let group = larger_group_without_view_0(n, &links);
-    let first = fuse_placement(views, placement, cfg)?;
+    // A first photo without usable depth fails the scene; another reference may not.
+    let first = fuse_placement(views, placement, cfg);
     let placed = |r: &SceneResult| {
         r.registration
             .views
@@ -512,32 +513,28 @@ pub fn place_and_fuse_from_best_reference(
             .filter(|v| v.pose.is_some())
             .count()
     };
+    let placed_first = first.as_ref().map_or(0, placed);
     let identity: Vec<usize> = (0..n).collect();
-    let Some((reference, _)) = group.filter(|&(_, size)| placed(&first) < size) else {
-        return Ok((first, identity));
+    let Some((reference, _)) = group.filter(|&(_, size)| placed_first < size) else {
+        return first.map(|r| (r, identity));
     };
     let order: Vec<usize> = std::iter::once(reference)
         .chain((0..n).filter(|&v| v != reference))
         .collect();
     let reordered: Vec<ViewImage<'_>> = order.iter().map(|&v| views[v]).collect();
-    let second = place_and_fuse(&reordered, cfg).map_err(|e| match e {
-        SceneError::View { view, cause } => SceneError::View {
-            view: order[view],
-            cause,
-        },
-        e => e,
-    })?;
-    if placed(&second) > placed(&first) {
-        tracing::info!(
-            "photo 1 links to fewer photos than photo {} does: that one defines the frame \
-             ({} of {n} views placed, {} from photo 1)",
-            reference + 1,
-            placed(&second),
-            placed(&first)
-        );
-        Ok((second, order))
-    } else {
-        Ok((first, identity))
+    match (first, place_and_fuse(&reordered, cfg)) {
+        (first, Ok(second)) if placed(&second) > placed_first => {
+            tracing::info!(
+                "photo 1 links to fewer photos than photo {} does: that one defines the frame \
+                 ({} of {n} views placed, {placed_first} from photo 1{})",
+                reference + 1,
+                placed(&second),
+                if first.is_err() { ", which failed" } else { "" }
+            );
+            Ok((second, order))
+        }
+        (Ok(first), _) => Ok((first, identity)),
+        (Err(e), _) => Err(e),
     }
 }
 
