@@ -105,6 +105,15 @@ pub struct PlaceConfig {
     /// it loses the pose ([`FeaturePlacement::unsupported`]), and a depth-only pose must pass
     /// it too ([`crate::scene`]).
     pub support: SupportRule,
+    /// A pose that no feature geometry gave (the depth-only path of [`crate::scene`]) must
+    /// lie within this angle (degrees) of the nearest rotation its photo's Manhattan frame and
+    /// the first photo's allow, when both photos have one ([`nearest_relative_rotation`]).
+    /// Round 22, `eval registration --init global` with the candidates logged: on predicted
+    /// depth every depth-only candidate of RW3 lay 6–39° from it, among them the one the
+    /// support rule let through (16° / 74 cm off, 15.9° from the frames, 7 of 49 matches
+    /// agreeing); with exact depth the right ones lie 0.07–2.0° from it on RW / RW2 / RW3 and
+    /// one 11.5° (a frame 11.6° off), so [`PlaceConfig::sensor_depth`] has no gate.
+    pub depth_only_frame_gate_deg: Option<f64>,
 }
 
 impl PlaceConfig {
@@ -126,6 +135,8 @@ impl PlaceConfig {
         cfg.two_view.structure = None;
         cfg.two_view.essential_fallback = false;
         cfg.two_view.guided = None;
+        // Sensor depth registers right to 0.1°, more surely than a frame is right.
+        cfg.depth_only_frame_gate_deg = None;
         cfg
     }
 }
@@ -142,6 +153,7 @@ impl Default for PlaceConfig {
             refine: RefineConfig::default(),
             dense: Some(DenseConfig::default()),
             support: SupportRule::default(),
+            depth_only_frame_gate_deg: Some(5.0),
         }
     }
 }

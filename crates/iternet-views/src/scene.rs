@@ -16,6 +16,7 @@
 //! left out of the fused cloud.
 
 use crate::graph::larger_group_without_view_0;
+use crate::manhattan::nearest_relative_rotation;
 use crate::place::{FeaturePlacement, PlaceConfig, Placement, ViewImage, place_views};
 use crate::refine::DepthCorrection;
 use crate::stereo::{StereoConfig, StereoStats, StereoView, refine_depth};
@@ -432,6 +433,29 @@ fn depth_only_placement(
     } else {
         r.fitness >= cfg.guard.min_fallback_fitness
     };
+    let frame_gap_deg = frame_gap_deg(placement, v, &r.transformation);
+    tracing::debug!(
+        "view {v}: depth-only candidate, {agreeing} of {total} matches agree, fitness {:.2}, \
+         {frame_gap_deg:?}° from the frames' rotation",
+        r.fitness
+    );
+    let off_frames = match (frame_gap_deg, cfg.place.depth_only_frame_gate_deg) {
+        (Some(gap), Some(gate)) if gap > gate => Some((gap, gate)),
+        _ => None,
+    };
+    if convincing && let Some((gap, gate)) = off_frames {
+        let features = placement.views[v]
+            .unsupported
+            .as_deref()
+            .unwrap_or("no verified feature geometry");
+        let reason = format!(
+            "{features}, and depth-only registration ({agreeing} of {total} descriptor matches \
+             agree, fitness {:.2}) turns the view {gap:.1}° away from the nearest rotation the \
+             photos' Manhattan frames allow (at most {gate}°)",
+            r.fitness
+        );
+        return (None, Some(r), PlacedBy::Unplaced { reason }, "none");
+    }
     if convincing {
         let placed_by = PlacedBy::DepthRegistration {
             fitness: r.fitness,
@@ -467,6 +491,18 @@ fn depth_only_placement(
         )
     };
     (None, Some(r), PlacedBy::Unplaced { reason }, "none")
+}
+
+/// How far (degrees) the rotation of `pose`, view `v`'s `T_first_from_view`, lies from the
+/// nearest rotation its photo's Manhattan frame and the first photo's allow; `None` without
+/// both frames.
+fn frame_gap_deg(placement: &Placement, v: usize, pose: &Pose) -> Option<f64> {
+    let (fv, f0) = (
+        placement.frames.get(v)?.as_ref()?,
+        placement.frames.first()?.as_ref()?,
+    );
+    nearest_relative_rotation(fv, f0, &pose.rotation)
+        .map(|c| c.angle_to(&pose.rotation).to_degrees())
 }
 
 /// Places, corrects, polishes and fuses `views` (see the module doc), in the frame of view 0.
@@ -911,6 +947,34 @@ mod tests {
             seconds_geometry: 0.0,
         };
         (placement, truth)
+    }
+
+    #[test]
+    fn a_pose_is_measured_against_the_rotation_the_frames_allow() {
+        use crate::manhattan::ManhattanFrame;
+        let (mut placement, truth) = placement();
+        // The room seen from view 0, and from view 1 as the true pose turns it.
+        let room = nalgebra::Rotation3::from_euler_angles(0.2, 0.5, -0.1);
+        let frame = |r: nalgebra::Rotation3<f64>| ManhattanFrame {
+            rotation: r,
+            wall_support: 0.8,
+            wall_normals: 20,
+        };
+        let view_from_first = truth[1].rotation.inverse().to_rotation_matrix();
+        assert_eq!(frame_gap_deg(&placement, 1, &truth[1]), None);
+        placement.frames = vec![Some(frame(room)), Some(frame(view_from_first * room)), None];
+        let gap = frame_gap_deg(&placement, 1, &truth[1]).unwrap();
+        assert!(gap < 1e-6, "{gap}");
+        // A pose turned 15° about gravity (the room's vertical in view 1's camera), or a quarter
+        // turn plus 3°: 15° and 3° away.
+        let gravity = (view_from_first * room) * Vector3::y();
+        let turned = |deg: f64| truth[1] * Isometry3::rotation(gravity * deg.to_radians());
+        let gap = frame_gap_deg(&placement, 1, &turned(15.0)).unwrap();
+        assert!((gap - 15.0).abs() < 0.01, "{gap}");
+        let gap = frame_gap_deg(&placement, 1, &turned(93.0)).unwrap();
+        assert!((gap - 3.0).abs() < 0.01, "{gap}");
+        // No frame for the photo: no gap.
+        assert_eq!(frame_gap_deg(&placement, 2, &truth[2]), None);
     }
 
     #[test]
