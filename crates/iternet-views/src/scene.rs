@@ -12,8 +12,12 @@
 //! RANSAC initialiser and 7D ICP against the views placed so far) only when that registration
 //! is convincing — supported by the view's descriptor matches ([`PlaceConfig::support`], the rule
 //! every feature pose passes too) or, for a view with too few matches to judge by, fitness ≥
-//! [`Guard::min_fallback_fitness`]; otherwise it is reported as unplaced with the reason, and
-//! left out of the fused cloud.
+//! [`Guard::min_fallback_fitness`], and on predicted depth turned as the photos' Manhattan
+//! frames allow ([`PlaceConfig::depth_only_frame_gate_deg`]); otherwise it is reported as
+//! unplaced with the reason, and left out of the fused cloud.
+//!
+//! The frame is view 0's, or that of the first view of a larger group of views that agree
+//! among themselves when view 0 links to fewer of them ([`place_and_fuse_from_best_reference`]).
 
 use crate::graph::larger_group_without_view_0;
 use crate::manhattan::nearest_relative_rotation;
