@@ -11,16 +11,27 @@ use iternet_core::camera::read_trajectory_log;
 use iternet_geometry::rigid::pose_error;
 use iternet_recon::{ReconstructConfig, Reconstructor, ViewInput};
 
+/// The Redwood frames of `../shared/data`.
+fn redwood_dir() -> std::path::PathBuf {
+    iternet_core::reference::shared_data_dir()
+        .unwrap()
+        .join("rgbd-frames/redwood")
+}
+
+/// Redwood frame `i` with the intrinsics `k`.
+fn redwood_photo(i: usize, k: Intrinsics) -> ViewInput {
+    ViewInput::from_photo(&redwood_dir().join(format!("color/0000{i}.jpg")), Some(k)).unwrap()
+}
+
+/// The Redwood camera.
+fn redwood_k() -> Intrinsics {
+    Intrinsics::parse("525,525,319.5,239.5", 640, 480).unwrap()
+}
+
 #[test]
 fn redwood_photos_are_placed_near_their_trajectory() {
-    let r = iternet_core::reference::shared_data_dir()
-        .unwrap()
-        .join("rgbd-frames/redwood");
-    let k = Intrinsics::parse("525,525,319.5,239.5", 640, 480).unwrap();
-    let views: Vec<ViewInput> = [0, 2, 4]
-        .iter()
-        .map(|i| ViewInput::from_photo(&r.join(format!("color/0000{i}.jpg")), Some(k)).unwrap())
-        .collect();
+    let r = redwood_dir();
+    let views: Vec<ViewInput> = [0, 2, 4].map(|i| redwood_photo(i, redwood_k())).to_vec();
     let rec = Reconstructor::new(ReconstructConfig::default())
         .unwrap()
         .run(&views, &mut |_| {})
@@ -58,10 +69,9 @@ fn redwood_photos_are_placed_near_their_trajectory() {
 fn bad_photos_get_a_verdict_and_the_others_are_placed() {
     use iternet_views::scene::PlacedBy;
     let data = iternet_core::reference::shared_data_dir().unwrap();
-    let r = data.join("rgbd-frames/redwood");
-    let k = Intrinsics::parse("525,525,319.5,239.5", 640, 480).unwrap();
-    let photo =
-        |i: usize| ViewInput::from_photo(&r.join(format!("color/0000{i}.jpg")), Some(k)).unwrap();
+    let r = redwood_dir();
+    let k = redwood_k();
+    let photo = |i: usize| redwood_photo(i, k);
     let mut rng = iternet_geometry::SplitMix64::new(3);
     let wall_pixels = (0..640 * 480)
         .map(|i| {
@@ -135,10 +145,7 @@ fn bad_photos_get_a_verdict_and_the_others_are_placed() {
 
     // Intrinsics 30 % off (fx = fy = 682 instead of 525).
     let off = Intrinsics::parse("682,682,319.5,239.5", 640, 480).unwrap();
-    let views: Vec<ViewInput> = [0, 2, 4]
-        .iter()
-        .map(|i| ViewInput::from_photo(&r.join(format!("color/0000{i}.jpg")), Some(off)).unwrap())
-        .collect();
+    let views: Vec<ViewInput> = [0, 2, 4].iter().map(|&i| redwood_photo(i, off)).collect();
     let rec = Reconstructor::new(ReconstructConfig::default())
         .unwrap()
         .run(&views, &mut |_| {})
@@ -161,16 +168,11 @@ fn bad_photos_get_a_verdict_and_the_others_are_placed() {
 fn a_first_photo_of_another_room_does_not_take_the_others_with_it() {
     use iternet_views::scene::PlacedBy;
     let data = iternet_core::reference::shared_data_dir().unwrap();
-    let r = data.join("rgbd-frames/redwood");
-    let k = Intrinsics::parse("525,525,319.5,239.5", 640, 480).unwrap();
+    let r = redwood_dir();
     let other_room =
         ViewInput::from_photo(&data.join("rgbd-frames/single/SUN_color.jpg"), None).unwrap();
     let mut views = vec![other_room];
-    views.extend(
-        [0, 2, 4].iter().map(|i| {
-            ViewInput::from_photo(&r.join(format!("color/0000{i}.jpg")), Some(k)).unwrap()
-        }),
-    );
+    views.extend([0, 2, 4].map(|i| redwood_photo(i, redwood_k())));
     let rec = Reconstructor::new(ReconstructConfig::default())
         .unwrap()
         .run(&views, &mut |_| {})

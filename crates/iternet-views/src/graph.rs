@@ -53,36 +53,59 @@ pub fn spanning_tree_poses(n: usize, edges: &[Edge]) -> (Vec<Option<Pose>>, Vec<
     (poses, links)
 }
 
+/// Union-find over `0..n` (path halving): the view groups below and the tracks of
+/// [`crate::place`].
+pub(crate) struct UnionFind {
+    parent: Vec<usize>,
+}
+
+impl UnionFind {
+    pub(crate) fn new(n: usize) -> Self {
+        UnionFind {
+            parent: (0..n).collect(),
+        }
+    }
+
+    pub(crate) fn find(&mut self, mut x: usize) -> usize {
+        while self.parent[x] != x {
+            self.parent[x] = self.parent[self.parent[x]];
+            x = self.parent[x];
+        }
+        x
+    }
+
+    pub(crate) fn union(&mut self, a: usize, b: usize) {
+        let (ra, rb) = (self.find(a), self.find(b));
+        if ra != rb {
+            self.parent[ra] = rb;
+        }
+    }
+}
+
 /// Another view to define the frame, when the verified pairs `links` connect a larger group of
 /// views without view 0 than with it: the lowest-numbered view of the largest group (ties: the
 /// lower-numbered group) and the group's size. A first photo that links to none of the others
 /// would otherwise leave every view unplaced, however well the others agree among themselves.
 pub fn larger_group_without_view_0(n: usize, links: &[(usize, usize)]) -> Option<(usize, usize)> {
-    let mut group: Vec<usize> = (0..n).collect();
-    fn root(group: &mut [usize], mut x: usize) -> usize {
-        while group[x] != x {
-            group[x] = group[group[x]];
-            x = group[x];
-        }
-        x
-    }
+    let mut groups = UnionFind::new(n);
     for &(i, j) in links.iter().filter(|(i, j)| *i < n && *j < n) {
-        let (a, b) = (root(&mut group, i), root(&mut group, j));
-        // The lower index stays the root, so a group's root is its lowest-numbered view.
-        group[a.max(b)] = a.min(b);
+        groups.union(i, j);
     }
+    // Per group (by its root): its size and its lowest-numbered view.
     let mut size = vec![0usize; n];
+    let mut lowest = vec![usize::MAX; n];
     for v in 0..n {
-        size[root(&mut group, v)] += 1;
+        let r = groups.find(v);
+        size[r] += 1;
+        lowest[r] = lowest[r].min(v);
     }
-    let first = if n == 0 { 0 } else { size[root(&mut group, 0)] };
-    // The largest group; among equals the one with the lowest root (max_by_key keeps the last).
+    let first = if n == 0 { 0 } else { size[groups.find(0)] };
+    // The largest group; among equals the one with the lowest view.
     (0..n)
         .filter(|&r| size[r] > 0)
-        .rev()
-        .max_by_key(|&r| size[r])
-        .filter(|&r| size[r] > first)
-        .map(|r| (r, size[r]))
+        .map(|r| (lowest[r], size[r]))
+        .max_by(|a, b| a.1.cmp(&b.1).then(b.0.cmp(&a.0)))
+        .filter(|&(_, s)| s > first)
 }
 
 #[cfg(test)]

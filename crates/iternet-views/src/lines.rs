@@ -416,6 +416,7 @@ pub fn vanishing_frame(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::manhattan::testing::frame;
     use crate::manhattan::{relative_rotations, rotation_angle};
 
     /// A photo of dark line segments along the three axes of a room turned 25° about gravity
@@ -460,13 +461,8 @@ mod tests {
 
     /// How far `frame` lies from the room frame `camera_from_room`, up to the quarter turns
     /// about gravity (degrees).
-    fn frame_error_deg(frame: &ManhattanFrame, camera_from_room: &Rotation3<f64>) -> f64 {
-        let truth = ManhattanFrame {
-            rotation: *camera_from_room,
-            wall_support: 1.0,
-            wall_normals: 0,
-        };
-        rotation_angle(&relative_rotations(frame, &truth)[0]).to_degrees()
+    fn frame_error_deg(found: &ManhattanFrame, camera_from_room: &Rotation3<f64>) -> f64 {
+        rotation_angle(&relative_rotations(found, &frame(*camera_from_room))[0]).to_degrees()
     }
 
     #[test]

@@ -5,7 +5,7 @@
 
 use crate::dense::{DenseConfig, dense_tracks};
 use crate::features::{FeatureConfig, Features, extract, match_features};
-use crate::graph::{Edge, spanning_tree_poses};
+use crate::graph::{Edge, UnionFind, spanning_tree_poses};
 use crate::lines::{LineConfig, detect_segments, vanishing_frame};
 use crate::manhattan::{ManhattanConfig, ManhattanFrame, depth_down, nearest_relative_rotation};
 use crate::refine::{
@@ -352,27 +352,6 @@ impl Placement {
     }
 }
 
-/// Union-find over (view, keypoint) nodes, merging pairwise matches into tracks.
-struct Tracks {
-    parent: Vec<usize>,
-}
-
-impl Tracks {
-    fn find(&mut self, mut x: usize) -> usize {
-        while self.parent[x] != x {
-            self.parent[x] = self.parent[self.parent[x]];
-            x = self.parent[x];
-        }
-        x
-    }
-    fn union(&mut self, a: usize, b: usize) {
-        let (ra, rb) = (self.find(a), self.find(b));
-        if ra != rb {
-            self.parent[ra] = rb;
-        }
-    }
-}
-
 /// Builds multi-view tracks from verified pairwise matches; a track seen twice in one view
 /// (inconsistent matching) is dropped. The reference observation is the one with a depth in
 /// the lowest-numbered view.
@@ -390,9 +369,8 @@ fn build_tracks(
         })
         .collect();
     let total = features.iter().map(|f| f.len()).sum();
-    let mut uf = Tracks {
-        parent: (0..total).collect(),
-    };
+    // Union-find over (view, keypoint) nodes, merging pairwise matches into tracks.
+    let mut uf = UnionFind::new(total);
     let mut used = vec![false; total];
     for p in pairs.iter().filter(|p| p.report.accepted) {
         let (i, j) = (p.report.i, p.report.j);
@@ -495,36 +473,80 @@ fn manhattan_prior(
     })
 }
 
-/// Places `views` (see the module doc). View 0 defines the frame.
-pub fn place_views(views: &[ViewImage<'_>], cfg: &PlaceConfig) -> Placement {
-    let n = views.len();
-    let t = Instant::now();
-    let features: Vec<Features> = views
-        .par_iter()
-        .map(|v| {
-            extract(v.rgb, &cfg.features).unwrap_or_else(|e| {
-                tracing::warn!("features: {e}");
-                Features::default()
-            })
-        })
-        .collect();
-    // Each view's Manhattan frame from its vanishing points, gravity's sign from its depth.
-    let frames: Vec<Option<ManhattanFrame>> = if cfg.two_view.structure.is_some()
-        || cfg.two_view.guided.is_some()
-        || cfg.rotation_prior_sigma_deg.is_some()
-    {
-        views
+/// What each photo shows on its own, before any pair is matched: its keypoints and its
+/// Manhattan frame (`None`: none found, or the Manhattan parts are off), and the seconds they
+/// took. They do not depend on the order of the photos, so a second placement of the same
+/// photos in another order ([`crate::scene::place_and_fuse_from_best_reference`]) reuses them.
+#[derive(Debug, Clone)]
+pub struct PhotoEvidence {
+    pub features: Vec<Features>,
+    pub frames: Vec<Option<ManhattanFrame>>,
+    pub seconds: f64,
+}
+
+impl PhotoEvidence {
+    /// Every photo's features and, where `cfg` uses them, its Manhattan frame from its
+    /// vanishing points (gravity's sign from its depth).
+    pub fn of(views: &[ViewImage<'_>], cfg: &PlaceConfig) -> Self {
+        let t = Instant::now();
+        let features: Vec<Features> = views
             .par_iter()
             .map(|v| {
-                let segments = detect_segments(v.rgb, &cfg.lines);
-                let down = depth_down(v.depth, &v.intrinsics, &cfg.manhattan);
-                vanishing_frame(&segments, &v.intrinsics, down, &cfg.lines)
+                extract(v.rgb, &cfg.features).unwrap_or_else(|e| {
+                    tracing::warn!("features: {e}");
+                    Features::default()
+                })
             })
-            .collect()
-    } else {
-        vec![None; n]
-    };
-    let seconds_features = t.elapsed().as_secs_f64();
+            .collect();
+        let frames: Vec<Option<ManhattanFrame>> = if cfg.two_view.structure.is_some()
+            || cfg.two_view.guided.is_some()
+            || cfg.rotation_prior_sigma_deg.is_some()
+        {
+            views
+                .par_iter()
+                .map(|v| {
+                    let segments = detect_segments(v.rgb, &cfg.lines);
+                    let down = depth_down(v.depth, &v.intrinsics, &cfg.manhattan);
+                    vanishing_frame(&segments, &v.intrinsics, down, &cfg.lines)
+                })
+                .collect()
+        } else {
+            vec![None; views.len()]
+        };
+        PhotoEvidence {
+            features,
+            frames,
+            seconds: t.elapsed().as_secs_f64(),
+        }
+    }
+
+    /// The evidence of the photos in the order `order` (`order[k]`: the photo now `k`th).
+    pub fn reordered(&self, order: &[usize]) -> Self {
+        PhotoEvidence {
+            features: order.iter().map(|&v| self.features[v].clone()).collect(),
+            frames: order.iter().map(|&v| self.frames[v]).collect(),
+            seconds: self.seconds,
+        }
+    }
+}
+
+/// Places `views` (see the module doc). View 0 defines the frame.
+pub fn place_views(views: &[ViewImage<'_>], cfg: &PlaceConfig) -> Placement {
+    place_views_with(views, PhotoEvidence::of(views, cfg), cfg)
+}
+
+/// [`place_views`] from the photos' `evidence` ([`PhotoEvidence::of`] the same `views`).
+pub fn place_views_with(
+    views: &[ViewImage<'_>],
+    evidence: PhotoEvidence,
+    cfg: &PlaceConfig,
+) -> Placement {
+    let n = views.len();
+    let PhotoEvidence {
+        features,
+        frames,
+        seconds: seconds_features,
+    } = evidence;
     let t = Instant::now();
     let pair_ids: Vec<(usize, usize)> = (0..n)
         .flat_map(|i| (i + 1..n).map(move |j| (i, j)))

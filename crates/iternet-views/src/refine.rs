@@ -955,6 +955,11 @@ pub(crate) mod testing {
     use iternet_geometry::SplitMix64;
     use nalgebra::{Translation3, UnitQuaternion};
 
+    /// Per-view (scale, shift) errors of the predicted depth in the tests' scenes (scales with
+    /// geometric mean 1).
+    pub(crate) const AFFINE_ERRORS: [(f64, f64); 3] =
+        [(1.1, 0.0), (0.95, 0.1), (1.0 / (1.1 * 0.95), -0.1)];
+
     pub(crate) fn uniform(rng: &mut SplitMix64, lo: f64, hi: f64) -> f64 {
         lo + (hi - lo) * (rng.next_u64() as f64 / u64::MAX as f64)
     }
@@ -1040,14 +1045,10 @@ pub(crate) mod testing {
 
 #[cfg(test)]
 mod tests {
-    use super::testing::{assert_corrections, offset_poses, scene};
+    use super::testing::{AFFINE_ERRORS, assert_corrections, offset_poses, scene};
     use super::*;
     use iternet_geometry::rigid::pose_error;
     use nalgebra::UnitQuaternion;
-
-    /// Per-view (scale, shift) errors of the predicted depth in the tests' scenes (scales with
-    /// geometric mean 1).
-    const AFFINE_ERRORS: [(f64, f64); 3] = [(1.1, 0.0), (0.95, 0.1), (1.0 / (1.1 * 0.95), -0.1)];
 
     #[test]
     fn recovers_poses_and_depth_corrections() {

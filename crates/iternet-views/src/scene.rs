@@ -21,7 +21,10 @@
 
 use crate::graph::larger_group_without_view_0;
 use crate::manhattan::nearest_relative_rotation;
-use crate::place::{FeaturePlacement, PlaceConfig, Placement, ViewImage, place_views};
+use crate::place::{
+    FeaturePlacement, PhotoEvidence, PlaceConfig, Placement, ViewImage, place_views,
+    place_views_with,
+};
 use crate::refine::DepthCorrection;
 use crate::stereo::{StereoConfig, StereoStats, StereoView, refine_depth};
 use iternet_core::{DepthMap, Intrinsics, PointCloud, Pose, luma};
@@ -447,11 +450,13 @@ fn depth_only_placement(
         (Some(gap), Some(gate)) if gap > gate => Some((gap, gate)),
         _ => None,
     };
+    // The feature geometry either verified nothing for the view or gave it a pose its
+    // matches refuted (`Placement::drop_unsupported`).
+    let features = placement.views[v]
+        .unsupported
+        .as_deref()
+        .unwrap_or("no verified feature geometry");
     if convincing && let Some((gap, gate)) = off_frames {
-        let features = placement.views[v]
-            .unsupported
-            .as_deref()
-            .unwrap_or("no verified feature geometry");
         let reason = format!(
             "{features}, and depth-only registration ({agreeing} of {total} descriptor matches \
              agree, fitness {:.2}) turns the view {gap:.1}° away from the nearest rotation the \
@@ -468,12 +473,6 @@ fn depth_only_placement(
         };
         return (Some(r.transformation), Some(r), placed_by, "low");
     }
-    // The feature geometry either verified nothing for the view or gave it a pose its
-    // matches refuted (`Placement::drop_unsupported`).
-    let features = placement.views[v]
-        .unsupported
-        .as_deref()
-        .unwrap_or("no verified feature geometry");
     let reason = if textured && cfg.place.support.holds(agreeing, total) {
         format!(
             "{features}, and depth-only registration is not convincing: {agreeing} of its \
@@ -536,7 +535,8 @@ pub fn place_and_fuse_from_best_reference(
         return Err(SceneError::Empty);
     }
     let n = views.len();
-    let placement = place_views(views, &cfg.place);
+    let evidence = PhotoEvidence::of(views, &cfg.place);
+    let placement = place_views_with(views, evidence.clone(), &cfg.place);
     let links: Vec<(usize, usize)> = placement
         .pairs
         .iter()
@@ -562,7 +562,9 @@ pub fn place_and_fuse_from_best_reference(
         .chain((0..n).filter(|&v| v != reference))
         .collect();
     let reordered: Vec<ViewImage<'_>> = order.iter().map(|&v| views[v]).collect();
-    match (first, place_and_fuse(&reordered, cfg)) {
+    // The photos' features and frames do not depend on their order: only the pairs are redone.
+    let replaced = place_views_with(&reordered, evidence.reordered(&order), &cfg.place);
+    match (first, fuse_placement(&reordered, replaced, cfg)) {
         (first, Ok(second)) if placed(&second) > placed_first => {
             tracing::info!(
                 "photo 1 links to fewer photos than photo {} does: that one defines the frame \
@@ -911,14 +913,13 @@ fn fuse_placement(
 mod tests {
     use super::*;
     use crate::place::FeaturePlacement;
-    use crate::refine::testing::scene;
+    use crate::refine::testing::{AFFINE_ERRORS, scene};
     use crate::refine::{RefineConfig, pose_covariance, refine};
     use nalgebra::{Isometry3, Vector3};
 
     /// A placement as `place_views` leaves it, from the refinement of a synthetic scene.
     fn placement() -> (Placement, Vec<Pose>) {
-        let corrections = [(1.1, 0.0), (0.95, 0.1), (1.0 / (1.1 * 0.95), -0.1)];
-        let (tracks, k, truth) = scene(&corrections, 0.02);
+        let (tracks, k, truth) = scene(&AFFINE_ERRORS, 0.02);
         let r = refine(&tracks, &k, &truth, &RefineConfig::default());
         let covariance = pose_covariance(&tracks, &k, &r, &RefineConfig::default());
         let views = (0..3)
@@ -955,15 +956,10 @@ mod tests {
 
     #[test]
     fn a_pose_is_measured_against_the_rotation_the_frames_allow() {
-        use crate::manhattan::ManhattanFrame;
+        use crate::manhattan::testing::frame;
         let (mut placement, truth) = placement();
         // The room seen from view 0, and from view 1 as the true pose turns it.
         let room = nalgebra::Rotation3::from_euler_angles(0.2, 0.5, -0.1);
-        let frame = |r: nalgebra::Rotation3<f64>| ManhattanFrame {
-            rotation: r,
-            wall_support: 0.8,
-            wall_normals: 20,
-        };
         let view_from_first = truth[1].rotation.inverse().to_rotation_matrix();
         assert_eq!(frame_gap_deg(&placement, 1, &truth[1]), None);
         placement.frames = vec![Some(frame(room)), Some(frame(view_from_first * room)), None];
