@@ -17,7 +17,10 @@
 //! feature pose, ICP candidate and guard decision; `INIT_GLOBAL=1` adds the FPFH initialiser;
 //! `PLANE=true|false` switches the 7D point-to-plane polish.
 //! Each placed view's line ends with `frame Δ`: the angle from its rotation to the nearest
-//! rotation its photo's Manhattan frame and view 0's allow (`None` without both frames).
+//! rotation its photo's Manhattan frame and view 0's allow (`None` without both frames); each
+//! pair's line ends with `pair frame Δ`, the same for the pair's own rotation and its two
+//! photos' frames (on RN / RN2 / RW / RW2 / RW3's predicted depth it is about the pair's
+//! rotation error wherever it exceeds 2°).
 
 use iternet_core::dataset::Dataset;
 use iternet_experiments::scene::{DepthSource, LabelSource, load_scene};
@@ -136,8 +139,14 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 let (a, b) = pose_error(&p, &(truth[r.j].inverse() * truth[r.i]));
                 format!("{a:.2}° {:.1} cm", b * 100.0)
             });
+            // How far the pair's rotation lies from the nearest one its two frames allow.
+            let pair_gap = r.j_from_i.and_then(|q| {
+                let (fi, fj) = (p.frames[r.i].as_ref()?, p.frames[r.j].as_ref()?);
+                let nearest = nearest_relative_rotation(fi, fj, &q.rotation)?;
+                Some(nearest.angle_to(&q.rotation).to_degrees())
+            });
             println!(
-                "{scene} pair {}-{}: {} matches, pnp {} E {:?} H {:?} dis {:.2?} {} {} {:?}",
+                "{scene} pair {}-{}: {} matches, pnp {} E {:?} H {:?} dis {:.2?} {} {} {:?} pair frame Δ {:.1?}",
                 r.i,
                 r.j,
                 r.matches,
@@ -155,7 +164,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 } else {
                     ""
                 },
-                err
+                err,
+                pair_gap
             );
         }
         if let Ok(dir) = std::env::var("POSES_OUT") {
