@@ -9,7 +9,8 @@
 //! `UPSAMPLE_BELOW`, `PNP_PX`, `MAX_FEATURES`, `ROT_DIS`; the Manhattan-frame parts:
 //! `NO_STRUCTURE=1` (no structure path), `STRUCT_MIN`, `STRUCT_LOOSE`, `STRUCT_MARGIN`,
 //! `STRUCT_SIGMA`, `STRUCT_EDIS`, `NO_PRIOR=1` (no rotation priors), `PRIOR_SIGMA`,
-//! `PRIOR_GATE`, `LINE_BLUR` (the line detector's blur); `SENSOR=1` starts from `PlaceConfig::sensor_depth()` as `eval registration`
+//! `PRIOR_GATE`, `LINE_BLUR` (the line detector's blur), `NO_FRAME_LOCK=1`, `LOCK_TRIGGER`,
+//! `LOCK_MAX`, `LOCK_SIGMA` (`PlaceConfig::frame_lock`); `SENSOR=1` starts from `PlaceConfig::sensor_depth()` as `eval registration`
 //! does for exact depth. The last line also counts the views within 5° / 10 cm after scaling each
 //! scene's translations by the factor that fits them best to the truth (what the network's
 //! global depth scale costs).
@@ -90,6 +91,14 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     }
     cfg.rotation_prior_sigma_deg = cfg.rotation_prior_sigma_deg.map(|s| env("PRIOR_SIGMA", s));
     cfg.rotation_prior_gate_deg = env("PRIOR_GATE", cfg.rotation_prior_gate_deg);
+    if std::env::var("NO_FRAME_LOCK").is_ok() {
+        cfg.frame_lock = None;
+    }
+    if let Some(lock) = cfg.frame_lock.as_mut() {
+        lock.trigger_deg = env("LOCK_TRIGGER", lock.trigger_deg);
+        lock.max_deg = env("LOCK_MAX", lock.max_deg);
+        lock.sigma_deg = env("LOCK_SIGMA", lock.sigma_deg);
+    }
     let (mut ok, mut total) = (0, 0);
     let mut scaled_ok = 0;
     let t = std::time::Instant::now();

@@ -114,6 +114,44 @@ pub struct PlaceConfig {
     /// agreeing); with exact depth the right ones lie 0.07–2.0° from it on RW / RW2 / RW3 and
     /// one 11.5° (a frame 11.6° off), so [`PlaceConfig::sensor_depth`] has no gate.
     pub depth_only_frame_gate_deg: Option<f64>,
+    /// When the joint refinement leaves a view's rotation clearly off the one its photo's
+    /// Manhattan frame allows, solve once more with every view's rotation held to its frame's
+    /// ([`FrameLock`]); `None`: never ([`PlaceConfig::sensor_depth`]).
+    pub frame_lock: Option<FrameLock>,
+}
+
+/// The joint refinement's second solve with the rotations held to the photos' Manhattan
+/// frames (round 23). On predicted depth a placed view whose rotation lies ≥ 2.5° from the
+/// nearest rotation its frame and the first photo's allow was off on every such view
+/// measured (5 of 5 on RN / RN2 / RW / RW2 / RW3 / RW4, rotation error ≈ that angle, 12–21 cm),
+/// while below 2.5° none of 138 placed views was more than 2° off: the few matches of a wide
+/// pair on a warped depth bend the rotation and the translation with it, more than a σ-0.5°
+/// prior holds (Huber-capped, [`RotationPrior::HUBER`]). Holding every view to its frame then
+/// places RW3 scene 10's three views 1.4° / 7 cm, 0.4° / 4 cm and 1.8° / 9 cm off instead of
+/// 2.7–3.9° / 12–21 cm (`place_views` RW3 17 → 20 of 36, RW4 27 → 28, RN / RN2 / RW / RW2
+/// unchanged; `eval registration --init global` RW3 20 → 23, RW4 27 → 28); holding only the
+/// trigger views gave RW4 27 (one view fixed, one spoilt), a looser σ less (0.1°: RW3 19,
+/// RW4 27; 0.15°: 18, 27).
+#[derive(Debug, Clone, PartialEq)]
+pub struct FrameLock {
+    /// A view at least this far (degrees) from its frame's rotation triggers the lock ...
+    pub trigger_deg: f64,
+    /// ... and one farther than this neither triggers nor is held (its frame is likely
+    /// wrong: [`PlaceConfig::rotation_prior_gate_deg`]'s prior stays).
+    pub max_deg: f64,
+    /// σ (degrees) of the held views' rotation priors: 0.01° holds them in effect (0.05° gives
+    /// the same placements).
+    pub sigma_deg: f64,
+}
+
+impl Default for FrameLock {
+    fn default() -> Self {
+        FrameLock {
+            trigger_deg: 2.5,
+            max_deg: 6.0,
+            sigma_deg: 0.01,
+        }
+    }
 }
 
 impl PlaceConfig {
@@ -137,6 +175,7 @@ impl PlaceConfig {
         cfg.two_view.guided = None;
         // Sensor depth registers right to 0.1°, more surely than a frame is right.
         cfg.depth_only_frame_gate_deg = None;
+        cfg.frame_lock = None;
         cfg
     }
 }
@@ -154,6 +193,7 @@ impl Default for PlaceConfig {
             dense: Some(DenseConfig::default()),
             support: SupportRule::default(),
             depth_only_frame_gate_deg: Some(5.0),
+            frame_lock: Some(FrameLock::default()),
         }
     }
 }
@@ -471,6 +511,46 @@ fn manhattan_prior(
         rotation: best,
         sigma: sigma_deg.to_radians(),
     })
+}
+
+/// The rotation priors of [`FrameLock`]'s second solve, or `None` when no view triggers it:
+/// each reached view (`reached[k]`, pose `poses[k]`) other than the first within
+/// `lock.max_deg` of the nearest rotation its frame and the first photo's allow is held to
+/// that rotation with σ `lock.sigma_deg`; the others keep `priors[k]`.
+fn frame_locked_priors(
+    reached: &[usize],
+    frames: &[Option<ManhattanFrame>],
+    poses: &[Pose],
+    priors: &[Option<RotationPrior>],
+    lock: &FrameLock,
+) -> Option<Vec<Option<RotationPrior>>> {
+    let first = frames.first()?.as_ref()?;
+    let mut locked = priors.to_vec();
+    let mut triggered = false;
+    for (k, &v) in reached.iter().enumerate() {
+        if v == 0 {
+            continue;
+        }
+        let Some(frame) = frames[v].as_ref() else {
+            continue;
+        };
+        let Some(nearest) = nearest_relative_rotation(frame, first, &poses[k].rotation) else {
+            continue;
+        };
+        let gap = nearest.angle_to(&poses[k].rotation).to_degrees();
+        if gap > lock.max_deg {
+            continue;
+        }
+        if gap >= lock.trigger_deg {
+            tracing::debug!("view {v}: {gap:.2}° from its frame's rotation: frame lock");
+            triggered = true;
+        }
+        locked[k] = Some(RotationPrior {
+            rotation: nearest,
+            sigma: lock.sigma_deg.to_radians(),
+        });
+    }
+    triggered.then_some(locked)
 }
 
 /// What each photo shows on its own, before any pair is matched: its keypoints and its
@@ -793,6 +873,28 @@ pub fn place_views_with(
             started.elapsed().as_secs_f64()
         );
     }
+    // The σ (degrees) each view's rotation was held with in the final solve.
+    let mut prior_deg: Vec<Option<f64>> = priors
+        .iter()
+        .map(|p| p.and(cfg.rotation_prior_sigma_deg))
+        .collect();
+    if let Some(locked) = cfg
+        .frame_lock
+        .as_ref()
+        .and_then(|lock| frame_locked_priors(&reached, &frames, &result.poses, &priors, lock))
+    {
+        let rc = RefineConfig {
+            depth_sigma,
+            ..cfg.refine.clone()
+        };
+        result = refine_with_rotation_priors(&tracks, &sub_k, &result.poses, &locked, &rc);
+        let held = cfg.frame_lock.as_ref().map(|l| l.sigma_deg);
+        for ((deg, before), after) in prior_deg.iter_mut().zip(&priors).zip(&locked) {
+            if after != before {
+                *deg = held;
+            }
+        }
+    }
     // The covariance of the final solution only (the guard's evidence).
     let covariance = pose_covariance(
         &tracks,
@@ -857,9 +959,7 @@ pub fn place_views_with(
                 room_frame: frames[v].map(|f| RoomFrameReport {
                     wall_segments: f.wall_normals,
                     explained: f.wall_support,
-                    rotation_prior_deg: cfg
-                        .rotation_prior_sigma_deg
-                        .filter(|_| placed && priors[k].is_some()),
+                    rotation_prior_deg: if placed { prior_deg[k] } else { None },
                 }),
                 correction: if placed {
                     result.corrections[k]
@@ -914,6 +1014,59 @@ pub fn place_views_with(
 mod tests {
     use super::*;
     use nalgebra::{Translation3, UnitQuaternion};
+
+    /// Four views whose frames allow `R_first_from_view` = 20° about gravity; views 1–3 placed
+    /// 1°, 3° and 8° off it. View 2 triggers the lock; views 1 and 2 are held to the frames'
+    /// rotation at the lock's σ, view 3 (its frame likely wrong) keeps its prior. Without a
+    /// view ≥ 2.5° off nothing is locked.
+    #[test]
+    fn a_view_off_its_frame_holds_every_view_to_the_frames() {
+        use crate::manhattan::testing::frame;
+        use nalgebra::{Rotation3, Vector3};
+        let truth = UnitQuaternion::from_axis_angle(&Vector3::y_axis(), 20f64.to_radians());
+        let room = frame(truth.to_rotation_matrix().inverse());
+        let frames = vec![
+            Some(frame(Rotation3::identity())),
+            Some(room),
+            Some(room),
+            Some(room),
+        ];
+        let off = |deg: f64| {
+            let tilt = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), deg.to_radians());
+            Pose::from_parts(Translation3::new(0.5, 0.0, 0.1), tilt * truth)
+        };
+        let weak = |rotation| {
+            Some(RotationPrior {
+                rotation,
+                sigma: 0.5f64.to_radians(),
+            })
+        };
+        let priors = vec![None, weak(truth), weak(truth), weak(truth)];
+        let lock = FrameLock::default();
+        let reached = [0, 1, 2, 3];
+        let poses = [Pose::identity(), off(1.0), off(3.0), off(8.0)];
+        let locked = frame_locked_priors(&reached, &frames, &poses, &priors, &lock)
+            .expect("view 2 is 3° off its frame");
+        assert_eq!(locked[0], None);
+        for held in &locked[1..3] {
+            let held = held.expect("held");
+            assert!(held.rotation.angle_to(&truth) < 1e-9);
+            assert!((held.sigma - lock.sigma_deg.to_radians()).abs() < 1e-12);
+        }
+        assert_eq!(locked[3], priors[3], "a view 8° off keeps its prior");
+        let calm = [Pose::identity(), off(1.0), off(2.0), off(8.0)];
+        assert_eq!(
+            frame_locked_priors(&reached, &frames, &calm, &priors, &lock),
+            None,
+            "no view between 2.5° and 6° off its frame"
+        );
+        let no_first = vec![None, Some(room), Some(room), Some(room)];
+        assert_eq!(
+            frame_locked_priors(&reached, &no_first, &poses, &priors, &lock),
+            None,
+            "no frame for the first photo"
+        );
+    }
 
     /// Views 1 and 2 of a wall 3 m in front of view 0, each with 40 descriptor matches to
     /// view 0 of which 12 are right; view 1 placed at its true pose, view 2 at one 8° / 30 cm
