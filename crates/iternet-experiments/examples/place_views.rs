@@ -26,7 +26,7 @@
 use iternet_core::dataset::Dataset;
 use iternet_experiments::scene::{DepthSource, LabelSource, load_scene};
 use iternet_geometry::rigid::pose_error;
-use iternet_views::manhattan::nearest_relative_rotation;
+use iternet_views::manhattan::frame_gap;
 use iternet_views::place::{PlaceConfig, place_views};
 
 fn env<T: std::str::FromStr>(name: &str, default: T) -> T {
@@ -113,10 +113,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let p = place_views(&images, &cfg);
         // How far a placed view's rotation lies from its frame's nearest candidate relative
         // to view 0's.
-        let frame_gap = |v: usize, pose: &iternet_core::Pose| -> Option<f64> {
+        let view_gap = |v: usize, pose: &iternet_core::Pose| -> Option<f64> {
             let (fv, f0) = (p.frames[v].as_ref()?, p.frames[0].as_ref()?);
-            let nearest = nearest_relative_rotation(fv, f0, &pose.rotation)?;
-            Some(nearest.angle_to(&pose.rotation).to_degrees())
+            frame_gap(fv, f0, &pose.rotation).map(|(_, gap)| gap)
         };
         // The scene's translations scaled by the factor that fits them best to the truth: how
         // many views the network's global depth scale alone costs.
@@ -151,8 +150,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             // How far the pair's rotation lies from the nearest one its two frames allow.
             let pair_gap = r.j_from_i.and_then(|q| {
                 let (fi, fj) = (p.frames[r.i].as_ref()?, p.frames[r.j].as_ref()?);
-                let nearest = nearest_relative_rotation(fi, fj, &q.rotation)?;
-                Some(nearest.angle_to(&q.rotation).to_degrees())
+                frame_gap(fi, fj, &q.rotation).map(|(_, gap)| gap)
             });
             println!(
                 "{scene} pair {}-{}: {} matches, pnp {} E {:?} H {:?} dis {:.2?} {} {} {:?} pair frame Δ {:.1?}",
@@ -204,7 +202,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                         fp.median_reprojection_px,
                         fp.correction.scale,
                         fp.correction.shift,
-                        frame_gap(v, &pose),
+                        view_gap(v, &pose),
                         p.match_support(&images, &final_poses, v, &pose)
                     );
                 }

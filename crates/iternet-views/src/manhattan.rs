@@ -248,6 +248,17 @@ pub fn nearest_relative_rotation(
         .min_by(|a, b| a.angle_to(rotation).total_cmp(&b.angle_to(rotation)))
 }
 
+/// [`nearest_relative_rotation`] and the angle (degrees) from `rotation` to it: how far a pose
+/// lies from what the two frames allow.
+pub fn frame_gap(
+    view: &ManhattanFrame,
+    first: &ManhattanFrame,
+    rotation: &UnitQuaternion<f64>,
+) -> Option<(UnitQuaternion<f64>, f64)> {
+    let nearest = nearest_relative_rotation(view, first, rotation)?;
+    Some((nearest, nearest.angle_to(rotation).to_degrees()))
+}
+
 /// The angle of a rotation (radians), robust next to the identity.
 pub fn rotation_angle(r: &Rotation3<f64>) -> f64 {
     UnitQuaternion::from_rotation_matrix(r).angle()

@@ -7,7 +7,7 @@ use crate::dense::{DenseConfig, dense_tracks};
 use crate::features::{FeatureConfig, Features, extract, match_features};
 use crate::graph::{Edge, UnionFind, spanning_tree_poses};
 use crate::lines::{LineConfig, detect_segments, vanishing_frame};
-use crate::manhattan::{ManhattanConfig, ManhattanFrame, depth_down, nearest_relative_rotation};
+use crate::manhattan::{ManhattanConfig, ManhattanFrame, depth_down, frame_gap};
 use crate::refine::{
     DepthCorrection, Observation, RefineConfig, RotationPrior, Track, depth_residual_spread,
     pose_covariance, project, ray_point, refine_corrections, refine_with_rotation_priors,
@@ -107,7 +107,7 @@ pub struct PlaceConfig {
     pub support: SupportRule,
     /// A pose that no feature geometry gave (the depth-only path of [`crate::scene`]) must
     /// lie within this angle (degrees) of the nearest rotation its photo's Manhattan frame and
-    /// the first photo's allow, when both photos have one ([`nearest_relative_rotation`]).
+    /// the first photo's allow, when both photos have one ([`crate::manhattan::nearest_relative_rotation`]).
     /// Round 22, `eval registration --init global` with the candidates logged: on predicted
     /// depth every depth-only candidate of RW3 lay 6–39° from it, among them the one the
     /// support rule let through (16° / 74 cm off, 15.9° from the frames, 7 of 49 matches
@@ -496,7 +496,7 @@ fn drop_unanchored_guided(pairs: &mut [PairGeometry], by_features: &[Option<Pose
 }
 
 /// The prior on the rotation `T_first_from_view` of a view from its photo's Manhattan frame
-/// and the first photo's: of the four candidates ([`nearest_relative_rotation`]), the one nearest the
+/// and the first photo's: of the four candidates ([`crate::manhattan::nearest_relative_rotation`]), the one nearest the
 /// view's spanning-tree pose `tree`, if within `gate_deg` of it (else the frame or the pose is
 /// wrong), with σ `sigma_deg`.
 fn manhattan_prior(
@@ -506,8 +506,8 @@ fn manhattan_prior(
     sigma_deg: f64,
     gate_deg: f64,
 ) -> Option<RotationPrior> {
-    let best = nearest_relative_rotation(view, first, &tree.rotation)?;
-    (best.angle_to(&tree.rotation).to_degrees() <= gate_deg).then_some(RotationPrior {
+    let (best, gap) = frame_gap(view, first, &tree.rotation)?;
+    (gap <= gate_deg).then_some(RotationPrior {
         rotation: best,
         sigma: sigma_deg.to_radians(),
     })
@@ -531,13 +531,12 @@ fn frame_locked_priors(
         if v == 0 {
             continue;
         }
-        let Some(frame) = frames[v].as_ref() else {
+        let Some((nearest, gap)) = frames[v]
+            .as_ref()
+            .and_then(|frame| frame_gap(frame, first, &poses[k].rotation))
+        else {
             continue;
         };
-        let Some(nearest) = nearest_relative_rotation(frame, first, &poses[k].rotation) else {
-            continue;
-        };
-        let gap = nearest.angle_to(&poses[k].rotation).to_degrees();
         if gap > lock.max_deg {
             continue;
         }
@@ -873,6 +872,11 @@ pub fn place_views_with(
             started.elapsed().as_secs_f64()
         );
     }
+    // The settings of the final solve, its covariance and the refitted corrections.
+    let final_rc = RefineConfig {
+        depth_sigma,
+        ..cfg.refine.clone()
+    };
     // The σ (degrees) each view's rotation was held with in the final solve.
     let mut prior_deg: Vec<Option<f64>> = priors
         .iter()
@@ -883,11 +887,7 @@ pub fn place_views_with(
         .as_ref()
         .and_then(|lock| frame_locked_priors(&reached, &frames, &result.poses, &priors, lock))
     {
-        let rc = RefineConfig {
-            depth_sigma,
-            ..cfg.refine.clone()
-        };
-        result = refine_with_rotation_priors(&tracks, &sub_k, &result.poses, &locked, &rc);
+        result = refine_with_rotation_priors(&tracks, &sub_k, &result.poses, &locked, &final_rc);
         let held = cfg.frame_lock.as_ref().map(|l| l.sigma_deg);
         for ((deg, before), after) in prior_deg.iter_mut().zip(&priors).zip(&locked) {
             if after != before {
@@ -896,28 +896,12 @@ pub fn place_views_with(
         }
     }
     // The covariance of the final solution only (the guard's evidence).
-    let covariance = pose_covariance(
-        &tracks,
-        &sub_k,
-        &result,
-        &RefineConfig {
-            depth_sigma,
-            ..cfg.refine.clone()
-        },
-    );
+    let covariance = pose_covariance(&tracks, &sub_k, &result, &final_rc);
     tracing::debug!("depth prior σ {depth_sigma:.3} (log depth)");
     // The corrections fusion applies: refitted with the poses held, every prior at σ (the
     // solve above loosened the priors of views with many tracks so they do not bend the poses).
     if cfg.refine.estimate_correction && cfg.refine.depth_prior_observations.is_some() {
-        let refit = refine_corrections(
-            &tracks,
-            &sub_k,
-            &result.poses,
-            &RefineConfig {
-                depth_sigma,
-                ..cfg.refine.clone()
-            },
-        );
+        let refit = refine_corrections(&tracks, &sub_k, &result.poses, &final_rc);
         tracing::debug!(
             "corrections refitted with the poses held: {:?} -> {:?}",
             result.corrections,

@@ -20,7 +20,7 @@
 //! among themselves when view 0 links to fewer of them ([`place_and_fuse_from_best_reference`]).
 
 use crate::graph::larger_group_without_view_0;
-use crate::manhattan::nearest_relative_rotation;
+use crate::manhattan::frame_gap;
 use crate::place::{
     FeaturePlacement, PhotoEvidence, PlaceConfig, Placement, ViewImage, place_views,
     place_views_with,
@@ -504,8 +504,7 @@ fn frame_gap_deg(placement: &Placement, v: usize, pose: &Pose) -> Option<f64> {
         placement.frames.get(v)?.as_ref()?,
         placement.frames.first()?.as_ref()?,
     );
-    nearest_relative_rotation(fv, f0, &pose.rotation)
-        .map(|c| c.angle_to(&pose.rotation).to_degrees())
+    frame_gap(fv, f0, &pose.rotation).map(|(_, gap)| gap)
 }
 
 /// Places, corrects, polishes and fuses `views` (see the module doc), in the frame of view 0.
