@@ -352,8 +352,20 @@ fn placed_by_text(placed_by: &PlacedBy, view: usize, pairs: &[PairReport]) -> St
                 ),
             }
         }
-        PlacedBy::Structure { parent, inliers } => format!(
+        PlacedBy::Structure {
+            parent,
+            inliers,
+            observations: 0,
+        } => format!(
             "room structure: rotation from vanishing points, {inliers} matches to view {parent}"
+        ),
+        PlacedBy::Structure {
+            parent,
+            inliers,
+            observations,
+        } => format!(
+            "room structure: rotation from vanishing points, {inliers} matches to view {parent}; \
+             translation refined from {observations} observations"
         ),
         PlacedBy::DepthRegistration {
             fitness,

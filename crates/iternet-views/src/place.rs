@@ -118,6 +118,21 @@ pub struct PlaceConfig {
     /// Manhattan frame allows, solve once more with every view's rotation held to its frame's
     /// ([`FrameLock`]); `None`: never ([`PlaceConfig::sensor_depth`]).
     pub frame_lock: Option<FrameLock>,
+    /// A view that only structure pairs reach ([`crate::manhattan::structure_pose`]: too few
+    /// matches for PnP) joins the joint refinement with its rotation held, at this σ
+    /// (degrees), to the one its photo's Manhattan frame and the first photo's allow (the
+    /// candidate nearest its pair's): its matches to every placed view and their dense
+    /// correspondences then fix its translation, where the structure pair's was fitted to
+    /// one pair's few matches. `None`: it keeps its pair's pose, unrefined. Round 24,
+    /// `place_views` with predicted depth, this alone: the wide sets RW / RW2 / RW3 / RW4 / RW5
+    /// place 12 / 24 / 21 / 29 / 21 of 18 / 36 / 36 / 36 / 36 views within 5° / 10 cm instead
+    /// of 12 / 24 / 20 / 28 / 18 (RW3 scene 0 view 3: 2.83° / 16.5 cm → 0.30° / 2.0 cm; RW5
+    /// scene 4 view 2: 2.06° / 20.0 cm → 0.28° / 5.2 cm), RN / RN2 unchanged; σ 0.1° gives the
+    /// same, 0.5° less (RW2 22, RW4 27, RW5 20). Before the frames held their rotation (round
+    /// 20) the refinement had turned such a view's 0.33° / 7 cm into 6.1° / 39 cm. With the
+    /// guided pairs off such views kept as well, `eval registration --init global` places 141
+    /// of the six wide sets' 198 views instead of 131 (README, round 24).
+    pub structure_view_sigma_deg: Option<f64>,
 }
 
 /// The joint refinement's second solve with the rotations held to the photos' Manhattan
@@ -176,6 +191,7 @@ impl PlaceConfig {
         // Sensor depth registers right to 0.1°, more surely than a frame is right.
         cfg.depth_only_frame_gate_deg = None;
         cfg.frame_lock = None;
+        cfg.structure_view_sigma_deg = None;
         cfg
     }
 }
@@ -194,6 +210,7 @@ impl Default for PlaceConfig {
             support: SupportRule::default(),
             depth_only_frame_gate_deg: Some(5.0),
             frame_lock: Some(FrameLock::default()),
+            structure_view_sigma_deg: Some(0.01),
         }
     }
 }
@@ -219,7 +236,9 @@ pub struct FeaturePlacement {
     /// `T_first_from_view`; `None` when no verified pair connects it to view 0.
     pub pose: Option<Pose>,
     /// Reached only over a pair whose rotation came from the Manhattan frames
-    /// ([`crate::manhattan::structure_pose`]): its pose is that pair's, not refined.
+    /// ([`crate::manhattan::structure_pose`]): its pose is that pair's, or, with
+    /// [`PlaceConfig::structure_view_sigma_deg`], refined with its rotation held to its frame's
+    /// (then `observations` > 0).
     pub by_structure: bool,
     /// The photo's Manhattan frame from its vanishing points, when it has one.
     pub room_frame: Option<RoomFrameReport>,
@@ -478,13 +497,14 @@ fn retry_unreached(
         .for_each(|(g, m)| retry(g, m));
 }
 
-/// Drops the guided pairs of which neither view is reached by `by_features` (the spanning
-/// tree without structure edges): such a pair hangs off a structure-only view, and its pose
-/// would stand unrefined on top of that view's.
-fn drop_unanchored_guided(pairs: &mut [PairGeometry], by_features: &[Option<Pose>]) {
+/// Drops the guided pairs of which neither view is `anchored` (placed where the joint
+/// refinement will move it: by the spanning tree without structure edges, or a structure-only
+/// view held to its frame): such a pair hangs off an unrefined structure pose, and its own
+/// pose would stand unrefined on top of that one.
+fn drop_unanchored_guided(pairs: &mut [PairGeometry], anchored: &[Option<Pose>]) {
     for g in pairs.iter_mut().filter(|g| g.report.from_guided) {
         let (i, j) = (g.report.i, g.report.j);
-        if by_features[i].is_none() && by_features[j].is_none() {
+        if anchored[i].is_none() && anchored[j].is_none() {
             let why = format!(
                 "guided matching verified a pose ({} matches), dropped: neither view is placed \
                  by feature pairs",
@@ -511,6 +531,34 @@ fn manhattan_prior(
         rotation: best,
         sigma: sigma_deg.to_radians(),
     })
+}
+
+/// The rotation priors under which the views that only structure pairs reach join the joint
+/// refinement ([`PlaceConfig::structure_view_sigma_deg`] = `sigma_deg`): each view other than
+/// the first that `refined` leaves out and the spanning tree placed (`initial`) is held to the
+/// rotation its frame and the first photo's allow nearest its tree pose (within `gate_deg`);
+/// `None` for every other view, and for all without `sigma_deg` or the first photo's frame.
+fn held_structure_priors(
+    refined: &[bool],
+    initial: &[Option<Pose>],
+    frames: &[Option<ManhattanFrame>],
+    sigma_deg: Option<f64>,
+    gate_deg: f64,
+) -> Vec<Option<RotationPrior>> {
+    (0..refined.len())
+        .map(|v| {
+            if v == 0 || refined[v] {
+                return None;
+            }
+            manhattan_prior(
+                frames[v].as_ref()?,
+                frames.first()?.as_ref()?,
+                &initial[v]?,
+                sigma_deg?,
+                gate_deg,
+            )
+        })
+        .collect()
 }
 
 /// The rotation priors of [`FrameLock`]'s second solve, or `None` when no view triggers it:
@@ -713,9 +761,34 @@ pub fn place_views_with(
         // with feature placement alone on the generated wide rooms RW: 13 of 18 views within
         // 5° / 10 cm with them in the refinement, 12 with their pairs' poses kept, 11 without
         // guided matching. A guided pair that the tree without structure edges does not reach
-        // is dropped: chains of such unrefined poses put RW's scene 1 views 8–10° off.
+        // is dropped: chains of such unrefined poses put RW's scene 1 views 8–10° off. One
+        // off a structure-only view that the refinement will hold to its frame is kept: the
+        // refinement then moves both (`place_views`, predicted depth: RW3 21 → 22 and RW5 21 →
+        // 22 of 36 views within 5° / 10 cm, RW's scene 4 view 3 placed 0.2° / 19 cm off where
+        // it was unplaced, RN / RN2 / RW2 / RW4 / RW6 unchanged).
         let (by_features, _) = spanning_tree_poses(n, &non_structure(&pairs));
-        drop_unanchored_guided(&mut pairs, &by_features);
+        let anchored = match cfg.structure_view_sigma_deg {
+            None => by_features.clone(),
+            Some(_) => {
+                let (by_structure, _) =
+                    spanning_tree_poses(n, &edges_where(&pairs, &|r| !r.from_guided));
+                let reached: Vec<bool> = by_features.iter().map(Option::is_some).collect();
+                let held = held_structure_priors(
+                    &reached,
+                    &by_structure,
+                    &frames,
+                    cfg.structure_view_sigma_deg,
+                    cfg.rotation_prior_gate_deg,
+                );
+                by_features
+                    .iter()
+                    .zip(&by_structure)
+                    .zip(&held)
+                    .map(|((f, s), h)| f.or(h.and(*s)))
+                    .collect()
+            }
+        };
+        drop_unanchored_guided(&mut pairs, &anchored);
         for (reached, pose) in refined.iter_mut().zip(&by_features) {
             *reached |= pose.is_some();
         }
@@ -724,9 +797,20 @@ pub fn place_views_with(
     for p in &pairs {
         tracing::debug!("pair {:?}", p.report);
     }
-    // Only views full PnP or guided pairs reached are refined; the others keep no pose, or
-    // the pose of their structure edge: measured on the generated wide rooms, the joint refinement
-    // turned a structure pair's 0.33° / 7 cm into 6.1° / 39 cm from its 19 observations.
+    // Views full PnP or guided pairs reached are refined, and those only structure pairs
+    // reach when their rotation can be held to their frame's
+    // ([`PlaceConfig::structure_view_sigma_deg`]); the others keep no pose, or the pose of
+    // their structure edge.
+    let held_structure = held_structure_priors(
+        &refined,
+        &initial,
+        &frames,
+        cfg.structure_view_sigma_deg,
+        cfg.rotation_prior_gate_deg,
+    );
+    for (reached, held) in refined.iter_mut().zip(&held_structure) {
+        *reached |= held.is_some();
+    }
     let reached: Vec<usize> = (0..n).filter(|&v| refined[v]).collect();
     let mut index_of = vec![usize::MAX; n];
     for (k, &v) in reached.iter().enumerate() {
@@ -763,6 +847,9 @@ pub fn place_views_with(
     let priors: Vec<Option<RotationPrior>> = reached
         .iter()
         .map(|&v| {
+            if held_structure[v].is_some() {
+                return held_structure[v];
+            }
             let sigma = cfg.rotation_prior_sigma_deg?;
             if v == 0 {
                 return None;
@@ -880,7 +967,7 @@ pub fn place_views_with(
     // The σ (degrees) each view's rotation was held with in the final solve.
     let mut prior_deg: Vec<Option<f64>> = priors
         .iter()
-        .map(|p| p.and(cfg.rotation_prior_sigma_deg))
+        .map(|p| p.map(|p| p.sigma.to_degrees()))
         .collect();
     if let Some(locked) = cfg
         .frame_lock
@@ -939,7 +1026,7 @@ pub fn place_views_with(
             let placed = k != usize::MAX;
             FeaturePlacement {
                 pose: final_pose[v],
-                by_structure: !placed && final_pose[v].is_some(),
+                by_structure: held_structure[v].is_some() || (!placed && final_pose[v].is_some()),
                 room_frame: frames[v].map(|f| RoomFrameReport {
                     wall_segments: f.wall_normals,
                     explained: f.wall_support,
@@ -1050,6 +1137,61 @@ mod tests {
             None,
             "no frame for the first photo"
         );
+    }
+
+    /// View 2 reached only by a structure pair whose pose has the frames' rotation and a
+    /// translation 25 cm off: held to its frame's rotation it joins the refinement, whose
+    /// tracks (depth 10 % off per point) put it within 3 cm. No view full PnP reached is held,
+    /// nor any without the first photo's frame, an unplaced one, or any with the setting off.
+    #[test]
+    fn a_structure_view_joins_the_refinement_held_to_its_frame() {
+        use crate::manhattan::testing::frame;
+        use crate::refine::testing::scene;
+        use iternet_geometry::rigid::pose_error;
+        use nalgebra::Vector3;
+        let (tracks, k, truth) = scene(&[(1.0, 0.0); 3], 0.1);
+        let frames: Vec<Option<ManhattanFrame>> = truth
+            .iter()
+            .map(|p| Some(frame(p.rotation.to_rotation_matrix().inverse())))
+            .collect();
+        let mut initial: Vec<Option<Pose>> = truth.iter().copied().map(Some).collect();
+        let shifted = truth[2].translation.vector + Vector3::new(0.2, 0.0, -0.15);
+        initial[2] = Some(Pose::from_parts(shifted.into(), truth[2].rotation));
+        let refined = [true, true, false];
+        let held = held_structure_priors(&refined, &initial, &frames, Some(0.01), 12.0);
+        assert!(held[0].is_none() && held[1].is_none(), "{held:?}");
+        let prior = held[2].expect("view 2 is held");
+        assert!(prior.rotation.angle_to(&truth[2].rotation) < 1e-9);
+        assert!((prior.sigma - 0.01f64.to_radians()).abs() < 1e-12);
+        let start: Vec<Pose> = initial.iter().map(|p| p.expect("placed")).collect();
+        let (_, before) = pose_error(&start[2], &truth[2]);
+        let solved =
+            refine_with_rotation_priors(&tracks, &k, &start, &held, &RefineConfig::default());
+        let (rot, trans) = pose_error(&solved.poses[2], &truth[2]);
+        eprintln!("structure view: {before:.3} m before, {rot:.3}° / {trans:.3} m after");
+        assert!(rot < 0.05 && trans < 0.03, "{rot}° / {trans} m");
+        let none = |held: Vec<Option<RotationPrior>>| held.iter().all(Option::is_none);
+        assert!(none(held_structure_priors(
+            &refined, &initial, &frames, None, 12.0
+        )));
+        let mut no_first = frames.clone();
+        no_first[0] = None;
+        assert!(none(held_structure_priors(
+            &refined,
+            &initial,
+            &no_first,
+            Some(0.01),
+            12.0
+        )));
+        let mut unplaced = initial.clone();
+        unplaced[2] = None;
+        assert!(none(held_structure_priors(
+            &refined,
+            &unplaced,
+            &frames,
+            Some(0.01),
+            12.0
+        )));
     }
 
     /// Views 1 and 2 of a wall 3 m in front of view 0, each with 40 descriptor matches to

@@ -248,10 +248,13 @@ pub enum PlacedBy {
         observations: usize,
     },
     /// Over a match-starved pair whose rotation came from the two views' Manhattan frames
-    /// (vanishing points) and translation from `inliers` matches to view `parent`.
+    /// (vanishing points) and translation from `inliers` matches to view `parent`; refined
+    /// from `observations` verified matches with the rotation held to the frame's (none: the
+    /// pair's pose as it came).
     Structure {
         parent: usize,
         inliers: usize,
+        observations: usize,
     },
     /// No verified feature geometry: depth-only registration (FPFH + RANSAC, 7D ICP), with
     /// the descriptor matches that agree with it out of those it has to the placed views.
@@ -679,15 +682,21 @@ fn fuse_placement(
         let started = Instant::now();
         let target = Target::for_config(&fused, reg.method, &reg.icp);
         let (pose, global, placed_by, polish, confidence) = if fp.by_structure {
-            // Few matches and no covariance to guard an ICP move by: the pair's pose stands.
-            // (Letting the descriptor matches arbitrate between it and the ICP pose failed: on
-            // the wide rooms with exact depth they agreed as often with a pose 3.6° / 20 cm off
-            // as with ICP's 0.04° / 0.1 cm.)
+            // Few matches, and a rotation held by the frames that no ICP move should undo: the
+            // pose stands. (Letting the descriptor matches arbitrate between it and the ICP
+            // pose failed: on the wide rooms with exact depth they agreed as often with a pose
+            // 3.6° / 20 cm off as with ICP's 0.04° / 0.1 cm.)
             let placed_by = PlacedBy::Structure {
                 parent: fp.parent.unwrap_or(0),
                 inliers: fp.parent_inliers,
+                observations: fp.observations,
             };
-            (poses[v], None, placed_by, None, "low")
+            let confidence = if fp.observations >= 50 {
+                "medium"
+            } else {
+                "low"
+            };
+            (poses[v], None, placed_by, None, confidence)
         } else if let Some(feature_pose) = poses[v] {
             let mut pose = feature_pose;
             let mut polish = None;
