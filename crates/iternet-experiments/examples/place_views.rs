@@ -10,7 +10,7 @@
 //! `NO_STRUCTURE=1` (no structure path), `STRUCT_MIN`, `STRUCT_LOOSE`, `STRUCT_MARGIN`,
 //! `STRUCT_SIGMA`, `STRUCT_EDIS`, `NO_PRIOR=1` (no rotation priors), `PRIOR_SIGMA`,
 //! `PRIOR_GATE`, `LINE_BLUR` (the line detector's blur), `NO_FRAME_LOCK=1`, `LOCK_TRIGGER`,
-//! `LOCK_MAX`, `LOCK_SIGMA` (`PlaceConfig::frame_lock`); `SENSOR=1` starts from `PlaceConfig::sensor_depth()` as `eval registration`
+//! `LOCK_MAX`, `LOCK_SIGMA` (`PlaceConfig::frame_lock`), `STRUCT_VIEW_SIGMA` (`PlaceConfig::structure_view_sigma_deg`, ≤ 0: none); `SENSOR=1` starts from `PlaceConfig::sensor_depth()` as `eval registration`
 //! does for exact depth. The last line also counts the views within 5° / 10 cm after scaling each
 //! scene's translations by the factor that fits them best to the truth (what the network's
 //! global depth scale costs).
@@ -99,6 +99,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         lock.max_deg = env("LOCK_MAX", lock.max_deg);
         lock.sigma_deg = env("LOCK_SIGMA", lock.sigma_deg);
     }
+    // Structure-only views in the refinement held at this σ (degrees); ≤ 0: kept unrefined.
+    let held = env(
+        "STRUCT_VIEW_SIGMA",
+        cfg.structure_view_sigma_deg.unwrap_or(0.0),
+    );
+    cfg.structure_view_sigma_deg = (held > 0.0).then_some(held);
     let (mut ok, mut total) = (0, 0);
     let mut scaled_ok = 0;
     let t = std::time::Instant::now();

@@ -9,9 +9,9 @@ use crate::graph::{Edge, UnionFind, spanning_tree_poses};
 use crate::lines::{LineConfig, detect_segments, vanishing_frame};
 use crate::manhattan::{ManhattanConfig, ManhattanFrame, depth_down, frame_gap};
 use crate::refine::{
-    DepthCorrection, Observation, RefineConfig, RotationPrior, Track, depth_residual_spread,
-    pose_covariance, project, ray_point, refine_corrections, refine_with_rotation_priors,
-    reprojection_errors, view_reprojection_errors,
+    DepthCorrection, Observation, RefineConfig, RefineResult, RotationPrior, Track,
+    depth_residual_spread, pose_covariance, project, ray_point, refine_corrections,
+    refine_with_rotation_priors, reprojection_errors, view_reprojection_errors,
 };
 use crate::twoview::{
     PairGeometry, PairReport, TwoViewConfig, add_guided, add_structure, sample_depth, two_view,
@@ -561,16 +561,86 @@ fn held_structure_priors(
         .collect()
 }
 
+/// For each reached view (`reached[k]`, pose `poses[k]`) other than the first, the angle
+/// (degrees) from its rotation to the nearest one its frame and the first photo's allow.
+fn frame_gaps(
+    reached: &[usize],
+    frames: &[Option<ManhattanFrame>],
+    poses: &[Pose],
+) -> Vec<Option<f64>> {
+    reached
+        .iter()
+        .zip(poses)
+        .map(|(&v, pose)| {
+            if v == 0 {
+                return None;
+            }
+            let first = frames.first()?.as_ref()?;
+            frame_gap(frames[v].as_ref()?, first, &pose.rotation).map(|(_, gap)| gap)
+        })
+        .collect()
+}
+
+/// [`FrameLock`]'s trial for the views (`reached[k]`) that `result` leaves farther than
+/// `lock.max_deg` from their frames' rotation: solved again with them and every other view held
+/// to its frame (`priors` for the views without one), kept — the solve and its priors — only
+/// if each such view's median reprojection error does not grow, i.e. if its frame explains its
+/// matches at least as well as its pose. `None` when no view is that far or the trial is
+/// refused. RW6 scene 3 view 2, whose pairs were all 4.6–11.7° off, lay 13.8° from its frame:
+/// 13.56° / 57.0 cm → 0.31° / 2.0 cm off, median reprojection 0.57 → 0.50 px (`place_views`
+/// RW6 26 → 27 of 36, the other sets unchanged: no other view lies that far).
+#[allow(clippy::too_many_arguments)]
+fn hold_far_views(
+    tracks: &[Track],
+    k: &[Intrinsics],
+    result: &RefineResult,
+    priors: &[Option<RotationPrior>],
+    reached: &[usize],
+    frames: &[Option<ManhattanFrame>],
+    lock: &FrameLock,
+    rc: &RefineConfig,
+) -> Option<(RefineResult, Vec<Option<RotationPrior>>)> {
+    let far: Vec<usize> = frame_gaps(reached, frames, &result.poses)
+        .iter()
+        .enumerate()
+        .filter(|(_, gap)| gap.is_some_and(|g| g > lock.max_deg))
+        .map(|(k, _)| k)
+        .collect();
+    if far.is_empty() {
+        return None;
+    }
+    let held = frame_locked_priors(reached, frames, &result.poses, priors, lock, f64::INFINITY)?;
+    let trial = refine_with_rotation_priors(tracks, k, &result.poses, &held, rc);
+    let before = reprojection_errors(tracks, &result.track_depths, &result.poses, k);
+    let after = reprojection_errors(tracks, &trial.track_depths, &trial.poses, k);
+    let explained =
+        |k: usize| matches!((median(&before[k]), median(&after[k])), (Some(b), Some(a)) if a <= b);
+    let kept = far.iter().all(|&k| explained(k));
+    tracing::debug!(
+        "views {:?} beyond {}° of their frames held to them: {}",
+        far.iter().map(|&k| reached[k]).collect::<Vec<_>>(),
+        lock.max_deg,
+        if kept {
+            "kept"
+        } else {
+            "their matches explained worse, not kept"
+        }
+    );
+    kept.then_some((trial, held))
+}
+
 /// The rotation priors of [`FrameLock`]'s second solve, or `None` when no view triggers it:
-/// each reached view (`reached[k]`, pose `poses[k]`) other than the first within
-/// `lock.max_deg` of the nearest rotation its frame and the first photo's allow is held to
-/// that rotation with σ `lock.sigma_deg`; the others keep `priors[k]`.
+/// each reached view (`reached[k]`, pose `poses[k]`) other than the first within `max_deg`
+/// (`lock.max_deg`, or farther for the trial of views beyond it) of the nearest rotation its
+/// frame and the first photo's allow is held to that rotation with σ `lock.sigma_deg`; the
+/// others keep `priors[k]`.
 fn frame_locked_priors(
     reached: &[usize],
     frames: &[Option<ManhattanFrame>],
     poses: &[Pose],
     priors: &[Option<RotationPrior>],
     lock: &FrameLock,
+    max_deg: f64,
 ) -> Option<Vec<Option<RotationPrior>>> {
     let first = frames.first()?.as_ref()?;
     let mut locked = priors.to_vec();
@@ -585,7 +655,7 @@ fn frame_locked_priors(
         else {
             continue;
         };
-        if gap > lock.max_deg {
+        if gap > max_deg {
             continue;
         }
         if gap >= lock.trigger_deg {
@@ -964,24 +1034,35 @@ pub fn place_views_with(
         depth_sigma,
         ..cfg.refine.clone()
     };
+    // The rotation priors of the final solve: the frame lock's where it fired.
+    let mut in_effect = priors.clone();
+    if let Some(lock) = &cfg.frame_lock {
+        if let Some(locked) = frame_locked_priors(
+            &reached,
+            &frames,
+            &result.poses,
+            &in_effect,
+            lock,
+            lock.max_deg,
+        ) {
+            result =
+                refine_with_rotation_priors(&tracks, &sub_k, &result.poses, &locked, &final_rc);
+            in_effect = locked;
+        }
+        // A view farther than `max_deg` from its frame: either the frame is wrong or the pose
+        // is (`hold_far_views`).
+        if let Some((held, priors)) = hold_far_views(
+            &tracks, &sub_k, &result, &in_effect, &reached, &frames, lock, &final_rc,
+        ) {
+            result = held;
+            in_effect = priors;
+        }
+    }
     // The σ (degrees) each view's rotation was held with in the final solve.
-    let mut prior_deg: Vec<Option<f64>> = priors
+    let prior_deg: Vec<Option<f64>> = in_effect
         .iter()
         .map(|p| p.map(|p| p.sigma.to_degrees()))
         .collect();
-    if let Some(locked) = cfg
-        .frame_lock
-        .as_ref()
-        .and_then(|lock| frame_locked_priors(&reached, &frames, &result.poses, &priors, lock))
-    {
-        result = refine_with_rotation_priors(&tracks, &sub_k, &result.poses, &locked, &final_rc);
-        let held = cfg.frame_lock.as_ref().map(|l| l.sigma_deg);
-        for ((deg, before), after) in prior_deg.iter_mut().zip(&priors).zip(&locked) {
-            if after != before {
-                *deg = held;
-            }
-        }
-    }
     // The covariance of the final solution only (the guard's evidence).
     let covariance = pose_covariance(&tracks, &sub_k, &result, &final_rc);
     tracing::debug!("depth prior σ {depth_sigma:.3} (log depth)");
@@ -1116,7 +1197,7 @@ mod tests {
         let lock = FrameLock::default();
         let reached = [0, 1, 2, 3];
         let poses = [Pose::identity(), off(1.0), off(3.0), off(8.0)];
-        let locked = frame_locked_priors(&reached, &frames, &poses, &priors, &lock)
+        let locked = frame_locked_priors(&reached, &frames, &poses, &priors, &lock, lock.max_deg)
             .expect("view 2 is 3° off its frame");
         assert_eq!(locked[0], None);
         for held in &locked[1..3] {
@@ -1127,15 +1208,81 @@ mod tests {
         assert_eq!(locked[3], priors[3], "a view 8° off keeps its prior");
         let calm = [Pose::identity(), off(1.0), off(2.0), off(8.0)];
         assert_eq!(
-            frame_locked_priors(&reached, &frames, &calm, &priors, &lock),
+            frame_locked_priors(&reached, &frames, &calm, &priors, &lock, lock.max_deg),
             None,
             "no view between 2.5° and 6° off its frame"
         );
         let no_first = vec![None, Some(room), Some(room), Some(room)];
         assert_eq!(
-            frame_locked_priors(&reached, &no_first, &poses, &priors, &lock),
+            frame_locked_priors(&reached, &no_first, &poses, &priors, &lock, lock.max_deg),
             None,
             "no frame for the first photo"
+        );
+    }
+
+    /// A view 13° from its frame's rotation: held to the frame when the frame explains its
+    /// matches better (the pose was wrong), left alone when it explains them worse (the frame
+    /// was wrong); nothing is tried while every view is near its frame.
+    #[test]
+    fn a_view_far_from_its_frame_is_held_only_if_its_matches_agree() {
+        use crate::manhattan::testing::frame;
+        use crate::refine::{refine, testing::scene};
+        use iternet_geometry::rigid::pose_error;
+        use nalgebra::Vector3;
+        let (tracks, k, truth) = scene(&[(1.0, 0.0); 3], 0.02);
+        let rc = RefineConfig::default();
+        let (reached, lock, none) = ([0, 1, 2], FrameLock::default(), [None; 3]);
+        let frame_of = |r: UnitQuaternion<f64>| Some(frame(r.to_rotation_matrix().inverse()));
+        let right_frames: Vec<_> = truth.iter().map(|p| frame_of(p.rotation)).collect();
+        let tilt = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), 13f64.to_radians());
+        let wrong = tilt * truth[2].rotation;
+        let right = refine(&tracks, &k, &truth, &rc);
+        // The pose wrong, the frame right.
+        let mut off = right.clone();
+        off.poses[2] = Pose::from_parts(off.poses[2].translation, wrong);
+        let (held, priors) = hold_far_views(
+            &tracks,
+            &k,
+            &off,
+            &none,
+            &reached,
+            &right_frames,
+            &lock,
+            &rc,
+        )
+        .expect("the frame explains the matches better");
+        let (rot, trans) = pose_error(&held.poses[2], &truth[2]);
+        assert!(rot < 0.1 && trans < 0.02, "{rot}° / {trans} m");
+        let sigma = priors[2].expect("held").sigma;
+        assert!((sigma - lock.sigma_deg.to_radians()).abs() < 1e-12);
+        // The pose right, the frame wrong.
+        let mut wrong_frames = right_frames.clone();
+        wrong_frames[2] = frame_of(wrong);
+        assert!(
+            hold_far_views(
+                &tracks,
+                &k,
+                &right,
+                &none,
+                &reached,
+                &wrong_frames,
+                &lock,
+                &rc
+            )
+            .is_none()
+        );
+        assert!(
+            hold_far_views(
+                &tracks,
+                &k,
+                &right,
+                &none,
+                &reached,
+                &right_frames,
+                &lock,
+                &rc
+            )
+            .is_none()
         );
     }
 
