@@ -10,7 +10,7 @@
 //! `NO_STRUCTURE=1` (no structure path), `STRUCT_MIN`, `STRUCT_LOOSE`, `STRUCT_MARGIN`,
 //! `STRUCT_SIGMA`, `STRUCT_EDIS`, `NO_PRIOR=1` (no rotation priors), `PRIOR_SIGMA`,
 //! `PRIOR_GATE`, `LINE_BLUR` (the line detector's blur), `NO_FRAME_LOCK=1`, `LOCK_TRIGGER`,
-//! `LOCK_MAX`, `LOCK_SIGMA` (`PlaceConfig::frame_lock`), `STRUCT_VIEW_SIGMA` (`PlaceConfig::structure_view_sigma_deg`, ≤ 0: none); `SENSOR=1` starts from `PlaceConfig::sensor_depth()` as `eval registration`
+//! `LOCK_MAX`, `LOCK_SIGMA` (`PlaceConfig::frame_lock`), `STRUCT_VIEW_SIGMA` (`PlaceConfig::structure_view_sigma_deg`, ≤ 0: none); `PROBE_UNPLACED=1` also prints, for each view left unplaced, how many of its descriptor matches to the placed views the *true* pose explains (within 4 / 10 px at 320 px, the 3-D points from the placed views' corrected depth and estimated poses) and how far its frame lies from the true rotation; `SENSOR=1` starts from `PlaceConfig::sensor_depth()` as `eval registration`
 //! does for exact depth. The last line also counts the views within 5° / 10 cm after scaling each
 //! scene's translations by the factor that fits them best to the truth (what the network's
 //! global depth scale costs).
@@ -145,6 +145,52 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             q.translation.vector *= s;
             let (rot, tr) = pose_error(&q, &truth[*v]);
             scaled_ok += usize::from(rot < 5.0 && tr < 0.1);
+        }
+        if std::env::var("PROBE_UNPLACED").is_ok() {
+            use iternet_views::refine::{project, ray_point};
+            use iternet_views::twoview::sample_depth;
+            let n = images.len();
+            for u in 1..n {
+                if p.views[u].pose.is_some() {
+                    continue;
+                }
+                let (mut total, mut near4, mut near10, mut placed_to) = (0, 0, 0, 0);
+                for pm in &p.matches {
+                    let (q, flip) = if pm.i == u {
+                        (pm.j, true)
+                    } else if pm.j == u {
+                        (pm.i, false)
+                    } else {
+                        continue;
+                    };
+                    let Some(pose_q) = p.views[q].pose else {
+                        continue;
+                    };
+                    placed_to += 1;
+                    for &(a, b) in &pm.matches {
+                        let (kq, ku) = if flip { (b, a) } else { (a, b) };
+                        let px = p.keypoints[q][kq];
+                        let Some(d) = sample_depth(images[q].depth, px) else {
+                            continue;
+                        };
+                        let d = p.views[q].correction.apply(d);
+                        let xw = pose_q * ray_point(&images[q].intrinsics, px, d);
+                        let xu = truth[u].inverse() * xw;
+                        total += 1;
+                        if let Some(uv) = project(&images[u].intrinsics, &xu) {
+                            let e = (uv[0] - p.keypoints[u][ku][0])
+                                .hypot(uv[1] - p.keypoints[u][ku][1]);
+                            let scale = images[u].rgb.width as f64 / 320.0;
+                            near4 += usize::from(e < 4.0 * scale);
+                            near10 += usize::from(e < 10.0 * scale);
+                        }
+                    }
+                }
+                println!(
+                    "{scene} PROBE unplaced view {u}: pooled matches to {placed_to} placed views: {total}, within 4 px of the true pose {near4}, 10 px {near10}; frame {:.1?}° from the truth",
+                    view_gap(u, &truth[u])
+                );
+            }
         }
         println!("{scene} best global scale {s:.3}");
         println!("{scene} depth prior σ {:.3}", p.depth_sigma);
