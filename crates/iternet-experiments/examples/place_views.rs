@@ -10,7 +10,7 @@
 //! `NO_STRUCTURE=1` (no structure path), `STRUCT_MIN`, `STRUCT_LOOSE`, `STRUCT_MARGIN`,
 //! `STRUCT_SIGMA`, `STRUCT_EDIS`, `NO_PRIOR=1` (no rotation priors), `PRIOR_SIGMA`,
 //! `PRIOR_GATE`, `LINE_BLUR` (the line detector's blur), `NO_FRAME_LOCK=1`, `LOCK_TRIGGER`,
-//! `LOCK_MAX`, `LOCK_SIGMA` (`PlaceConfig::frame_lock`), `STRUCT_VIEW_SIGMA` (`PlaceConfig::structure_view_sigma_deg`, ≤ 0: none); `PROBE_UNPLACED=1` also prints, for each view left unplaced, how many of its descriptor matches to the placed views the *true* pose explains (within 4 / 10 px at 320 px, the 3-D points from the placed views' corrected depth and estimated poses) and how far its frame lies from the true rotation; `SENSOR=1` starts from `PlaceConfig::sensor_depth()` as `eval registration`
+//! `LOCK_MAX`, `LOCK_SIGMA` (`PlaceConfig::frame_lock`), `STRUCT_VIEW_SIGMA` (`PlaceConfig::structure_view_sigma_deg`, ≤ 0: none), `NO_POOLED=1` (`PlaceConfig::pooled_structure` off); `PROBE_UNPLACED=1` also prints, for each view left unplaced, how many of its descriptor matches to the placed views the *true* pose explains (within 4 / 10 px at 320 px, the 3-D points from the placed views' corrected depth and estimated poses) and how far its frame lies from the true rotation; `SENSOR=1` starts from `PlaceConfig::sensor_depth()` as `eval registration`
 //! does for exact depth. The last line also counts the views within 5° / 10 cm after scaling each
 //! scene's translations by the factor that fits them best to the truth (what the network's
 //! global depth scale costs).
@@ -98,6 +98,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         lock.trigger_deg = env("LOCK_TRIGGER", lock.trigger_deg);
         lock.max_deg = env("LOCK_MAX", lock.max_deg);
         lock.sigma_deg = env("LOCK_SIGMA", lock.sigma_deg);
+    }
+    if std::env::var("NO_POOLED").is_ok() {
+        cfg.pooled_structure = false;
     }
     // Structure-only views in the refinement held at this σ (degrees); ≤ 0: kept unrefined.
     let held = env(

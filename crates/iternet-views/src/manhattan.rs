@@ -356,34 +356,11 @@ pub fn structure_pose(
         for (corr, k_dst, rotation, from_i) in
             [(&forward, kj, r, true), (&backward, ki, r.inverse(), false)]
         {
-            let loose = k_dst.fx.min(k_dst.fy) * cfg.loose_deg.to_radians().tan();
-            let Some((mut pose, mut subset)) =
-                known_rotation_translation(&rotation, corr, k_dst, loose, cfg.iterations, cfg.seed)
+            let Some((pose, inliers, change)) =
+                fit_under_rotation(corr, k_dst, &rotation, threshold_px, scale, cfg)
             else {
                 continue;
             };
-            if subset.len() < 4 {
-                continue;
-            }
-            // Refine on the matches within a gate that shrinks from the loose one to the PnP
-            // gate, so the outliers a loose gate admits let go as the pose sharpens.
-            let sigma = cfg.rotation_sigma_deg.to_radians();
-            for gate in [loose / 2.0, loose / 4.0, threshold_px, threshold_px] {
-                if subset.len() < 3 {
-                    break;
-                }
-                pose = refine_with_rotation_prior(
-                    corr, k_dst, &pose, &rotation, &subset, sigma, scale,
-                );
-                subset = corr.inliers(k_dst, &pose, gate.max(threshold_px));
-            }
-            let change = UnitQuaternion::from_rotation_matrix(&rotation)
-                .angle_to(&pose.rotation)
-                .to_degrees();
-            if change > cfg.max_rotation_change_deg {
-                continue;
-            }
-            let inliers: Vec<usize> = subset.iter().map(|&q| corr.index[q]).collect();
             if best
                 .as_ref()
                 .is_none_or(|b| inliers.len() > b.inliers.len())
@@ -406,6 +383,75 @@ pub fn structure_pose(
     best.runner_up = runner_up;
     let n = best.inliers.len();
     (n >= cfg.min_inliers && n as f64 >= cfg.margin * runner_up as f64).then_some(best)
+}
+
+/// `T_dst_from_src` with its rotation near `rotation` (a frames' candidate): the translation
+/// by [`known_rotation_translation`] under a loose gate, then the full pose refined under the
+/// rotation prior while the gate shrinks to `threshold_px`. The pose, its inliers (as
+/// `corr.index`) and the rotation's change from the candidate (degrees); `None` when fewer
+/// than 4 correspondences agree or the rotation moved more than `cfg.max_rotation_change_deg`.
+fn fit_under_rotation(
+    corr: &Correspondences,
+    k_dst: &Intrinsics,
+    rotation: &Rotation3<f64>,
+    threshold_px: f64,
+    scale: f64,
+    cfg: &StructureConfig,
+) -> Option<(Pose, Vec<usize>, f64)> {
+    let loose = k_dst.fx.min(k_dst.fy) * cfg.loose_deg.to_radians().tan();
+    let (mut pose, mut subset) =
+        known_rotation_translation(rotation, corr, k_dst, loose, cfg.iterations, cfg.seed)?;
+    if subset.len() < 4 {
+        return None;
+    }
+    // Refine on the matches within a gate that shrinks from the loose one to the PnP gate, so
+    // the outliers a loose gate admits let go as the pose sharpens.
+    let sigma = cfg.rotation_sigma_deg.to_radians();
+    for gate in [loose / 2.0, loose / 4.0, threshold_px, threshold_px] {
+        if subset.len() < 3 {
+            break;
+        }
+        pose = refine_with_rotation_prior(corr, k_dst, &pose, rotation, &subset, sigma, scale);
+        subset = corr.inliers(k_dst, &pose, gate.max(threshold_px));
+    }
+    let change = UnitQuaternion::from_rotation_matrix(rotation)
+        .angle_to(&pose.rotation)
+        .to_degrees();
+    if change > cfg.max_rotation_change_deg {
+        return None;
+    }
+    Some((
+        pose,
+        subset.iter().map(|&q| corr.index[q]).collect(),
+        change,
+    ))
+}
+
+/// `T_view_from_first` of a view that no pair places, from its matches to every placed view
+/// at once (`corr`: 3-D points in the first camera's frame from the placed views' depth and
+/// poses, the view's pixels), under the rotation candidates its frame and the first photo's
+/// allow (`candidates`, `R_view_from_first`), with [`structure_pose`]'s rules: the best
+/// candidate's inliers (as `corr.index`) at least `cfg.min_inliers` and `cfg.margin` times
+/// the runner-up's. Its pose, inliers and the runner-up's count.
+pub fn pooled_structure_pose(
+    corr: &Correspondences,
+    k_view: &Intrinsics,
+    candidates: &[Rotation3<f64>],
+    threshold_px: f64,
+    cfg: &StructureConfig,
+) -> Option<(Pose, Vec<usize>, usize)> {
+    let scale = k_view.width as f64 / 640.0;
+    let mut found: Vec<(Pose, Vec<usize>)> = candidates
+        .iter()
+        .filter_map(|r| fit_under_rotation(corr, k_view, r, threshold_px, scale, cfg))
+        .map(|(pose, inliers, _)| (pose, inliers))
+        .collect();
+    found.sort_by_key(|(_, inliers)| std::cmp::Reverse(inliers.len()));
+    let runner_up = found.get(1).map_or(0, |(_, i)| i.len());
+    let (pose, inliers) = found.into_iter().next()?;
+    let n = inliers.len();
+    (n >= cfg.min_inliers && n as f64 >= cfg.margin * runner_up as f64)
+        .then_some((pose, inliers, runner_up))
 }
 
 /// Levenberg–Marquardt on the full pose `T_dst_from_src` over the correspondences `subset`:
@@ -820,6 +866,44 @@ mod tests {
     /// Two photos of a wall 3 m away, the second turned 30° and moved 0.6 m, 30 matches of
     /// which 12 are wrong: the structure path recovers the pose from the frames' candidates;
     /// with a second frame 20° off no candidate verifies.
+    /// Ten right correspondences among forty (as a view's matches to all placed views
+    /// together give, where each pair alone has too few): under the four candidates of a frame
+    /// 1° off, the pose comes within 1° / 5 cm with the right candidate; six right ones are
+    /// too few.
+    #[test]
+    fn pooled_matches_place_a_view_under_its_frames_candidates() {
+        use nalgebra::{Rotation3, Vector3};
+        let k = k();
+        let candidates = |truth: &Pose| -> Vec<Rotation3<f64>> {
+            let off = Rotation3::from_axis_angle(&Vector3::x_axis(), 1f64.to_radians());
+            (0..4)
+                .map(|q| {
+                    let turn = Rotation3::from_axis_angle(
+                        &Vector3::y_axis(),
+                        q as f64 * std::f64::consts::FRAC_PI_2,
+                    );
+                    off * truth.rotation.to_rotation_matrix() * turn
+                })
+                .collect()
+        };
+        let cfg = StructureConfig::default();
+        let (corr, truth) = pair(30);
+        let (pose, inliers, runner_up) =
+            pooled_structure_pose(&corr, &k, &candidates(&truth), 2.0, &cfg).expect("placed");
+        let (rot, trans) = iternet_geometry::rigid::pose_error(&pose, &truth);
+        assert!(rot < 1.0 && trans < 0.05, "{rot}° / {trans} m");
+        assert!(
+            inliers.len() >= 10 && runner_up * 2 <= inliers.len(),
+            "{inliers:?} {runner_up}"
+        );
+        assert!(
+            inliers.iter().all(|&i| i >= 30),
+            "only right ones: {inliers:?}"
+        );
+        let (few, truth) = pair(34);
+        assert!(pooled_structure_pose(&few, &k, &candidates(&truth), 2.0, &cfg).is_none());
+    }
+
     #[test]
     fn structure_pose_places_a_match_starved_pair() {
         let truth = wall_pair_truth();

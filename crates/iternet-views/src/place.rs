@@ -133,6 +133,16 @@ pub struct PlaceConfig {
     /// guided pairs off such views kept as well, `eval registration --init global` places 141
     /// of the six wide sets' 198 views instead of 131 (README, round 24).
     pub structure_view_sigma_deg: Option<f64>,
+    /// A view that no pair places (after the structure path and guided matching) is placed
+    /// from its descriptor matches to every placed view at once, under the rotations its
+    /// Manhattan frame and the first photo's allow, by the structure path's rules
+    /// ([`crate::manhattan::pooled_structure_pose`]); it then joins the refinement as a
+    /// structure view. Needs [`TwoViewConfig::structure`]. Round 24, `place_views` on the
+    /// wide sets RW / RW2 / RW3 / RW4 / RW5 / RW6: 12 / 29 / 25 / 29 / 27 / 27 views within 5° /
+    /// 10 cm instead of 12 / 24 / 22 / 29 / 22 / 27 — of the 20 views it places, 13 within
+    /// those limits, 6 off by translation (12–21 cm) and one by its photo's frame, 11.5° off
+    /// (RW scene 0 view 1: 11.5° / 56 cm); RN / RN2 unchanged.
+    pub pooled_structure: bool,
 }
 
 /// The joint refinement's second solve with the rotations held to the photos' Manhattan
@@ -211,6 +221,7 @@ impl Default for PlaceConfig {
             depth_only_frame_gate_deg: Some(5.0),
             frame_lock: Some(FrameLock::default()),
             structure_view_sigma_deg: Some(0.01),
+            pooled_structure: true,
         }
     }
 }
@@ -495,6 +506,118 @@ fn retry_unreached(
             !r.accepted && (initial[r.i].is_none() || initial[r.j].is_none())
         })
         .for_each(|(g, m)| retry(g, m));
+}
+
+/// Views the pairs leave unplaced (`initial`), each placed from its descriptor matches to
+/// every placed view at once under the rotations its frame and the first photo's allow
+/// ([`crate::manhattan::pooled_structure_pose`]; the 3-D points from the placed views' depth
+/// and tree poses). A view so placed turns each of its pairs to a placed view with inliers into
+/// an accepted structure pair whose verified matches are those inliers. Returns whether any
+/// view was placed.
+#[allow(clippy::too_many_arguments)]
+fn place_pooled(
+    views: &[ViewImage<'_>],
+    features: &[Features],
+    frames: &[Option<ManhattanFrame>],
+    raw: &[PairMatches],
+    pairs: &mut [PairGeometry],
+    initial: &[Option<Pose>],
+    threshold_px: f64,
+    cfg: &crate::manhattan::StructureConfig,
+) -> bool {
+    use crate::twoview::{Correspondences, sample_depth};
+    use kornia_algebra::{Vec2F32, Vec3AF32};
+    let Some(first) = frames.first().and_then(Option::as_ref) else {
+        return false;
+    };
+    let mut added = false;
+    for u in 1..views.len() {
+        let Some(frame_u) = frames[u].as_ref().filter(|_| initial[u].is_none()) else {
+            continue;
+        };
+        // (pair index, match index) of each correspondence.
+        let mut source: Vec<(usize, usize)> = Vec::new();
+        let mut corr = Correspondences {
+            world: Vec::new(),
+            image: Vec::new(),
+            index: Vec::new(),
+        };
+        for (pi, pm) in raw.iter().enumerate() {
+            let (q, u_is_j) = match (pm.i == u, pm.j == u) {
+                (true, false) => (pm.j, false),
+                (false, true) => (pm.i, true),
+                _ => continue,
+            };
+            let Some(pose_q) = initial[q] else { continue };
+            for (m, &(a, b)) in pm.matches.iter().enumerate() {
+                let (kq, ku) = if u_is_j { (a, b) } else { (b, a) };
+                let px = features[q].pixels[kq];
+                let Some(z) = sample_depth(views[q].depth, px) else {
+                    continue;
+                };
+                let x = pose_q * ray_point(&views[q].intrinsics, px, z);
+                let y = features[u].pixels[ku];
+                corr.world
+                    .push(Vec3AF32::new(x.x as f32, x.y as f32, x.z as f32));
+                corr.image.push(Vec2F32::new(y[0] as f32, y[1] as f32));
+                corr.index.push(source.len());
+                source.push((pi, m));
+            }
+        }
+        let candidates = crate::manhattan::relative_rotations(first, frame_u);
+        let Some((u_from_first, inliers, runner_up)) = crate::manhattan::pooled_structure_pose(
+            &corr,
+            &views[u].intrinsics,
+            &candidates,
+            threshold_px,
+            cfg,
+        ) else {
+            continue;
+        };
+        tracing::debug!(
+            "view {u}: placed by {} of its {} matches to the placed views at once (runner-up {runner_up})",
+            inliers.len(),
+            corr.len()
+        );
+        let first_from_u = u_from_first.inverse();
+        let pose = |v: usize| {
+            if v == u {
+                Some(first_from_u)
+            } else {
+                initial[v]
+            }
+        };
+        // Each pair of the view with a placed one and inliers: a structure pair with the
+        // pooled pose and those inliers.
+        for (pi, pm) in raw.iter().enumerate() {
+            if pm.i != u && pm.j != u {
+                continue;
+            }
+            let (Some(pose_i), Some(pose_j)) = (pose(pm.i), pose(pm.j)) else {
+                continue;
+            };
+            let verified: Vec<(usize, usize)> = inliers
+                .iter()
+                .filter(|&&c| source[c].0 == pi)
+                .map(|&c| pm.matches[source[c].1])
+                .collect();
+            if verified.is_empty() {
+                continue;
+            }
+            let j_from_i = pose_j.inverse() * pose_i;
+            let g = &mut pairs[pi];
+            g.report.accepted = true;
+            g.report.from_structure = true;
+            g.report.structure_runner_up = Some(runner_up);
+            g.report.pnp_inliers = verified.len();
+            g.report.reason = None;
+            g.report.j_from_i = Some(j_from_i);
+            g.j_from_i = Some(j_from_i);
+            g.verified = verified;
+        }
+        added = true;
+    }
+    added
 }
 
 /// Drops the guided pairs of which neither view is `anchored` (placed where the joint
@@ -863,6 +986,25 @@ pub fn place_views_with(
             *reached |= pose.is_some();
         }
         (initial, links) = spanning_tree_poses(n, &edges_of(&pairs));
+    }
+    if cfg.pooled_structure
+        && let Some(structure) = &cfg.two_view.structure
+        && initial.iter().any(Option::is_none)
+    {
+        let width_scale = views.iter().map(|v| v.rgb.width).max().unwrap_or(640) as f64 / 640.0;
+        let added = place_pooled(
+            views,
+            &features,
+            &frames,
+            &raw,
+            &mut pairs,
+            &initial,
+            cfg.two_view.pnp_threshold_px * width_scale,
+            structure,
+        );
+        if added {
+            (initial, links) = spanning_tree_poses(n, &edges_of(&pairs));
+        }
     }
     for p in &pairs {
         tracing::debug!("pair {:?}", p.report);
