@@ -1397,35 +1397,14 @@ mod tests {
         assert!(rot < 0.1 && trans < 0.02, "{rot}° / {trans} m");
         let sigma = priors[2].expect("held").sigma;
         assert!((sigma - lock.sigma_deg.to_radians()).abs() < 1e-12);
-        // The pose right, the frame wrong.
+        // The pose right, the frame wrong; and every view near its frame.
+        let held_from = |frames: &[Option<ManhattanFrame>]| {
+            hold_far_views(&tracks, &k, &right, &none, &reached, frames, &lock, &rc)
+        };
         let mut wrong_frames = right_frames.clone();
         wrong_frames[2] = frame_of(wrong);
-        assert!(
-            hold_far_views(
-                &tracks,
-                &k,
-                &right,
-                &none,
-                &reached,
-                &wrong_frames,
-                &lock,
-                &rc
-            )
-            .is_none()
-        );
-        assert!(
-            hold_far_views(
-                &tracks,
-                &k,
-                &right,
-                &none,
-                &reached,
-                &right_frames,
-                &lock,
-                &rc
-            )
-            .is_none()
-        );
+        assert!(held_from(&wrong_frames).is_none());
+        assert!(held_from(&right_frames).is_none());
     }
 
     /// View 2 reached only by a structure pair whose pose has the frames' rotation and a
@@ -1459,28 +1438,18 @@ mod tests {
         let (rot, trans) = pose_error(&solved.poses[2], &truth[2]);
         eprintln!("structure view: {before:.3} m before, {rot:.3}° / {trans:.3} m after");
         assert!(rot < 0.05 && trans < 0.03, "{rot}° / {trans} m");
-        let none = |held: Vec<Option<RotationPrior>>| held.iter().all(Option::is_none);
-        assert!(none(held_structure_priors(
-            &refined, &initial, &frames, None, 12.0
-        )));
+        let none = |initial: &[Option<Pose>], frames: &[Option<ManhattanFrame>], sigma| {
+            held_structure_priors(&refined, initial, frames, sigma, 12.0)
+                .iter()
+                .all(Option::is_none)
+        };
+        assert!(none(&initial, &frames, None));
         let mut no_first = frames.clone();
         no_first[0] = None;
-        assert!(none(held_structure_priors(
-            &refined,
-            &initial,
-            &no_first,
-            Some(0.01),
-            12.0
-        )));
+        assert!(none(&initial, &no_first, Some(0.01)));
         let mut unplaced = initial.clone();
         unplaced[2] = None;
-        assert!(none(held_structure_priors(
-            &refined,
-            &unplaced,
-            &frames,
-            Some(0.01),
-            12.0
-        )));
+        assert!(none(&unplaced, &frames, Some(0.01)));
     }
 
     /// Views 1 and 2 of a wall 3 m in front of view 0, each with 40 descriptor matches to
