@@ -249,7 +249,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                     let (rot, tr) = pose_error(&pose, &truth[v]);
                     ok += usize::from(rot < 5.0 && tr < 0.1);
                     println!(
-                        "{scene} view {v}: {rot:.2}° {:.1} cm (motion {rot0:.1}° {:.1} cm) kp {} obs {} reproj {:.2?} corr {:.3}/{:.3} frame Δ {:.1?}° support {:?}",
+                        "{scene} view {v}: {rot:.2}° {:.1} cm (motion {rot0:.1}° {:.1} cm) kp {} obs {} reproj {:.2?} corr {:.3}/{:.3} frame Δ {:.1?}° support {:?} frame lines {:?}",
                         tr * 100.0,
                         t0 * 100.0,
                         fp.keypoints,
@@ -258,7 +258,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                         fp.correction.scale,
                         fp.correction.shift,
                         view_gap(v, &pose),
-                        p.match_support(&images, &final_poses, v, &pose)
+                        p.match_support(&images, &final_poses, v, &pose),
+                        p.frames[v]
+                            .as_ref()
+                            .map(|f| (f.wall_normals, (f.wall_support * 100.0).round()))
                     );
                 }
                 None => println!(
