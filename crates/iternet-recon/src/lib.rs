@@ -576,16 +576,18 @@ impl Reconstructor {
             register_views(&clouds, &cfg)?
         };
         timings.registration = t.elapsed().as_secs_f64();
-        for (o, r) in outputs.iter().zip(&registration.views) {
+        // Views named by their number and file stem, as their files in `views/` are (photos in
+        // different folders may share a stem).
+        for (i, (o, r)) in outputs.iter().zip(&registration.views).enumerate() {
             if let Some(why) = &r.failure {
                 notices.push(format!(
-                    "view {} could not be registered and is left out: {why}",
+                    "view {i:02} ({}) could not be registered and is left out: {why}",
                     o.input.name
                 ));
             }
         }
         if let Some(p) = &placement {
-            for (o, v) in outputs.iter().zip(&p.views) {
+            for (i, (o, v)) in outputs.iter().zip(&p.views).enumerate() {
                 if let iternet_views::scene::PlacedBy::DepthRegistration {
                     fitness,
                     matches_agreeing,
@@ -593,9 +595,10 @@ impl Reconstructor {
                 } = v.placed_by
                 {
                     notices.push(format!(
-                        "view {}: no verified feature geometry to the other photos; placed by \
-                         depth-only registration (fitness {fitness:.2}, {matches_agreeing} of \
-                         {matches} descriptor matches agree; low confidence)",
+                        "view {i:02} ({}): no verified feature geometry to the other photos; \
+                         placed by depth-only registration (fitness {fitness:.2}, \
+                         {matches_agreeing} of {matches} descriptor matches agree; low \
+                         confidence)",
                         o.input.name
                     ));
                 }
