@@ -355,18 +355,18 @@ fn placed_by_text(placed_by: &PlacedBy, view: usize, pairs: &[PairReport]) -> St
         PlacedBy::Structure {
             parent,
             inliers,
-            observations: 0,
-        } => format!(
-            "room structure: rotation from vanishing points, {inliers} matches to view {parent}"
-        ),
-        PlacedBy::Structure {
-            parent,
-            inliers,
             observations,
-        } => format!(
-            "room structure: rotation from vanishing points, {inliers} matches to view {parent}; \
-             translation refined from {observations} observations"
-        ),
+        } => {
+            let refined = if *observations > 0 {
+                format!("; translation refined from {observations} observations")
+            } else {
+                String::new()
+            };
+            format!(
+                "room structure: rotation from vanishing points, {inliers} matches to view \
+                 {parent}{refined}"
+            )
+        }
         PlacedBy::DepthRegistration {
             fitness,
             matches_agreeing,

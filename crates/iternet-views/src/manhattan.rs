@@ -440,7 +440,7 @@ pub fn pooled_structure_pose(
     threshold_px: f64,
     cfg: &StructureConfig,
 ) -> Option<(Pose, Vec<usize>, usize)> {
-    let scale = k_view.width as f64 / 640.0;
+    let scale = crate::twoview::width_scale(k_view, k_view);
     let mut found: Vec<(Pose, Vec<usize>)> = candidates
         .iter()
         .filter_map(|r| fit_under_rotation(corr, k_view, r, threshold_px, scale, cfg))

@@ -18,7 +18,7 @@ use crate::twoview::{
 };
 use iternet_core::{DepthMap, Intrinsics, LabelMap, Pose, RgbImage};
 use iternet_geometry::median;
-use nalgebra::{Matrix6, Point3};
+use nalgebra::{Matrix6, Point3, UnitQuaternion};
 use rayon::prelude::*;
 use serde::Serialize;
 use std::time::Instant;
@@ -525,8 +525,7 @@ fn place_pooled(
     threshold_px: f64,
     cfg: &crate::manhattan::StructureConfig,
 ) -> bool {
-    use crate::twoview::{Correspondences, sample_depth};
-    use kornia_algebra::{Vec2F32, Vec3AF32};
+    use crate::twoview::Correspondences;
     let Some(first) = frames.first().and_then(Option::as_ref) else {
         return false;
     };
@@ -543,26 +542,18 @@ fn place_pooled(
             index: Vec::new(),
         };
         for (pi, pm) in raw.iter().enumerate() {
-            let (q, u_is_j) = match (pm.i == u, pm.j == u) {
-                (true, false) => (pm.j, false),
-                (false, true) => (pm.i, true),
+            // The pair's matches as (placed view's keypoint, this view's).
+            let (q, matches) = match (pm.i == u, pm.j == u) {
+                (true, false) => (pm.j, pm.matches.iter().map(|&(a, b)| (b, a)).collect()),
+                (false, true) => (pm.i, pm.matches.clone()),
                 _ => continue,
             };
             let Some(pose_q) = initial[q] else { continue };
-            for (m, &(a, b)) in pm.matches.iter().enumerate() {
-                let (kq, ku) = if u_is_j { (a, b) } else { (b, a) };
-                let px = features[q].pixels[kq];
-                let Some(z) = sample_depth(views[q].depth, px) else {
-                    continue;
-                };
-                let x = pose_q * ray_point(&views[q].intrinsics, px, z);
-                let y = features[u].pixels[ku];
-                corr.world
-                    .push(Vec3AF32::new(x.x as f32, x.y as f32, x.z as f32));
-                corr.image.push(Vec2F32::new(y[0] as f32, y[1] as f32));
-                corr.index.push(source.len());
+            let src = (&features[q], views[q].depth, &views[q].intrinsics);
+            corr.extend_from(&matches, src, &features[u], &pose_q, |m| {
                 source.push((pi, m));
-            }
+                source.len() - 1
+            });
         }
         let candidates = crate::manhattan::relative_rotations(first, frame_u);
         let Some((u_from_first, inliers, runner_up)) = crate::manhattan::pooled_structure_pose(
@@ -684,13 +675,14 @@ fn held_structure_priors(
         .collect()
 }
 
-/// For each reached view (`reached[k]`, pose `poses[k]`) other than the first, the angle
-/// (degrees) from its rotation to the nearest one its frame and the first photo's allow.
-fn frame_gaps(
+/// For each reached view (`reached[k]`, pose `poses[k]`) other than the first, the nearest
+/// rotation its frame and the first photo's allow and the angle (degrees) to it
+/// ([`frame_gap`]); `None` where either photo has no frame.
+fn frame_nearest(
     reached: &[usize],
     frames: &[Option<ManhattanFrame>],
     poses: &[Pose],
-) -> Vec<Option<f64>> {
+) -> Vec<Option<(UnitQuaternion<f64>, f64)>> {
     reached
         .iter()
         .zip(poses)
@@ -698,8 +690,11 @@ fn frame_gaps(
             if v == 0 {
                 return None;
             }
-            let first = frames.first()?.as_ref()?;
-            frame_gap(frames[v].as_ref()?, first, &pose.rotation).map(|(_, gap)| gap)
+            frame_gap(
+                frames[v].as_ref()?,
+                frames.first()?.as_ref()?,
+                &pose.rotation,
+            )
         })
         .collect()
 }
@@ -723,10 +718,10 @@ fn hold_far_views(
     lock: &FrameLock,
     rc: &RefineConfig,
 ) -> Option<(RefineResult, Vec<Option<RotationPrior>>)> {
-    let far: Vec<usize> = frame_gaps(reached, frames, &result.poses)
+    let far: Vec<usize> = frame_nearest(reached, frames, &result.poses)
         .iter()
         .enumerate()
-        .filter(|(_, gap)| gap.is_some_and(|g| g > lock.max_deg))
+        .filter(|(_, nearest)| nearest.is_some_and(|(_, gap)| gap > lock.max_deg))
         .map(|(k, _)| k)
         .collect();
     if far.is_empty() {
@@ -765,24 +760,20 @@ fn frame_locked_priors(
     lock: &FrameLock,
     max_deg: f64,
 ) -> Option<Vec<Option<RotationPrior>>> {
-    let first = frames.first()?.as_ref()?;
     let mut locked = priors.to_vec();
     let mut triggered = false;
-    for (k, &v) in reached.iter().enumerate() {
-        if v == 0 {
-            continue;
-        }
-        let Some((nearest, gap)) = frames[v]
-            .as_ref()
-            .and_then(|frame| frame_gap(frame, first, &poses[k].rotation))
-        else {
+    for (k, nearest) in frame_nearest(reached, frames, poses)
+        .into_iter()
+        .enumerate()
+    {
+        let Some((nearest, gap)) = nearest.filter(|&(_, gap)| gap <= max_deg) else {
             continue;
         };
-        if gap > max_deg {
-            continue;
-        }
         if gap >= lock.trigger_deg {
-            tracing::debug!("view {v}: {gap:.2}° from its frame's rotation: frame lock");
+            tracing::debug!(
+                "view {}: {gap:.2}° from its frame's rotation: frame lock",
+                reached[k]
+            );
             triggered = true;
         }
         locked[k] = Some(RotationPrior {
@@ -868,6 +859,8 @@ pub fn place_views_with(
         seconds: seconds_features,
     } = evidence;
     let t = Instant::now();
+    // Pixel gates scale with the widest photo (PnP's is set for 640 px).
+    let width_scale = views.iter().map(|v| v.rgb.width).max().unwrap_or(640) as f64 / 640.0;
     let pair_ids: Vec<(usize, usize)> = (0..n)
         .flat_map(|i| (i + 1..n).map(move |j| (i, j)))
         .collect();
@@ -991,7 +984,6 @@ pub fn place_views_with(
         && let Some(structure) = &cfg.two_view.structure
         && initial.iter().any(Option::is_none)
     {
-        let width_scale = views.iter().map(|v| v.rgb.width).max().unwrap_or(640) as f64 / 640.0;
         let added = place_pooled(
             views,
             &features,
@@ -1081,7 +1073,6 @@ pub fn place_views_with(
     let mut result = solve(&sub_tracks, &sub_init, &cfg.refine);
     // Drop observations far off after the first pass and refine again.
     // Two thirds of the PnP gate, scaled with the width like it (4 px at 640 px by default).
-    let width_scale = views.iter().map(|v| v.rgb.width).max().unwrap_or(640) as f64 / 640.0;
     let threshold = cfg.two_view.pnp_threshold_px * 2.0 / 3.0 * width_scale;
     let cleaned: Vec<Track> = sub_tracks
         .iter()

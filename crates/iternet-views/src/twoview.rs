@@ -16,7 +16,7 @@ use kornia_3d::pose::{
 };
 use kornia_3d::ransac::RobustKernelKind;
 use kornia_algebra::{Mat3AF32, Mat3F64, Vec2F32, Vec2F64, Vec3AF32};
-use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion};
+use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaternion};
 use serde::Serialize;
 
 /// Acceptance rules and RANSAC settings of a pair. Pixel thresholds are given for a 640 px
@@ -284,19 +284,33 @@ impl Correspondences {
             image: Vec::new(),
             index: Vec::new(),
         };
+        c.extend_from(matches, src, dst, &Pose::identity(), |m| m);
+        c
+    }
+
+    /// Appends the correspondences of `matches` (source keypoint, destination keypoint) whose
+    /// source pixel has a depth, the source's 3-D points moved by `world_from_src`; each is
+    /// indexed `index(m)` for its match `m`.
+    pub fn extend_from(
+        &mut self,
+        matches: &[(usize, usize)],
+        src: (&Features, &DepthMap, &Intrinsics),
+        dst: &Features,
+        world_from_src: &Pose,
+        mut index: impl FnMut(usize) -> usize,
+    ) {
         for (m, &(a, b)) in matches.iter().enumerate() {
             let p = src.0.pixels[a];
             let Some(z) = sample_depth(src.1, p) else {
                 continue;
             };
-            let x = src.2.backproject(p[0], p[1], z);
-            c.world
-                .push(Vec3AF32::new(x[0] as f32, x[1] as f32, x[2] as f32));
+            let x = world_from_src * Point3::from(src.2.backproject(p[0], p[1], z));
+            self.world
+                .push(Vec3AF32::new(x.x as f32, x.y as f32, x.z as f32));
             let q = dst.pixels[b];
-            c.image.push(Vec2F32::new(q[0] as f32, q[1] as f32));
-            c.index.push(m);
+            self.image.push(Vec2F32::new(q[0] as f32, q[1] as f32));
+            self.index.push(index(m));
         }
-        c
     }
 
     pub fn len(&self) -> usize {
